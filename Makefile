@@ -1,0 +1,23 @@
+# cadless: `make demo` and `make test` each set everything up on a fresh machine.
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench setup clean
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	bash scripts/setup.sh
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/cadless demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest
+
+bench: $(STAMP)
+	bash bench/setup_baseline_env.sh
+	$(VENV)/bin/python bench/run_bench.py
+
+clean:
+	rm -rf demo-out demo-out-scan bench/out .pytest_cache

@@ -1,0 +1,8 @@
+"""cadless: from RGB-D scans on a robot to a force-controlled robot program, with no CAD.
+
+The stages live in sub-packages named after the pipeline (``scan``, ``poses``, ``fuse``,
+``segment``, ``select``, ``toolpath``, ``robot``, ``evaluate``, ``report``); only
+:mod:`cadless.pipeline` chains them.
+"""
+
+__version__ = "0.1.0"

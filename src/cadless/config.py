@@ -1,0 +1,220 @@
+"""The run configuration: typed, frozen dataclasses, loaded from and saved to YAML.
+
+Everything inside is SI (metres, seconds, newtons). The job file (contracts section 5) is
+in millimetres at the user boundary and is converted here, in one place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cadless.errors import ConfigError
+from cadless.fuse.tsdf import FusionConfig
+from cadless.fuse.volume import VolumeConfig
+from cadless.geometry import AxisBox
+from cadless.segment.workpiece import ExtractionConfig
+
+POSE_SOURCES = ("robot",)
+MM = 1e-3
+
+
+@dataclass(frozen=True)
+class Job:
+    """The job file (contracts section 5), with lengths converted to metres.
+
+    ``area``, ``path`` and ``process`` are kept as written (millimetres) for the planner;
+    ``working_area`` is the ``cell.working_area`` box in the base frame, metres.
+    """
+
+    area: dict[str, Any] = field(default_factory=lambda: {"mode": "center", "size_mm": [60, 40]})
+    path: dict[str, Any] = field(default_factory=lambda: {"pattern": "zigzag", "stepover_mm": 5,
+                                                          "point_spacing_mm": 2})
+    process: dict[str, Any] = field(default_factory=lambda: {"speed_mm_s": 20, "force_n": 10})
+    working_area: AxisBox | None = None
+
+    def to_yaml_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"area": self.area, "path": self.path, "process": self.process}
+        if self.working_area is not None:
+            d["cell"] = {"working_area": {"min_mm": [round(v / MM, 3) for v in self.working_area.min_m],
+                                          "max_mm": [round(v / MM, 3) for v in self.working_area.max_m]}}
+        return d
+
+
+def load_job(path: str | os.PathLike) -> Job:
+    """Read and validate a job file.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the field: unreadable YAML, unknown top-level keys, a bad
+        ``cell.working_area``.
+    """
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: job file not found") from None
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{p}: not a readable YAML job file ({_one_line(exc)})") from None
+    return job_from_dict(doc or {}, str(p))
+
+
+def job_from_dict(doc: Any, where: str = "job") -> Job:
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{where}: expected a mapping at top level, got {type(doc).__name__}")
+    unknown = set(doc) - {"area", "path", "process", "cell"}
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; expected area, path, process, cell")
+    base = Job()
+    kw: dict[str, Any] = {}
+    for key in ("area", "path", "process"):
+        if key in doc:
+            if not isinstance(doc[key], dict):
+                raise ConfigError(f"{where} {key}: expected a mapping, got {doc[key]!r}")
+            kw[key] = {**getattr(base, key), **doc[key]} if key != "area" else dict(doc[key])
+    cell = doc.get("cell") or {}
+    if not isinstance(cell, dict):
+        raise ConfigError(f"{where} cell: expected a mapping, got {cell!r}")
+    wa = cell.get("working_area")
+    if wa is not None:
+        kw["working_area"] = _box_mm(wa, f"{where} cell.working_area")
+    return Job(**kw)
+
+
+def _box_mm(wa: Any, where: str) -> AxisBox:
+    if not isinstance(wa, dict) or "min_mm" not in wa or "max_mm" not in wa:
+        raise ConfigError(f"{where}: expected {{min_mm: [x, y, z], max_mm: [x, y, z]}}, got {wa!r}")
+    try:
+        lo = [float(v) * MM for v in wa["min_mm"]]
+        hi = [float(v) * MM for v in wa["max_mm"]]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: min_mm and max_mm must be 3 numbers each") from None
+    if len(lo) != 3 or len(hi) != 3:
+        raise ConfigError(f"{where}: min_mm and max_mm must be 3 numbers each")
+    try:
+        return AxisBox(lo, hi)
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines a ``cadless run``; saved as ``OUT/config.yaml``."""
+
+    poses: str = "robot"
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    volume: VolumeConfig = field(default_factory=VolumeConfig)
+    extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
+    job: Job = field(default_factory=Job)
+    seed: int = 0
+    load_threads: int = 2
+
+    def check(self) -> RunConfig:
+        if self.poses not in POSE_SOURCES:
+            raise ConfigError(f"poses: expected one of {', '.join(POSE_SOURCES)}, got {self.poses!r}")
+        self.fusion.check()
+        self.extraction.check()
+        return self
+
+    def to_yaml(self) -> str:
+        d = {k: _plain(getattr(self, k)) for k in ("poses", "seed", "load_threads")}
+        for k in ("fusion", "volume", "extraction"):
+            d[k] = _plain(getattr(self, k))
+        d["job"] = self.job.to_yaml_dict()
+        head = "# cadless run configuration (SI units; job section in millimetres as in job files)\n"
+        return head + yaml.safe_dump(d, sort_keys=False)
+
+
+def run_config_from_dict(doc: Any, where: str = "config") -> RunConfig:
+    """Build a :class:`RunConfig` from a mapping such as a saved ``config.yaml``."""
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{where}: expected a mapping")
+    doc = dict(doc)
+    job = job_from_dict(doc.pop("job", {}) or {}, f"{where} job")
+    cfg = _from_dict(RunConfig, doc, where)
+    return dataclasses.replace(cfg, job=job)
+
+
+def load_run_config(path: str | os.PathLike) -> RunConfig:
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: config file not found") from None
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{p}: not a readable YAML config ({_one_line(exc)})") from None
+    return run_config_from_dict(doc, str(p))
+
+
+def _from_dict(cls: type, doc: dict[str, Any], where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(doc) - names
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)} (known: {sorted(names)})")
+    kw = {}
+    for key, value in doc.items():
+        kw[key] = _coerce(hints[key], value, f"{where}.{key}")
+    return cls(**kw)
+
+
+def _coerce(tp: Any, value: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return _from_dict(tp, value, where)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(a, value, where)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where}: {value!r} does not fit {tp}")
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        return tuple(_coerce(args[0] if args else float, v, where) for v in value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())

@@ -1,0 +1,1 @@
+"""TSDF integration of RGB-D frames and surface extraction."""

@@ -1,0 +1,217 @@
+"""TSDF fusion with Open3D's tensor ``VoxelBlockGrid``, restricted to the working volume.
+
+Only the voxel blocks that intersect the working volume are allocated and integrated, so
+time and memory scale with the part and the table around it, not with the room the
+cameras also saw. (Open3D 0.20's legacy ``ScalableTSDFVolume`` silently produces an empty
+volume; it is not used.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from cadless import o3d_adapter as adapter
+from cadless.errors import EmptyRegionError, InputError, ResourceLimitError
+from cadless.geometry import AxisBox
+from cadless.scan.folder import CameraIntrinsics
+from cadless.surface import Mesh
+
+# tsdf (float32) + weight (float32) + colour (3 x float32) per voxel.
+_BYTES_PER_VOXEL = 4 + 4 + 12
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """TSDF fusion settings.
+
+    Attributes
+    ----------
+    voxel_size_m : float
+        Edge of one voxel. The papers found 1.3 mm better than 5 mm.
+    block_resolution : int
+        Voxels per block edge (Open3D allocates blocks of ``block_resolution**3`` voxels).
+    trunc_voxel_multiplier : float
+        Truncation distance in voxels (signed distances beyond it are clipped).
+    weight_threshold : float or None
+        Minimum accumulated weight (one per observing frame, so: the number of frames that
+        must have seen a voxel) for it to give surface. None: 1 for up to 12 frames, else 2
+        (Open3D's default 3 drops most of a few-view scan).
+    depth_max_m : float
+        Depth beyond this is ignored.
+    device : str
+        ``"auto"`` (CUDA when Open3D sees one, else CPU), ``"CPU:0"`` or ``"CUDA:0"``.
+    max_memory_gb : float
+        Refuse to allocate a volume larger than this.
+    """
+
+    voxel_size_m: float = 0.0013
+    block_resolution: int = 8
+    trunc_voxel_multiplier: float = 4.0
+    weight_threshold: float | None = None
+    depth_max_m: float = 3.0
+    device: str = "auto"
+    max_memory_gb: float = 4.0
+
+    def check(self) -> FusionConfig:
+        """Validate ranges; returns self. Raises :class:`InputError` naming the field."""
+        if not (0.0002 <= self.voxel_size_m <= 0.05):
+            raise InputError(f"fusion.voxel_size_m: expected 0.0002-0.05 m (0.2-50 mm), got {self.voxel_size_m}")
+        if self.block_resolution not in (4, 8, 16, 32):
+            raise InputError(f"fusion.block_resolution: expected 4, 8, 16 or 32, got {self.block_resolution}")
+        if not (1.0 <= self.trunc_voxel_multiplier <= 32.0):
+            raise InputError(f"fusion.trunc_voxel_multiplier: expected 1-32, got {self.trunc_voxel_multiplier}")
+        if self.max_memory_gb <= 0:
+            raise InputError(f"fusion.max_memory_gb: expected > 0, got {self.max_memory_gb}")
+        return self
+
+
+class TSDFVolume:
+    """A TSDF volume being filled frame by frame (the one stateful object of fusion).
+
+    Parameters
+    ----------
+    camera : CameraIntrinsics
+        Intrinsics shared by the aligned colour and depth images.
+    cfg : FusionConfig
+    volume : AxisBox or None
+        Working volume in the base frame; blocks outside it are never allocated.
+    """
+
+    def __init__(self, camera: CameraIntrinsics, cfg: FusionConfig = FusionConfig(),
+                 volume: AxisBox | None = None):
+        self.cfg = cfg.check()
+        self.camera = camera
+        self.volume = volume
+        self.frames = 0
+        self._dev = adapter.device(cfg.device)
+        self._block_m = cfg.voxel_size_m * cfg.block_resolution
+        self._bytes_per_block = _BYTES_PER_VOXEL * cfg.block_resolution ** 3
+        self._max_blocks = int(cfg.max_memory_gb * 1e9 / self._bytes_per_block)
+        if volume is not None:
+            est = self.estimate_blocks(volume)
+            if est > self._max_blocks:
+                raise ResourceLimitError(
+                    f"fusion: voxel size {cfg.voxel_size_m * 1e3:.2f} mm over a working volume of "
+                    f"{_mm(volume.size_m)} mm needs about {est * self._bytes_per_block / 1e9:.1f} GB "
+                    f"(limit fusion.max_memory_gb = {cfg.max_memory_gb:g}); use a larger voxel size "
+                    f"(>= {self.suggest_voxel_m(volume) * 1e3:.1f} mm) or a smaller working area")
+            capacity = max(1024, min(est, self._max_blocks))
+        else:
+            capacity = 20000
+        self._K = adapter.intrinsic_tensor(camera)
+        self._vbg = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight", "color"),
+            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1), (1), (3)),
+            voxel_size=cfg.voxel_size_m, block_resolution=cfg.block_resolution,
+            block_count=int(capacity), device=self._dev)
+        if volume is not None:
+            self._lo = np.floor(volume.min_m / self._block_m).astype(np.int64)
+            self._hi = np.floor(volume.max_m / self._block_m).astype(np.int64)
+
+    def estimate_blocks(self, volume: AxisBox) -> int:
+        """Upper estimate of blocks a scan of ``volume`` allocates: its surface shell.
+
+        The surfaces inside a box (table, part) have at most a few times the box's
+        footprint in area; the truncation band is one or two blocks thick.
+        """
+        sx, sy, sz = volume.size_m / self._block_m + 1
+        area_blocks = 2 * (sx * sy + sx * sz + sy * sz)
+        band = 1 + 2 * self.cfg.trunc_voxel_multiplier / self.cfg.block_resolution
+        return int(area_blocks * band)
+
+    def suggest_voxel_m(self, volume: AxisBox) -> float:
+        """Smallest voxel size whose estimate fits the memory limit."""
+        v = self.cfg.voxel_size_m
+        while v < 0.05:
+            trial = TSDFVolume.__new__(TSDFVolume)
+            trial.cfg = FusionConfig(voxel_size_m=v, block_resolution=self.cfg.block_resolution,
+                                     trunc_voxel_multiplier=self.cfg.trunc_voxel_multiplier)
+            trial._block_m = v * self.cfg.block_resolution
+            if trial.estimate_blocks(volume) <= self._max_blocks:
+                return v
+            v *= 1.25
+        return v
+
+    def integrate(self, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray) -> int:
+        """Fuse one frame; returns the number of blocks it touched inside the volume.
+
+        Parameters
+        ----------
+        depth : (H, W) uint16, scan units (metres = value / camera.depth_scale), 0 = no data
+        color : (H, W, 3) uint8, RGB, pixel-aligned to ``depth``
+        cam2base : (4, 4) float64, camera optical frame -> base frame
+
+        Raises
+        ------
+        ResourceLimitError
+            If the volume would grow past ``cfg.max_memory_gb``.
+        """
+        cfg = self.cfg
+        d_img = adapter.image(depth, self._dev)
+        c_img = adapter.image(color, self._dev)
+        ext = adapter.extrinsic_tensor(cam2base)
+        scale = float(self.camera.depth_scale)
+        coords = self._vbg.compute_unique_block_coordinates(
+            d_img, self._K, ext, scale, cfg.depth_max_m, cfg.trunc_voxel_multiplier)
+        if self.volume is not None and len(coords) > 0:
+            c = coords.cpu().numpy()
+            keep = np.all((c >= self._lo) & (c <= self._hi), axis=1)
+            if not keep.all():
+                coords = o3c.Tensor(np.ascontiguousarray(c[keep])).to(self._dev)
+        n = len(coords)
+        if n == 0:
+            self.frames += 1
+            return 0
+        if self._vbg.hashmap().size() + n > self._max_blocks:
+            raise ResourceLimitError(
+                f"fusion: frame {self.frames} would grow the volume past fusion.max_memory_gb = "
+                f"{cfg.max_memory_gb:g} ({self._vbg.hashmap().size() + n} blocks of "
+                f"{self._bytes_per_block / 1e3:.0f} kB); use a larger voxel size or a working area")
+        self._vbg.integrate(coords, d_img, c_img, self._K, self._K, ext, scale, cfg.depth_max_m,
+                            cfg.trunc_voxel_multiplier)
+        self.frames += 1
+        return n
+
+    @property
+    def block_count(self) -> int:
+        return int(self._vbg.hashmap().size())
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held by the allocated voxel blocks."""
+        return self.block_count * self._bytes_per_block
+
+    def weight_threshold(self) -> float:
+        if self.cfg.weight_threshold is not None:
+            return float(self.cfg.weight_threshold)
+        return 1.0 if self.frames <= 12 else 2.0
+
+    def extract_mesh(self) -> Mesh:
+        """The zero-crossing surface as a coloured mesh with normals (base frame).
+
+        Raises
+        ------
+        EmptyRegionError
+            If no surface was observed inside the working volume.
+        """
+        if self.block_count == 0:
+            raise EmptyRegionError(
+                f"fusion: no depth fell inside the working volume {self.volume!r} in any of "
+                f"{self.frames} frames")
+        # Open3D keeps voxels with weight strictly above the threshold; weights count frames.
+        mesh = self._vbg.extract_triangle_mesh(weight_threshold=self.weight_threshold() - 0.5)
+        out = adapter.mesh_from_o3d(mesh)  # Open3D returns colours already in [0, 1]
+        if len(out) == 0:
+            raise EmptyRegionError(
+                f"fusion: the volume holds no surface with weight >= {self.weight_threshold():g} "
+                f"({self.frames} frames, {self.block_count} blocks)")
+        return out
+
+
+def _mm(size_m: np.ndarray) -> str:
+    return " x ".join(f"{v * 1e3:.0f}" for v in size_m)

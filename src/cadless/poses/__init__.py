@@ -1,0 +1,1 @@
+"""Where camera poses come from: robot kinematics + hand-eye, RGB-D odometry, refinement."""

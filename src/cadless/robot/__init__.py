@@ -1,0 +1,1 @@
+"""Robot frames, kinematics, exporters and execution backends."""

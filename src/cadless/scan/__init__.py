@@ -1,0 +1,5 @@
+"""Scans: the scan-folder format, the simulated cell, importers and live capture."""
+
+from cadless.scan.folder import CameraIntrinsics, Scan, ScanFrame, ScanWriter, load_frame, read_scan
+
+__all__ = ["CameraIntrinsics", "Scan", "ScanFrame", "ScanWriter", "load_frame", "read_scan"]

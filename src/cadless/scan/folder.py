@@ -1,0 +1,396 @@
+"""Reader and writer of scan folders (contracts section 1), validated at the boundary.
+
+A scan folder holds ``scan.json``, ``color/NNNNNN.png`` (8-bit RGB), ``depth/NNNNNN.png``
+(16-bit, metres = value / depth_scale, 0 = no data) and, from the simulator only,
+``truth/``. :func:`read_scan` checks the JSON, every matrix and every image header (size,
+bit depth) without decoding pixels; :func:`load_frame` decodes one frame.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import ScanFormatError
+from cadless.geometry import check_transform
+from cadless.outdir import atomic_output_dir
+
+FORMAT = "cadless-scan"
+VERSION = 1
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics of the aligned colour+depth camera (pixels) and depth scale.
+
+    ``depth_scale`` is depth-image units per metre: metres = value / depth_scale.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_scale: float = 1000.0
+    model: str = "Intel RealSense D415"
+
+    def matrix(self) -> np.ndarray:
+        """The 3x3 intrinsic matrix K, float64."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def to_json(self) -> dict[str, Any]:
+        return {"model": self.model, "width": self.width, "height": self.height, "fx": self.fx,
+                "fy": self.fy, "cx": self.cx, "cy": self.cy, "depth_scale": self.depth_scale}
+
+    @classmethod
+    def from_json(cls, d: Any, where: str = "scan.json camera") -> CameraIntrinsics:
+        """Parse and validate the ``camera`` object of ``scan.json``."""
+        if not isinstance(d, dict):
+            raise ScanFormatError(f"{where}: expected an object, got {type(d).__name__}")
+        vals: dict[str, Any] = {}
+        for key in ("width", "height"):
+            v = d.get(key)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise ScanFormatError(f"{where}.{key}: expected a positive integer, got {v!r}")
+            vals[key] = v
+        for key in ("fx", "fy", "cx", "cy", "depth_scale"):
+            v = d.get(key, 1000.0 if key == "depth_scale" else None)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ScanFormatError(f"{where}.{key}: expected a finite number, got {v!r}")
+            if key in ("fx", "fy", "depth_scale") and v <= 0:
+                raise ScanFormatError(f"{where}.{key}: expected a positive number, got {v!r}")
+            vals[key] = float(v)
+        return cls(model=str(d.get("model", "unknown")), **vals)
+
+    def scaled(self, factor: float) -> CameraIntrinsics:
+        """Intrinsics of the image resized by ``factor`` (e.g. 0.5 for half resolution)."""
+        w, h = int(round(self.width * factor)), int(round(self.height * factor))
+        sx, sy = w / self.width, h / self.height
+        return CameraIntrinsics(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
+                                (self.cy + 0.5) * sy - 0.5, self.depth_scale, self.model)
+
+
+@dataclass(frozen=True)
+class ScanFrame:
+    """One frame of a scan: image paths (absolute), capture time and the robot pose."""
+
+    index: int
+    color_path: Path
+    depth_path: Path
+    time_s: float | None = None
+    flange2base: np.ndarray | None = None
+    joints_rad: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class Scan:
+    """A validated scan folder.
+
+    ``meta`` keeps every other top-level field of ``scan.json`` (acquisition settings,
+    source dataset, ...) so that nothing written by another tool is lost.
+    """
+
+    root: Path
+    camera: CameraIntrinsics
+    cam2flange: np.ndarray
+    frames: tuple[ScanFrame, ...]
+    robot_model: str | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def truth_dir(self) -> Path | None:
+        """``root/truth`` when the folder has ground truth, else None."""
+        d = self.root / "truth"
+        return d if (d / "truth.json").is_file() else None
+
+    def cam2base(self, index: int) -> np.ndarray:
+        """``flange2base @ cam2flange`` of frame ``index``; raises if the frame has no pose."""
+        f = self.frames[index]
+        if f.flange2base is None:
+            raise ScanFormatError(f"{self.root / 'scan.json'} frames[{index}]: no flange2base")
+        return f.flange2base @ self.cam2flange
+
+
+def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
+    """Read and validate a scan folder.
+
+    Parameters
+    ----------
+    path : path
+        The scan folder (or its ``scan.json``).
+    check_images : bool
+        Check that every image exists and that its PNG header has the expected size and
+        bit depth (reads 33 bytes per image, decodes nothing).
+
+    Returns
+    -------
+    Scan
+
+    Raises
+    ------
+    ScanFormatError
+        With a one-line message naming the file and field: missing/invalid JSON, unknown
+        format or version, bad intrinsics, a non-rigid or non-finite matrix, a path outside
+        the folder, a missing or unreadable image, a size mismatch.
+    """
+    root = Path(path)
+    if root.name == "scan.json" and root.is_file():
+        root = root.parent
+    root = root.absolute()
+    jpath = root / "scan.json"
+    if not root.is_dir():
+        raise ScanFormatError(f"{root}: scan folder does not exist")
+    if not jpath.is_file():
+        raise ScanFormatError(f"{jpath}: missing (a scan folder needs scan.json)")
+    try:
+        doc = json.loads(jpath.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ScanFormatError(f"{jpath}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ScanFormatError(f"{jpath}: expected a JSON object at top level")
+    if doc.get("format", FORMAT) != FORMAT:
+        raise ScanFormatError(f"{jpath} format: expected {FORMAT!r}, got {doc.get('format')!r}")
+    if doc.get("version") != VERSION:
+        raise ScanFormatError(f"{jpath} version: expected {VERSION}, got {doc.get('version')!r}")
+    camera = CameraIntrinsics.from_json(doc.get("camera"), f"{jpath} camera")
+    try:
+        cam2flange = check_transform(doc.get("cam2flange", np.eye(4).tolist()), f"{jpath} cam2flange")
+    except ValueError as exc:
+        raise ScanFormatError(str(exc)) from None
+    robot = doc.get("robot")
+    robot_model = robot.get("model") if isinstance(robot, dict) else None
+    frames_doc = doc.get("frames")
+    if not isinstance(frames_doc, list) or not frames_doc:
+        raise ScanFormatError(f"{jpath} frames: expected a non-empty list")
+    frames = []
+    for i, fd in enumerate(frames_doc):
+        where = f"{jpath} frames[{i}]"
+        if not isinstance(fd, dict):
+            raise ScanFormatError(f"{where}: expected an object")
+        color = _inside(root, fd.get("color"), f"{where}.color")
+        depth = _inside(root, fd.get("depth"), f"{where}.depth")
+        time_s = fd.get("time_s")
+        if time_s is not None and (isinstance(time_s, bool) or not isinstance(time_s, (int, float))
+                                   or not math.isfinite(time_s)):
+            raise ScanFormatError(f"{where}.time_s: expected a finite number, got {time_s!r}")
+        flange2base = None
+        joints = None
+        if fd.get("flange2base") is not None:
+            try:
+                flange2base = check_transform(fd["flange2base"], f"{where}.flange2base")
+            except ValueError as exc:
+                raise ScanFormatError(str(exc)) from None
+        elif fd.get("joints_rad") is not None:
+            joints = _joints(fd["joints_rad"], f"{where}.joints_rad")
+            flange2base = _forward_kinematics(robot_model, joints, f"{where}.joints_rad")
+        frames.append(ScanFrame(i, color, depth, None if time_s is None else float(time_s),
+                                flange2base, joints))
+    if frames[0].flange2base is None:
+        raise ScanFormatError(f"{jpath} frames[0]: the first frame needs flange2base or joints_rad "
+                              "(it anchors the scan in the robot base frame)")
+    if check_images:
+        for f in frames:
+            _check_png(f.color_path, camera, 8, (2,), "8-bit RGB")
+            _check_png(f.depth_path, camera, 16, (0,), "16-bit grey")
+    meta = {k: v for k, v in doc.items()
+            if k not in ("format", "version", "camera", "cam2flange", "robot", "frames")}
+    return Scan(root, camera, cam2flange, tuple(frames), robot_model, meta)
+
+
+def load_frame(scan: Scan, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Decode frame ``index``.
+
+    Returns
+    -------
+    color : (H, W, 3) uint8, RGB
+    depth : (H, W) uint16, metres = value / scan.camera.depth_scale, 0 = no data
+
+    Raises
+    ------
+    ScanFormatError
+        If an image cannot be decoded or its size/type is not what the scan declares.
+    """
+    import cv2  # deferred: keeps `import cadless.scan` light
+
+    f = scan.frames[index]
+    color = cv2.imread(str(f.color_path), cv2.IMREAD_UNCHANGED)
+    if color is None:
+        raise ScanFormatError(f"{f.color_path}: cannot decode image (frame {index})")
+    depth = cv2.imread(str(f.depth_path), cv2.IMREAD_UNCHANGED)
+    if depth is None:
+        raise ScanFormatError(f"{f.depth_path}: cannot decode image (frame {index})")
+    cam = scan.camera
+    if color.ndim != 3 or color.shape[2] not in (3, 4) or color.dtype != np.uint8:
+        raise ScanFormatError(f"{f.color_path}: expected 8-bit RGB, got shape {color.shape} {color.dtype}")
+    if depth.ndim != 2 or depth.dtype != np.uint16:
+        raise ScanFormatError(f"{f.depth_path}: expected 16-bit single-channel depth, got "
+                              f"shape {depth.shape} {depth.dtype}")
+    for p, img in ((f.color_path, color), (f.depth_path, depth)):
+        if img.shape[:2] != (cam.height, cam.width):
+            raise ScanFormatError(f"{p}: size {img.shape[1]}x{img.shape[0]} differs from camera "
+                                  f"{cam.width}x{cam.height} (frame {index})")
+    color = np.ascontiguousarray(color[..., 2::-1])  # BGR(A) -> RGB
+    return color, depth
+
+
+class ScanWriter:
+    """Write a scan folder atomically (temporary folder renamed when complete).
+
+    Use as a context manager::
+
+        with ScanWriter(out, camera, cam2flange, robot_model="UR5e") as w:
+            w.add_frame(color, depth, time_s=0.0, flange2base=f2b)
+            w.truth_path("truth.json").write_text(...)
+            w.meta["acquisition"] = {...}
+
+    On an exception nothing is left at ``out``.
+    """
+
+    def __init__(self, out: str | os.PathLike, camera: CameraIntrinsics, cam2flange: np.ndarray,
+                 robot_model: str | None = "UR5e", overwrite: bool = True, png_compression: int = 1):
+        self.out = Path(out)
+        self.camera = camera
+        self.cam2flange = check_transform(cam2flange, "cam2flange")
+        self.robot_model = robot_model
+        self.meta: dict[str, Any] = {}
+        self._frames: list[dict[str, Any]] = []
+        self._overwrite = overwrite
+        self._png_compression = int(png_compression)
+        self._ctx = None
+        self._tmp: Path | None = None
+
+    def __enter__(self) -> ScanWriter:
+        self._ctx = atomic_output_dir(self.out, overwrite=self._overwrite)
+        self._tmp = self._ctx.__enter__()
+        (self._tmp / "color").mkdir()
+        (self._tmp / "depth").mkdir()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        assert self._ctx is not None and self._tmp is not None
+        if exc_type is None:
+            try:
+                self._write_json()
+            except BaseException as e:  # noqa: BLE001 - rethrown through the context
+                return bool(self._ctx.__exit__(type(e), e, e.__traceback__))
+        return bool(self._ctx.__exit__(exc_type, exc, tb))
+
+    @property
+    def path(self) -> Path:
+        """The temporary folder being written (valid inside the ``with`` block)."""
+        assert self._tmp is not None, "use ScanWriter as a context manager"
+        return self._tmp
+
+    def truth_path(self, name: str) -> Path:
+        """Path of ``truth/NAME`` inside the folder being written (creates ``truth/``)."""
+        d = self.path / "truth"
+        d.mkdir(exist_ok=True)
+        return d / name
+
+    def add_frame(self, color: np.ndarray, depth: np.ndarray, time_s: float | None = None,
+                  flange2base: np.ndarray | None = None,
+                  joints_rad: Sequence[float] | None = None, **extra: Any) -> int:
+        """Write one frame's images and record its entry; returns the frame index.
+
+        ``color`` is (H, W, 3) uint8 RGB, ``depth`` (H, W) uint16 in scan depth units.
+        """
+        import cv2
+
+        i = len(self._frames)
+        cam = self.camera
+        if color.shape != (cam.height, cam.width, 3) or color.dtype != np.uint8:
+            raise ScanFormatError(f"frame {i}: colour must be ({cam.height}, {cam.width}, 3) uint8, "
+                                  f"got {color.shape} {color.dtype}")
+        if depth.shape != (cam.height, cam.width) or depth.dtype != np.uint16:
+            raise ScanFormatError(f"frame {i}: depth must be ({cam.height}, {cam.width}) uint16, "
+                                  f"got {depth.shape} {depth.dtype}")
+        cname, dname = f"color/{i:06d}.png", f"depth/{i:06d}.png"
+        png = [cv2.IMWRITE_PNG_COMPRESSION, self._png_compression]
+        if not cv2.imwrite(str(self.path / cname), np.ascontiguousarray(color[..., ::-1]), png):
+            raise OSError(f"{self.path / cname}: could not write image")
+        if not cv2.imwrite(str(self.path / dname), depth, png):
+            raise OSError(f"{self.path / dname}: could not write image")
+        entry: dict[str, Any] = {"color": cname, "depth": dname}
+        if time_s is not None:
+            entry["time_s"] = float(time_s)
+        if flange2base is not None:
+            entry["flange2base"] = check_transform(flange2base, f"frame {i} flange2base").tolist()
+        if joints_rad is not None:
+            entry["joints_rad"] = [float(q) for q in joints_rad]
+        entry.update(extra)
+        self._frames.append(entry)
+        return i
+
+    def _write_json(self) -> None:
+        if not self._frames:
+            raise ScanFormatError(f"{self.out}: a scan needs at least one frame")
+        doc: dict[str, Any] = {"format": FORMAT, "version": VERSION, "camera": self.camera.to_json(),
+                               "cam2flange": self.cam2flange.tolist()}
+        if self.robot_model:
+            doc["robot"] = {"model": self.robot_model}
+        doc.update(self.meta)
+        doc["frames"] = self._frames
+        (self.path / "scan.json").write_text(json.dumps(doc, indent=1))
+
+
+def _inside(root: Path, rel: Any, where: str) -> Path:
+    if not isinstance(rel, str) or not rel:
+        raise ScanFormatError(f"{where}: expected a relative path string, got {rel!r}")
+    if os.path.isabs(rel) or rel.startswith(("/", "\\")):
+        raise ScanFormatError(f"{where}: path {rel!r} is absolute; paths must stay inside the scan folder")
+    full = (root / rel).resolve()
+    if os.path.commonpath([str(full), str(root.resolve())]) != str(root.resolve()):
+        raise ScanFormatError(f"{where}: path {rel!r} escapes the scan folder")
+    return root / rel
+
+
+def _joints(value: Any, where: str) -> tuple[float, ...]:
+    try:
+        q = [float(v) for v in value]
+    except (TypeError, ValueError):
+        raise ScanFormatError(f"{where}: expected 6 numbers, got {value!r}") from None
+    if len(q) != 6 or not all(math.isfinite(v) for v in q):
+        raise ScanFormatError(f"{where}: expected 6 finite numbers, got {value!r}")
+    return tuple(q)
+
+
+def _forward_kinematics(robot_model: str | None, joints: tuple[float, ...], where: str) -> np.ndarray:
+    from cadless.robot.kinematics import get_robot
+
+    try:
+        robot = get_robot(robot_model or "UR5e")
+    except KeyError as exc:
+        raise ScanFormatError(f"{where}: cannot compute flange2base: {exc.args[0]}") from None
+    return robot.forward(np.asarray(joints))
+
+
+def _check_png(path: Path, camera: CameraIntrinsics, bit_depth: int, colour_types: tuple[int, ...],
+               what: str) -> None:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(33)
+    except FileNotFoundError:
+        raise ScanFormatError(f"{path}: image file is missing") from None
+    except OSError as exc:
+        raise ScanFormatError(f"{path}: cannot read image ({exc.strerror})") from None
+    if len(head) < 33 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise ScanFormatError(f"{path}: not a PNG image (truncated or wrong format)")
+    width, height, depth_bits, ctype = struct.unpack(">IIBB", head[16:26])
+    if (width, height) != (camera.width, camera.height):
+        raise ScanFormatError(f"{path}: size {width}x{height} differs from camera "
+                              f"{camera.width}x{camera.height} in scan.json")
+    if depth_bits != bit_depth or ctype not in colour_types:
+        raise ScanFormatError(f"{path}: expected {what} PNG, got bit depth {depth_bits}, colour type {ctype}")

@@ -1,0 +1,1 @@
+"""Workpiece extraction: table plane, working-area crop, outlier removal, clustering."""

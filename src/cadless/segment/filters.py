@@ -1,0 +1,87 @@
+"""Point filters: working-area crop, statistical outlier removal, connected clusters."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cadless.geometry import AxisBox
+
+
+def crop_mask(points_m: np.ndarray, area: AxisBox, xy_only: bool = False) -> np.ndarray:
+    """(N,) bool: points inside ``area`` (papers' Eq. 5 is the x/y test, ``xy_only``)."""
+    if xy_only:
+        p = points_m[:, :2]
+        return np.all((p >= area.min_m[:2]) & (p <= area.max_m[:2]), axis=1)
+    return area.contains(points_m)
+
+
+def statistical_inliers(points_m: np.ndarray, nb_neighbors: int = 20, std_ratio: float = 2.0) -> np.ndarray:
+    """(N,) bool: statistical outlier removal (mean neighbour distance within mean + k sigma)."""
+    from cadless.o3d_adapter import statistical_inlier_mask
+
+    return statistical_inlier_mask(points_m, nb_neighbors, std_ratio)
+
+
+# Half of the 26-neighbourhood; the other half is covered by symmetry.
+_OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
+                     if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)
+
+
+def cluster_labels(points_m: np.ndarray, cell_m: float) -> np.ndarray:
+    """Connected components of points on a voxel grid (26-connected cells of ``cell_m``).
+
+    Two points are in one cluster when a chain of occupied cells, each touching the next
+    (faces, edges or corners), joins them: single-linkage clustering at about ``cell_m``.
+
+    Parameters
+    ----------
+    points_m : (N, 3) float64, metres
+    cell_m : float
+        Cell edge; gaps wider than about one cell split clusters.
+
+    Returns
+    -------
+    labels : (N,) int64
+        Cluster id per point, 0 for the largest cluster, 1 for the next, ...
+    """
+    if len(points_m) == 0:
+        return np.zeros(0, np.int64)
+    cells = np.floor((points_m - points_m.min(0)) / cell_m).astype(np.int64) + 1
+    dims = cells.max(0) + 2
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    ukeys, inverse = np.unique(keys, return_inverse=True)
+    ucells = np.stack([ukeys // (dims[1] * dims[2]), (ukeys // dims[2]) % dims[1], ukeys % dims[2]], 1)
+    m = len(ukeys)
+    # Edges between occupied neighbouring cells.
+    src, dst = [], []
+    for off in _OFFSETS:
+        nb = ucells + off
+        nk = (nb[:, 0] * dims[1] + nb[:, 1]) * dims[2] + nb[:, 2]
+        pos = np.searchsorted(ukeys, nk)
+        pos[pos >= m] = m - 1
+        hit = ukeys[pos] == nk
+        src.append(np.nonzero(hit)[0])
+        dst.append(pos[hit])
+    a = np.concatenate(src)
+    b = np.concatenate(dst)
+    parent = np.arange(m)
+    # Min-label propagation with pointer jumping until no edge joins two labels.
+    while True:
+        pa, pb = parent[a], parent[b]
+        lo = np.minimum(pa, pb)
+        changed = pa != pb
+        if not changed.any():
+            break
+        np.minimum.at(parent, pa[changed], lo[changed])
+        np.minimum.at(parent, pb[changed], lo[changed])
+        while True:
+            nxt = parent[parent]
+            if np.array_equal(nxt, parent):
+                break
+            parent = nxt
+    roots = parent[inverse]
+    uroots, point_labels, sizes = np.unique(roots, return_inverse=True, return_counts=True)
+    order = np.argsort(-sizes, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[point_labels].astype(np.int64)
