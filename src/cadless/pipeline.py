@@ -118,8 +118,9 @@ def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = R
             area = cfg.job.working_area
             area_source = "job"
         else:
-            area = infer_working_volume(cam2base, scan.camera, depths, cfg.volume)
-            area_source = "inferred"
+            inferred = infer_working_volume(cam2base, scan.camera, depths, cfg.volume, rng)
+            area = inferred.box
+            area_source = f"inferred ({inferred.method})"
     log.info("working volume (%s): %s", area_source, area)
     with timer.stage("fusion"):
         volume = TSDFVolume(scan.camera, cfg.fusion, area)

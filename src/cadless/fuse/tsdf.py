@@ -46,6 +46,11 @@ class FusionConfig:
         ``"auto"`` (CUDA when Open3D sees one, else CPU), ``"CPU:0"`` or ``"CUDA:0"``.
     max_memory_gb : float
         Refuse to allocate a volume larger than this.
+    edge_jump_m : float or None
+        Drop depth pixels next to a jump larger than this (flying pixels at silhouettes,
+        see :mod:`cadless.fuse.depth`). None keeps every pixel.
+    edge_band_px : int
+        Width of the band dropped on each side of such a jump.
     """
 
     voxel_size_m: float = 0.0013
@@ -55,6 +60,8 @@ class FusionConfig:
     depth_max_m: float = 3.0
     device: str = "auto"
     max_memory_gb: float = 4.0
+    edge_jump_m: float | None = 0.008
+    edge_band_px: int = 1
 
     def check(self) -> FusionConfig:
         """Validate ranges; returns self. Raises :class:`InputError` naming the field."""
@@ -152,12 +159,16 @@ class TSDFVolume:
             If the volume would grow past ``cfg.max_memory_gb``.
         """
         cfg = self.cfg
+        scale = float(self.camera.depth_scale)
+        depth, color, K = self._crop_to_volume(depth, color, cam2base)
+        if depth.size == 0:
+            self.frames += 1
+            return 0
         d_img = adapter.image(depth, self._dev)
         c_img = adapter.image(color, self._dev)
         ext = adapter.extrinsic_tensor(cam2base)
-        scale = float(self.camera.depth_scale)
         coords = self._vbg.compute_unique_block_coordinates(
-            d_img, self._K, ext, scale, cfg.depth_max_m, cfg.trunc_voxel_multiplier)
+            d_img, K, ext, scale, cfg.depth_max_m, cfg.trunc_voxel_multiplier)
         if self.volume is not None and len(coords) > 0:
             c = coords.cpu().numpy()
             keep = np.all((c >= self._lo) & (c <= self._hi), axis=1)
@@ -172,10 +183,46 @@ class TSDFVolume:
                 f"fusion: frame {self.frames} would grow the volume past fusion.max_memory_gb = "
                 f"{cfg.max_memory_gb:g} ({self._vbg.hashmap().size() + n} blocks of "
                 f"{self._bytes_per_block / 1e3:.0f} kB); use a larger voxel size or a working area")
-        self._vbg.integrate(coords, d_img, c_img, self._K, self._K, ext, scale, cfg.depth_max_m,
+        self._vbg.integrate(coords, d_img, c_img, K, K, ext, scale, cfg.depth_max_m,
                             cfg.trunc_voxel_multiplier)
         self.frames += 1
         return n
+
+    def _crop_to_volume(self, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, o3c.Tensor]:
+        """Cut the images to the rectangle the working volume projects to, drop depth outside
+        the volume's depth range and at flying-pixel edges; intrinsics shifted to match."""
+        from cadless.fuse.depth import depth_edge_mask
+
+        cam = self.camera
+        cfg = self.cfg
+        x0, y0, x1, y1 = 0, 0, cam.width, cam.height
+        z_lo, z_hi = 0.0, cfg.depth_max_m
+        if self.volume is not None:
+            lo, hi = self.volume.min_m, self.volume.max_m
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            base2cam = np.linalg.inv(cam2base)
+            pc = corners @ base2cam[:3, :3].T + base2cam[:3, 3]
+            trunc = cfg.trunc_voxel_multiplier * cfg.voxel_size_m
+            z_lo, z_hi = max(0.0, pc[:, 2].min() - trunc), min(cfg.depth_max_m, pc[:, 2].max() + trunc)
+            if pc[:, 2].min() > 1e-3:  # all corners in front: the projection bounds the volume
+                u = cam.fx * pc[:, 0] / pc[:, 2] + cam.cx
+                v = cam.fy * pc[:, 1] / pc[:, 2] + cam.cy
+                x0 = int(np.clip(np.floor(u.min()) - 2, 0, cam.width))
+                x1 = int(np.clip(np.ceil(u.max()) + 3, 0, cam.width))
+                y0 = int(np.clip(np.floor(v.min()) - 2, 0, cam.height))
+                y1 = int(np.clip(np.ceil(v.max()) + 3, 0, cam.height))
+        d = np.array(depth[y0:y1, x0:x1])
+        c = np.ascontiguousarray(color[y0:y1, x0:x1])
+        if d.size:
+            s = cam.depth_scale
+            d[(d < z_lo * s) | (d > z_hi * s)] = 0
+            if cfg.edge_jump_m is not None:
+                d[depth_edge_mask(d, cfg.edge_jump_m * s, cfg.edge_band_px)] = 0
+        k = cam.matrix()
+        k[0, 2] -= x0
+        k[1, 2] -= y0
+        return d, c, o3c.Tensor(k, o3c.float64)
 
     @property
     def block_count(self) -> int:

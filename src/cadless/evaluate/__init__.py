@@ -1,0 +1,1 @@
+"""Evaluation: distance to CAD, coverage of the visible surface, and the accuracy metrics."""
