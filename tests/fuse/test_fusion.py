@@ -31,7 +31,8 @@ def test_plane_is_reconstructed_within_a_tenth_of_a_mm(plane_scan):
     block = 0.002 * 8  # whole blocks that intersect the volume are allocated, nothing further
     assert np.all(AxisBox(box.min_m - block, box.max_m + block).contains(v))
     err = np.abs(v[:, 2])
-    assert err.mean() < 1e-4 and np.percentile(err, 99) < 2.5e-4  # the rim of the views is rougher
+    inner = AxisBox(box.min_m + block, box.max_m - block).contains(v)  # the volume's rim is rougher
+    assert err.mean() < 1e-4 and err[inner].max() < 2.5e-4  # 1/8 voxel
     # Normals face the cameras (up).
     assert np.median(mesh.normals[:, 2]) > 0.99
     # Blocks only inside the volume: at most the volume's footprint in blocks, 2 layers deep.
@@ -67,7 +68,9 @@ def test_empty_volume_is_an_error(plane_scan):
 
 def test_working_volume_is_where_views_converge(plane_scan):
     scan, colors, depths, cams = _frames(plane_scan[0])
-    box = infer_working_volume(cams, scan.camera, depths)
+    res = infer_working_volume(cams, scan.camera, depths)
+    assert res.method == "co-observed"  # nothing stands on this table
+    box = res.box
     # The three views overlap around (0, -0.45) on the table; z spans the table.
     assert abs(box.center_m[0]) < 0.01 and abs(box.center_m[1] + 0.45) < 0.01
     assert box.min_m[2] < 0 < box.max_m[2]

@@ -161,7 +161,7 @@ class TSDFVolume:
         cfg = self.cfg
         scale = float(self.camera.depth_scale)
         depth, color, K = self._crop_to_volume(depth, color, cam2base)
-        if depth.size == 0:
+        if depth.size == 0 or not depth.any():
             self.frames += 1
             return 0
         d_img = adapter.image(depth, self._dev)
