@@ -1,0 +1,378 @@
+"""The Intel RealSense D415 as the simulator sees it: modes, intrinsics and depth errors.
+
+Facts (``docs/field.md`` section 4, Intel's datasheet and depth tuning guide):
+
+- colour imager: HFOV 69.4 deg, VFOV 42.5 deg; depth is aligned to the colour camera, so
+  the scan's intrinsics are the colour ones (principal point at the image centre here);
+- depth imager: HFOV about 65 deg, stereo baseline 55 mm; the depth RMS error grows with
+  the square of the distance: ``sigma_z = z**2 * subpixel / (f_depth_px * baseline_m)``;
+- minimum range (MinZ) depends on the resolution: 0.45 m at 1280x720, 0.31 m at 848x480.
+
+:func:`apply_depth_errors` turns an ideal depth image into a D415-like one (noise, holes at
+grazing angles and on dark spots, random dropouts, flying pixels at depth jumps, a scale
+bias); :func:`depth_to_uint16` applies the range limits and quantises to scan units.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import ConfigError, InputError
+from cadless.scan.folder import CameraIntrinsics
+
+#: Colour field of view of the D415 (degrees), horizontal and vertical.
+D415_COLOR_HFOV_DEG = 69.4
+D415_COLOR_VFOV_DEG = 42.5
+#: Horizontal field of view of the D415 depth (stereo) imagers, degrees.
+D415_DEPTH_HFOV_DEG = 65.0
+#: Stereo baseline of the D415, metres.
+D415_BASELINE_M = 0.055
+
+
+@dataclass(frozen=True)
+class SensorMode:
+    """One streaming mode of the depth camera: aligned intrinsics, depth focal length, range.
+
+    Attributes
+    ----------
+    width, height : int
+        Image size in pixels (colour and depth are pixel-aligned).
+    fx, fy, cx, cy : float
+        Pinhole intrinsics of the aligned colour/depth image, pixels. Pixel ``(u, v)``
+        (integer column, row) looks along ``((u - cx) / fx, (v - cy) / fy, 1)`` in the
+        camera optical frame (x right, y down, z forward), as in OpenCV and Open3D.
+    depth_focal_px : float
+        Focal length of the stereo imagers at the native resolution of this mode, pixels;
+        it sets the depth noise (disparity error of ``subpixel`` pixels).
+    min_range_m, max_range_m : float
+        No depth is reported nearer than ``min_range_m`` or beyond ``max_range_m``, metres.
+    name : str
+        Human-readable name, e.g. ``"D415 1280x720"``.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_focal_px: float
+    min_range_m: float
+    max_range_m: float
+    name: str = "D415"
+
+    def intrinsics(self, depth_scale: float = 1000.0) -> CameraIntrinsics:
+        """The scan-folder intrinsics of this mode (``depth_scale`` units per metre)."""
+        return CameraIntrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy,
+                                float(depth_scale), "Intel RealSense D415")
+
+    def scaled(self, factor: float) -> SensorMode:
+        """The same sensor rendered at ``factor`` times the image size (tests, previews).
+
+        Intrinsics scale with the image; ``depth_focal_px`` and the range limits stay those
+        of the native mode, so depth noise and holes keep their physical size.
+        """
+        if not (isinstance(factor, (int, float)) and 0.0 < factor <= 4.0):
+            raise ConfigError(f"image scale: expected a number in (0, 4], got {factor!r}")
+        k = self.intrinsics().scaled(float(factor))
+        return SensorMode(k.width, k.height, k.fx, k.fy, k.cx, k.cy, self.depth_focal_px,
+                          self.min_range_m, self.max_range_m,
+                          f"{self.name} scaled x{factor:g} ({k.width}x{k.height})")
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON form (all fields, SI units)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def d415_mode(width: int, height: int, min_range_m: float, max_range_m: float = 3.0) -> SensorMode:
+    """Build a D415 mode from the fields of view, principal point at the image centre.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size, pixels.
+    min_range_m, max_range_m : float
+        Range limits, metres.
+
+    Returns
+    -------
+    SensorMode
+        ``fx = (W / 2) / tan(HFOV / 2)``, ``fy = (H / 2) / tan(VFOV / 2)``,
+        ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2`` (pixel centres at integers),
+        ``depth_focal_px = (W / 2) / tan(65 deg / 2)``.
+    """
+    fx = (width / 2.0) / math.tan(math.radians(D415_COLOR_HFOV_DEG) / 2.0)
+    fy = (height / 2.0) / math.tan(math.radians(D415_COLOR_VFOV_DEG) / 2.0)
+    f_depth = (width / 2.0) / math.tan(math.radians(D415_DEPTH_HFOV_DEG) / 2.0)
+    return SensorMode(int(width), int(height), fx, fy, (width - 1) / 2.0, (height - 1) / 2.0,
+                      f_depth, float(min_range_m), float(max_range_m), f"D415 {width}x{height}")
+
+
+#: The two D415 modes of the papers, keyed by (width, height). 1280x720: fx ~ 924,
+#: fy ~ 926, depth focal ~ 1005 px, min range 0.45 m; 848x480: fx ~ 612, fy ~ 617,
+#: depth focal ~ 666 px, min range 0.31 m. Max range 3 m for both.
+D415_MODES: dict[tuple[int, int], SensorMode] = {
+    (1280, 720): d415_mode(1280, 720, 0.45),
+    (848, 480): d415_mode(848, 480, 0.31),
+}
+
+
+def get_mode(resolution: tuple[int, int] | list[int]) -> SensorMode:
+    """Return the D415 mode for ``resolution = (width, height)``.
+
+    Raises
+    ------
+    ConfigError
+        If the resolution is not one of :data:`D415_MODES`.
+    """
+    try:
+        key = (int(resolution[0]), int(resolution[1]))
+    except (TypeError, ValueError, IndexError):
+        raise ConfigError(f"resolution: expected (width, height), got {resolution!r}") from None
+    if key not in D415_MODES:
+        known = ", ".join(f"{w}x{h}" for w, h in D415_MODES)
+        raise ConfigError(f"resolution: {key[0]}x{key[1]} is not a D415 mode here (known: {known})")
+    return D415_MODES[key]
+
+
+@dataclass(frozen=True)
+class DepthErrorModel:
+    """Every depth error the simulator applies; all zero means a perfect depth camera.
+
+    Attributes
+    ----------
+    subpixel : float
+        Stereo matching error in pixels of disparity (RMS). Depth noise is Gaussian with
+        ``sigma_z = z**2 * subpixel / (depth_focal_px * baseline_m)``; 0 disables it.
+        Intel quotes ~0.08 for a well-textured scene.
+    baseline_m : float
+        Stereo baseline, metres (55 mm on the D415).
+    max_incidence_deg : float
+        No depth where the angle between the viewing ray and the surface normal exceeds
+        this (grazing surfaces); 90 disables it.
+    dropout_fraction : float
+        Fraction of the remaining valid pixels dropped at random (0..1).
+    dark_threshold : float
+        No depth where the observed colour intensity (mean of R, G, B, as a fraction of
+        full scale, 0..1) is below this: dark spots absorb the projector pattern. 0 disables.
+    flying_pixel_jump_m : float
+        Pixels next to a depth discontinuity larger than this (metres, 8-neighbourhood) get a
+        depth interpolated between their own and the other side's: ``z + a * (z_other - z)``,
+        ``a ~ U(0, 0.5)``, so both sides of an edge bleed into the gap. 0 disables.
+    depth_scale_bias : float
+        Multiplicative depth scale error: reported depth = ``(1 + bias) * depth``
+        (e.g. 0.001 for 0.1 %).
+    """
+
+    subpixel: float = 0.0
+    baseline_m: float = D415_BASELINE_M
+    max_incidence_deg: float = 90.0
+    dropout_fraction: float = 0.0
+    dark_threshold: float = 0.0
+    flying_pixel_jump_m: float = 0.0
+    depth_scale_bias: float = 0.0
+
+    def __post_init__(self) -> None:
+        checks = {
+            "subpixel": self.subpixel >= 0.0,
+            "baseline_m": self.baseline_m > 0.0,
+            "max_incidence_deg": 0.0 < self.max_incidence_deg <= 90.0,
+            "dropout_fraction": 0.0 <= self.dropout_fraction <= 1.0,
+            "dark_threshold": 0.0 <= self.dark_threshold <= 1.0,
+            "flying_pixel_jump_m": self.flying_pixel_jump_m >= 0.0,
+            "depth_scale_bias": -0.5 < self.depth_scale_bias < 0.5,
+        }
+        expected = {"subpixel": ">= 0", "baseline_m": "> 0", "max_incidence_deg": "in (0, 90]",
+                    "dropout_fraction": "in [0, 1]", "dark_threshold": "in [0, 1]",
+                    "flying_pixel_jump_m": ">= 0", "depth_scale_bias": "in (-0.5, 0.5)"}
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"DepthErrorModel.{name}: expected a finite number, got {value!r}")
+            if not ok:
+                raise ConfigError(f"DepthErrorModel.{name}: expected {expected[name]}, got {value!r}")
+
+    def noise_std_m(self, depth_m: np.ndarray | float, depth_focal_px: float) -> np.ndarray | float:
+        """RMS depth error at ``depth_m`` (metres) for a stereo focal length in pixels."""
+        return np.square(depth_m) * (self.subpixel / (depth_focal_px * self.baseline_m))
+
+    def to_json(self) -> dict[str, float]:
+        """Every field, by name (SI units except ``max_incidence_deg``)."""
+        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+
+@functools.lru_cache(maxsize=8)
+def ray_directions(mode: SensorMode) -> np.ndarray:
+    """Viewing ray of every pixel in the camera optical frame, with unit z component.
+
+    Parameters
+    ----------
+    mode : SensorMode
+
+    Returns
+    -------
+    (H, W, 3) float32, camera optical frame
+        ``((u - cx) / fx, (v - cy) / fy, 1)``; a ray parameter along it is the depth
+        along the optical axis. Read-only (cached).
+    """
+    u = (np.arange(mode.width, dtype=np.float64) - mode.cx) / mode.fx
+    v = (np.arange(mode.height, dtype=np.float64) - mode.cy) / mode.fy
+    dirs = np.empty((mode.height, mode.width, 3), dtype=np.float32)
+    dirs[..., 0] = u[None, :]
+    dirs[..., 1] = v[:, None]
+    dirs[..., 2] = 1.0
+    dirs.setflags(write=False)
+    return dirs
+
+
+@functools.lru_cache(maxsize=8)
+def _unit_rays(mode: SensorMode) -> np.ndarray:
+    """:func:`ray_directions` normalised to unit length, (H, W, 3) float32, read-only."""
+    rays = ray_directions(mode)
+    unit = (rays / np.linalg.norm(rays, axis=2, keepdims=True)).astype(np.float32)
+    unit.setflags(write=False)
+    return unit
+
+
+def _neighbour_extremes(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Max and min of the valid 8-neighbours of every pixel (own value where none)."""
+    hi = depth.copy()
+    lo = depth.copy()
+    big = np.where(valid, depth, -np.inf)
+    small = np.where(valid, depth, np.inf)
+    h, w = depth.shape
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy == 0 and dx == 0:
+                continue
+            ys = slice(max(dy, 0), h + min(dy, 0))
+            yd = slice(max(-dy, 0), h + min(-dy, 0))
+            xs = slice(max(dx, 0), w + min(dx, 0))
+            xd = slice(max(-dx, 0), w + min(-dx, 0))
+            np.maximum(hi[yd, xd], big[ys, xs], out=hi[yd, xd])
+            np.minimum(lo[yd, xd], small[ys, xs], out=lo[yd, xd])
+    return hi, lo
+
+
+def apply_depth_errors(depth_m: np.ndarray, normals_cam: np.ndarray | None, color: np.ndarray | None,
+                       cfg: DepthErrorModel, rng: np.random.Generator | int | None = None, *,
+                       mode: SensorMode | None = None) -> np.ndarray:
+    """Turn an ideal depth image into a D415-like one.
+
+    Applied in this order: flying pixels at depth jumps, no depth beyond the incidence
+    limit, Gaussian noise growing with ``z**2``, the scale bias, holes on dark colour,
+    random dropouts. Range limits are applied later by :func:`depth_to_uint16`.
+
+    Parameters
+    ----------
+    depth_m : (H, W) float, metres, camera optical frame z
+        Ideal depth along the optical axis; 0 or non-finite = no surface.
+    normals_cam : (H, W, 3) float or None, camera optical frame
+        Unit surface normals at each pixel (either orientation). Needed only when
+        ``cfg.max_incidence_deg < 90``.
+    color : (H, W, 3) uint8 RGB or None
+        The observed colour image. Needed only when ``cfg.dark_threshold > 0``.
+    cfg : DepthErrorModel
+    rng : numpy.random.Generator or int or None
+        Source of randomness (seed or generator).
+    mode : SensorMode or None
+        Gives the viewing rays and the stereo focal length; default: the D415 mode whose
+        size matches the image.
+
+    Returns
+    -------
+    (H, W) float32, metres
+        Depth with errors; 0 where there is no depth.
+
+    Raises
+    ------
+    InputError
+        If shapes disagree, a needed input is missing, or no mode matches the image size.
+    """
+    depth = np.asarray(depth_m)
+    if depth.ndim != 2:
+        raise InputError(f"depth_m: expected an (H, W) array, got shape {depth.shape}")
+    h, w = depth.shape
+    if mode is None:
+        if (w, h) not in D415_MODES:
+            raise InputError(f"apply_depth_errors: no D415 mode is {w}x{h}; pass mode=")
+        mode = D415_MODES[(w, h)]
+    if (mode.width, mode.height) != (w, h):
+        raise InputError(f"depth_m: size {w}x{h} differs from mode {mode.width}x{mode.height}")
+    gen = np.random.default_rng(rng)
+    z = np.array(depth, dtype=np.float32)  # copy
+    valid = np.isfinite(z) & (z > 0)
+    z[~valid] = 0.0
+
+    if cfg.flying_pixel_jump_m > 0:
+        hi, lo = _neighbour_extremes(z, valid)
+        up = valid & (hi - z > cfg.flying_pixel_jump_m)      # foreground pixel next to background
+        down = valid & (z - lo > cfg.flying_pixel_jump_m)    # background pixel next to foreground
+        other = np.where(up, hi, lo)
+        edge = up | down
+        n_edge = int(np.count_nonzero(edge))
+        if n_edge:
+            a = gen.uniform(0.0, 0.5, n_edge).astype(np.float32)
+            z[edge] = z[edge] + a * (other[edge] - z[edge])
+
+    if cfg.max_incidence_deg < 90.0:
+        if normals_cam is None:
+            raise InputError("apply_depth_errors: max_incidence_deg < 90 needs normals_cam")
+        n = np.asarray(normals_cam, dtype=np.float32)
+        if n.shape != (h, w, 3):
+            raise InputError(f"normals_cam: expected shape {(h, w, 3)}, got {n.shape}")
+        cos_incidence = np.abs(np.einsum("ijk,ijk->ij", n, _unit_rays(mode)))
+        valid &= cos_incidence >= np.float32(math.cos(math.radians(cfg.max_incidence_deg)))
+
+    if cfg.subpixel > 0:
+        sigma = cfg.noise_std_m(z, mode.depth_focal_px).astype(np.float32)
+        z += sigma * gen.standard_normal((h, w), dtype=np.float32)
+
+    if cfg.depth_scale_bias != 0:
+        z *= np.float32(1.0 + cfg.depth_scale_bias)
+
+    if cfg.dark_threshold > 0:
+        if color is None:
+            raise InputError("apply_depth_errors: dark_threshold > 0 needs the colour image")
+        c = np.asarray(color)
+        if c.shape != (h, w, 3) or c.dtype != np.uint8:
+            raise InputError(f"color: expected ({h}, {w}, 3) uint8, got {c.shape} {c.dtype}")
+        intensity_sum = c[..., 0].astype(np.uint16) + c[..., 1] + c[..., 2]
+        valid &= intensity_sum >= np.uint16(min(765, math.ceil(cfg.dark_threshold * 765.0)))
+
+    if cfg.dropout_fraction > 0:
+        valid &= gen.random((h, w), dtype=np.float32) >= cfg.dropout_fraction
+
+    z[~valid] = 0.0
+    z[z < 0] = 0.0
+    return z
+
+
+def depth_to_uint16(depth_m: np.ndarray, mode: SensorMode, depth_scale: float = 1000.0) -> np.ndarray:
+    """Quantise depth to scan units, with the sensor's range limits.
+
+    Parameters
+    ----------
+    depth_m : (H, W) float, metres
+        0 or non-finite = no depth.
+    mode : SensorMode
+        Gives ``min_range_m`` and ``max_range_m``.
+    depth_scale : float
+        Units per metre (1000: millimetres, the D415 default).
+
+    Returns
+    -------
+    (H, W) uint16
+        ``round(depth_m * depth_scale)``; 0 where there is no depth, nearer than
+        ``min_range_m``, beyond ``max_range_m`` or beyond the uint16 range.
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    ok = np.isfinite(z) & (z >= mode.min_range_m) & (z <= mode.max_range_m)
+    q = np.rint(np.where(ok, z, 0.0) * depth_scale)
+    q[(q > 65535) | (q < 0)] = 0
+    return q.astype(np.uint16)

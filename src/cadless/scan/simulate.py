@@ -1,0 +1,760 @@
+"""The simulated cell: a UR5e with a D415 on its flange scanning a workpiece on a table.
+
+:func:`simulate` writes a scan folder (contracts section 1) with ground truth in ``truth/``.
+
+The cell (base frame = the UR5e base, on the table top):
+
+- table top at z = 0, 1.2 x 0.8 m (x in [-0.6, 0.6], y in [-0.75, 0.05]), with a
+  procedural wood-like texture (grain + speckle, mid grey-brown) so that RGB-D odometry
+  has photometric structure to track; a floor 0.75 m below with a coarser texture;
+- the workpiece resting on the table at ``position_m`` (default 0.47 m in front of the
+  robot, where a UR5e reaches every view of all the built-in parts), light metal grey,
+  optionally with a painted spot;
+- the camera on the flange through :data:`DEFAULT_CAM2FLANGE`; light from next to the
+  lens: colour = albedo x (ambient + Lambertian from the light).
+
+Poses. The robot is commanded with the *reported* (calibrated) hand-eye, so
+``flange2base_true = cam2base_planned @ inv(cam2flange_reported)``; the images are
+rendered from the *true* camera pose ``flange2base_true @ cam2flange_true``; ``scan.json``
+gets the *reported* flange poses ``flange2base_true @ noise_k`` and the reported
+hand-eye ``cam2flange_true @ hand_eye_error``. ``truth/truth.json`` keeps everything.
+
+Each error source draws from its own random stream (spawned from the seed), so switching
+one error on or off leaves the others' draws unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import ConfigError
+from cadless.geometry import (
+    check_transform,
+    invert_transform,
+    make_transform,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+)
+from cadless.scan.folder import ScanWriter
+from cadless.scan.scanpath import (
+    ScanPath,
+    ScanPathConfig,
+    plan_continuous,
+    plan_robot_poses,
+    plan_scan_path,
+    stop_and_go_times,
+)
+from cadless.scan.sensor import DepthErrorModel, SensorMode, apply_depth_errors, depth_to_uint16, get_mode
+from cadless.scan.workpieces import PaintedSpot, Workpiece, get_workpiece, placement, top_height_at
+
+log = logging.getLogger(__name__)
+
+#: Default workpiece position on the table (footprint centre), metres, base frame.
+DEFAULT_POSITION_M = (0.0, -0.47)
+#: Table top: size (x, y) and centre (x, y), metres, base frame; top at z = 0.
+TABLE_SIZE_M = (1.2, 0.8)
+TABLE_CENTER_M = (0.0, -0.35)
+TABLE_THICKNESS_M = 0.04
+#: Floor height, metres, base frame.
+FLOOR_Z_M = -0.75
+#: True hand-eye of the simulated cell: camera optical axis along the flange z, camera 70 mm
+#: off the flange axis (on the side that is "down" in its images) and 40 mm in front of the
+#: flange face, rotated 180 deg about the flange z. Camera optical frame -> flange.
+DEFAULT_CAM2FLANGE = make_transform(rotvec_to_matrix([0.0, 0.0, math.pi]), (0.0, -0.07, 0.04))
+#: Albedos (linear, 0..1).
+WORKPIECE_ALBEDO = (0.74, 0.75, 0.77)
+TABLE_ALBEDO = (0.56, 0.47, 0.38)
+FLOOR_ALBEDO = (0.36, 0.36, 0.38)
+#: Shading: colour = 255 * albedo * (AMBIENT + DIFFUSE * cos(angle to the light)).
+AMBIENT = 0.3
+DIFFUSE = 0.7
+#: Light position in the camera optical frame (metres): just above the lens.
+LIGHT_CAM_M = (0.0, -0.03, 0.0)
+#: Table texture resolution, metres per texel.
+TEXEL_M = 0.0005
+
+_GEOM_TABLE, _GEOM_FLOOR, _GEOM_WORKPIECE = "table", "floor", "workpiece"
+
+
+@dataclass(frozen=True)
+class PoseError:
+    """Size of a rigid-pose error.
+
+    Attributes
+    ----------
+    translation_m : float
+        Metres. Hand-eye error: exact length of the offset (random direction). Robot pose
+        noise: RMS length of the per-frame offset (isotropic Gaussian).
+    rotation_deg : float
+        Degrees. Hand-eye error: exact angle (random axis). Robot pose noise: RMS angle.
+    """
+
+    translation_m: float = 0.0
+    rotation_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("translation_m", "rotation_deg"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"pose error {name}: expected a number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named set of simulated errors."""
+
+    depth_errors: DepthErrorModel
+    hand_eye_error: PoseError
+    robot_pose_noise: PoseError
+    description: str = ""
+
+
+_D415_DEPTH = DepthErrorModel(subpixel=0.08, baseline_m=0.055, max_incidence_deg=75.0,
+                              dropout_fraction=0.01, dark_threshold=0.05, flying_pixel_jump_m=0.010,
+                              depth_scale_bias=0.001)
+
+#: Error presets: ``ideal`` (a perfect sensor and robot), ``d415`` (a well-calibrated D415
+#: cell) and ``harsh`` (3x the scale bias, a poorer hand-eye calibration).
+PRESETS: dict[str, Preset] = {
+    "ideal": Preset(DepthErrorModel(), PoseError(), PoseError(), "no errors at all"),
+    "d415": Preset(_D415_DEPTH, PoseError(0.0003, 0.05), PoseError(0.0001, 0.01),
+                   "D415 noise (subpixel 0.08), no depth beyond 75 deg incidence, 1 % dropouts, "
+                   "flying pixels at jumps > 10 mm, holes on dark colour, 0.1 % scale bias; hand-eye "
+                   "0.3 mm / 0.05 deg; robot pose noise 0.1 mm / 0.01 deg RMS"),
+    "harsh": Preset(dataclasses.replace(_D415_DEPTH, depth_scale_bias=0.003), PoseError(0.0008, 0.15),
+                    PoseError(0.0001, 0.01), "as d415 with 0.3 % scale bias and hand-eye 0.8 mm / 0.15 deg"),
+}
+
+
+@dataclass(frozen=True)
+class ContinuousConfig:
+    """Continuous capture: give two independent quantities of Eq. 1 (the rest follow).
+
+    Attributes
+    ----------
+    n_frames : float or None
+        Images in the scan.
+    step_m : float or None
+        Path length between images, metres.
+    speed_m_s : float or None
+        Camera speed, m/s.
+    time_s : float or None
+        Scanning time, seconds.
+    fps : float or None
+        Frame rate, images per second.
+    """
+
+    n_frames: float | None = 100
+    step_m: float | None = None
+    speed_m_s: float | None = 0.15
+    time_s: float | None = None
+    fps: float | None = None
+
+    def as_kwargs(self) -> dict[str, float | None]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything :func:`simulate` needs; each field has a CLI-friendly default.
+
+    Attributes
+    ----------
+    workpiece : str
+        ``"box"``, ``"plane_top"``, ``"curved"`` or a path to a mesh file (STL, PLY, ...).
+    mesh_scale : float
+        Units of a mesh file to metres (0.001 for millimetres).
+    position_m : (2,) float or None
+        Workpiece footprint centre on the table, metres, base frame. None:
+        :data:`DEFAULT_POSITION_M`.
+    yaw_rad : float
+        Workpiece rotation about the table normal, radians.
+    working_area_center_m : (2,) float or None
+        Where the cameras look, metres, base frame. None: the workpiece position.
+    resolution : (int, int)
+        D415 mode, (1280, 720) or (848, 480).
+    image_scale : float
+        Render at this fraction of the mode's size with scaled intrinsics (for tests and
+        quick previews; noise and range limits stay those of the mode). 1 for real scans.
+    views : int
+        Stop-and-go views: top + ``views - 1`` along the half rectangle.
+    mode : str
+        ``"stop_and_go"`` (one image per view after a stop) or ``"continuous"`` (images
+        along the path at the rate given by ``continuous``).
+    continuous : ContinuousConfig
+        Eq. 1 parameters of continuous capture.
+    elevation_rad, standoff_m, speed_m_s, stop_s : see :class:`ScanPathConfig`
+        ``speed_m_s`` and ``stop_s`` are the stop-and-go motion.
+    preset : str
+        Error preset, a key of :data:`PRESETS`.
+    depth_errors : DepthErrorModel or None
+        Overrides the preset's depth errors.
+    hand_eye_error, robot_pose_noise : PoseError or None
+        Override the preset's.
+    spot : PaintedSpot or None
+        A painted disk on the workpiece top.
+    cam2flange : (4, 4) nested tuple or None
+        True hand-eye; None: :data:`DEFAULT_CAM2FLANGE`.
+    depth_unit_m : float
+        Depth image unit (the D415's "depth units" option): 0.0001 m (100 um), which a
+        close-range D415 set-up uses; the SDK default of 1 mm quantises a flat face at a
+        constant depth by up to 0.5 mm.
+    seed : int
+        Seed of every random draw.
+    """
+
+    workpiece: str = "box"
+    mesh_scale: float = 1.0
+    position_m: tuple[float, float] | None = None
+    yaw_rad: float = 0.0
+    working_area_center_m: tuple[float, float] | None = None
+    resolution: tuple[int, int] = (1280, 720)
+    image_scale: float = 1.0
+    views: int = 8
+    mode: str = "stop_and_go"
+    continuous: ContinuousConfig = field(default_factory=ContinuousConfig)
+    elevation_rad: float = ScanPathConfig.elevation_rad
+    standoff_m: float | None = None
+    speed_m_s: float = ScanPathConfig.speed_m_s
+    stop_s: float = ScanPathConfig.stop_s
+    preset: str = "d415"
+    depth_errors: DepthErrorModel | None = None
+    hand_eye_error: PoseError | None = None
+    robot_pose_noise: PoseError | None = None
+    spot: PaintedSpot | None = None
+    cam2flange: tuple[tuple[float, ...], ...] | None = None
+    depth_unit_m: float = 0.0001
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ConfigError(f"simulator preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
+        if self.mode not in ("stop_and_go", "continuous"):
+            raise ConfigError(f"simulator mode {self.mode!r}: expected 'stop_and_go' or 'continuous'")
+        get_mode(self.resolution)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"simulator seed: expected an integer >= 0, got {self.seed!r}")
+        for name in ("position_m", "working_area_center_m"):
+            v = getattr(self, name)
+            if v is not None and (len(v) != 2 or not all(math.isfinite(float(c)) for c in v)):
+                raise ConfigError(f"simulator {name}: expected (x, y) metres, got {v!r}")
+        if not math.isfinite(self.yaw_rad):
+            raise ConfigError(f"simulator yaw_rad: expected a finite number, got {self.yaw_rad!r}")
+        if not (1e-6 <= self.depth_unit_m <= 0.01):
+            raise ConfigError(f"simulator depth_unit_m: expected 1e-6 to 0.01 m, got {self.depth_unit_m!r}")
+        self.scan_path_config()  # validates the path settings
+        self.sensor_mode()  # validates image_scale
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON form (nested dataclasses as objects, tuples as lists); see :meth:`from_dict`."""
+        def plain(v: Any) -> Any:
+            if dataclasses.is_dataclass(v):
+                return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            if isinstance(v, (tuple, list, np.ndarray)):
+                return [plain(x) for x in v]
+            if isinstance(v, np.generic):
+                return v.item()
+            return v
+        return plain(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SimConfig:
+        """Build from a plain dict (e.g. parsed YAML/JSON, or :meth:`to_json` output).
+
+        Raises
+        ------
+        ConfigError
+            On an unknown key or a bad value; the message lists the known keys.
+        """
+        if not isinstance(d, dict):
+            raise ConfigError(f"simulator config: expected a mapping, got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"simulator config: unknown key(s) {', '.join(unknown)}; "
+                              f"known: {', '.join(sorted(known))}")
+        nested = {"continuous": ContinuousConfig, "depth_errors": DepthErrorModel, "hand_eye_error": PoseError,
+                  "robot_pose_noise": PoseError, "spot": PaintedSpot}
+        kw: dict[str, Any] = {}
+        for k, v in d.items():
+            if k in nested and isinstance(v, dict):
+                try:
+                    v = nested[k](**{kk: tuple(vv) if isinstance(vv, list) else vv for kk, vv in v.items()})
+                except TypeError as exc:
+                    raise ConfigError(f"simulator config {k}: {exc}") from None
+            elif k == "cam2flange" and v is not None:
+                v = tuple(tuple(float(x) for x in row) for row in v)
+            elif isinstance(v, list):
+                v = tuple(v)
+            kw[k] = v
+        return cls(**kw)
+
+    def resolved_errors(self) -> Preset:
+        """The preset with this config's overrides applied."""
+        p = PRESETS[self.preset]
+        return Preset(p.depth_errors if self.depth_errors is None else self.depth_errors,
+                      p.hand_eye_error if self.hand_eye_error is None else self.hand_eye_error,
+                      p.robot_pose_noise if self.robot_pose_noise is None else self.robot_pose_noise,
+                      p.description)
+
+    def scan_path_config(self) -> ScanPathConfig:
+        """The :class:`ScanPathConfig` these settings describe."""
+        return ScanPathConfig(n_views=self.views, elevation_rad=self.elevation_rad,
+                              standoff_m=self.standoff_m, speed_m_s=self.speed_m_s, stop_s=self.stop_s)
+
+    def sensor_mode(self) -> SensorMode:
+        """The sensor mode images are rendered in (scaled when ``image_scale != 1``)."""
+        mode = get_mode(self.resolution)
+        return mode if self.image_scale == 1.0 else mode.scaled(self.image_scale)
+
+
+# ---------------------------------------------------------------------------------- scene
+
+
+@functools.lru_cache(maxsize=2)
+def _table_texture() -> np.ndarray:
+    """(H, W, 3) float32 albedo of the table top, TEXEL_M per texel, fixed pattern."""
+    import cv2
+
+    rng = np.random.default_rng(20240607)  # part of the scene, not of the run: fixed
+    w = int(round(TABLE_SIZE_M[0] / TEXEL_M))
+    h = int(round(TABLE_SIZE_M[1] / TEXEL_M))
+
+    def value_noise(cell_m: float) -> np.ndarray:
+        gw, gh = max(2, int(TABLE_SIZE_M[0] / cell_m) + 2), max(2, int(TABLE_SIZE_M[1] / cell_m) + 2)
+        grid = rng.standard_normal((gh, gw)).astype(np.float32)
+        return cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+
+    x = (np.arange(w, dtype=np.float32) * TEXEL_M)[None, :]
+    y = (np.arange(h, dtype=np.float32) * TEXEL_M)[:, None]
+    warp = value_noise(0.06) * 0.012 + value_noise(0.02) * 0.003
+    # Grain runs along x; its spacing wanders between ~4 and ~9 mm.
+    period = 0.0065 * (1.0 + 0.25 * value_noise(0.15))
+    grain = 0.5 + 0.5 * np.sin(2.0 * np.pi * (y + warp + 0.004 * np.sin(x * 9.0)) / period)
+    grain = grain ** 3  # dark thin late-wood lines on light early wood
+    blotch = value_noise(0.04)
+    speckle = value_noise(0.0015)
+    shade = 0.78 + 0.22 * (1.0 - grain) + 0.06 * blotch + 0.07 * speckle
+    tex = np.asarray(TABLE_ALBEDO, dtype=np.float32)[None, None, :] * shade[..., None]
+    tex[..., 0] *= 1.0 + 0.03 * blotch  # a slight hue variation
+    return np.clip(tex, 0.0, 1.0).astype(np.float32)
+
+
+def _table_mesh() -> tuple[np.ndarray, np.ndarray]:
+    from cadless.scan.workpieces import box
+
+    slab = box((TABLE_SIZE_M[0], TABLE_SIZE_M[1], TABLE_THICKNESS_M))
+    v = slab.vertices + np.array([TABLE_CENTER_M[0], TABLE_CENTER_M[1], -TABLE_THICKNESS_M])
+    return v, slab.triangles
+
+
+def _floor_mesh() -> tuple[np.ndarray, np.ndarray]:
+    s = 3.0
+    v = np.array([[-s, -s, FLOOR_Z_M], [s, -s, FLOOR_Z_M], [s, s, FLOOR_Z_M], [-s, s, FLOOR_Z_M]])
+    return v, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _rotate(vectors: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """``vectors @ rot.T`` for (N, 3) arrays without BLAS (multi-threaded BLAS is very slow on
+    tall (N, 3) x (3, 3) products on small machines)."""
+    return np.einsum("ij,kj->ik", vectors, rot.astype(vectors.dtype))
+
+
+class _Scene:
+    """The ray-casting scene (an Open3D adapter: numpy in, numpy out)."""
+
+    def __init__(self, workpiece: Workpiece, workpiece2base: np.ndarray, spot: PaintedSpot | None):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.ids: dict[str, int] = {}
+        wv = workpiece.vertices_in(workpiece2base)
+        for name, (v, t) in ((_GEOM_TABLE, _table_mesh()), (_GEOM_FLOOR, _floor_mesh()),
+                             (_GEOM_WORKPIECE, (wv, workpiece.triangles))):
+            self.ids[name] = int(self.scene.add_triangles(
+                o3d.core.Tensor(np.ascontiguousarray(v, dtype=np.float32)),
+                o3d.core.Tensor(np.ascontiguousarray(t, dtype=np.uint32))))
+        self.workpiece2base = workpiece2base
+        self.base2workpiece = invert_transform(workpiece2base)
+        self.spot = spot
+        self.texture = _table_texture()
+
+    def render(self, cam2base: np.ndarray, mode: SensorMode) -> dict[str, np.ndarray]:
+        """Ideal depth (optical z), normals (camera frame), colour and geometry ids."""
+        import cv2
+
+        o3d = self._o3d
+        h, w = mode.height, mode.width
+        # Open3D puts pixel centres at u + 0.5; our intrinsics (OpenCV's) at u: shift by 0.5.
+        k_o3d = np.array([[mode.fx, 0.0, mode.cx + 0.5], [0.0, mode.fy, mode.cy + 0.5], [0.0, 0.0, 1.0]])
+        base2cam = invert_transform(cam2base)
+        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+            o3d.core.Tensor(k_o3d), o3d.core.Tensor(base2cam), w, h).reshape((h * w, 6))
+        # Each direction is R @ (x, y, 1): its optical-axis component is 1, so t_hit is the depth.
+        dirs = rays.numpy()[:, 3:]
+        rot = cam2base[:3, :3].astype(np.float32)
+        hit = self.scene.cast_rays(rays)
+        t_hit = hit["t_hit"].numpy()
+        gid = hit["geometry_ids"].numpy()
+        normals_base = hit["primitive_normals"].numpy()
+        valid = np.isfinite(t_hit)
+        depth = np.where(valid, t_hit, np.float32(0.0))  # ray z component is 1: t is the depth
+        origin = cam2base[:3, 3].astype(np.float32)
+        points = dirs * depth[:, None]
+        points += origin
+        # Orient normals toward the camera.
+        facing = np.einsum("ij,ij->i", normals_base, dirs)
+        normals_base *= np.where(facing > 0, np.float32(-1.0), np.float32(1.0))[:, None]
+
+        # Albedo: table texture everywhere first (one remap), then the other surfaces.
+        tex = self.texture
+        th, tw = tex.shape[:2]
+        u = (points[:, 0] - np.float32(TABLE_CENTER_M[0] - TABLE_SIZE_M[0] / 2)) / np.float32(TEXEL_M)
+        v = (points[:, 1] - np.float32(TABLE_CENTER_M[1] - TABLE_SIZE_M[1] / 2)) / np.float32(TEXEL_M)
+        is_floor = valid & (gid == self.ids[_GEOM_FLOOR])
+        if np.any(is_floor):
+            # The floor reuses the pattern, 4x coarser and tiled, in grey.
+            u = np.where(is_floor, np.mod(u / 4.0, tw - 1), u)
+            v = np.where(is_floor, np.mod(v / 4.0, th - 1), v)
+        albedo = cv2.remap(tex, u.reshape(h, w), v.reshape(h, w), cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REFLECT).reshape(-1, 3)
+        if np.any(is_floor):
+            grey = albedo[is_floor].mean(axis=1, keepdims=True) / np.float32(np.mean(TABLE_ALBEDO))
+            albedo[is_floor] = grey * np.asarray(FLOOR_ALBEDO, dtype=np.float32)
+        is_wp = valid & (gid == self.ids[_GEOM_WORKPIECE])
+        wp_idx = np.flatnonzero(is_wp)
+        if len(wp_idx):
+            wp_albedo = np.broadcast_to(np.asarray(WORKPIECE_ALBEDO, dtype=np.float32), (len(wp_idx), 3)).copy()
+            if self.spot is not None:
+                b2w = self.base2workpiece.astype(np.float32)
+                p_wp = _rotate(points[wp_idx], b2w[:3, :3]) + b2w[:3, 3]
+                n_wp = _rotate(normals_base[wp_idx], b2w[:3, :3])
+                wp_albedo[self.spot.contains(p_wp, n_wp)] = np.asarray(self.spot.rgb, dtype=np.float32) / 255.0
+            albedo[wp_idx] = wp_albedo
+        light = (cam2base[:3, :3] @ np.asarray(LIGHT_CAM_M) + cam2base[:3, 3]).astype(np.float32)
+        to_light = light - points
+        cos_light = np.einsum("ij,ij->i", normals_base, to_light)
+        cos_light /= np.maximum(np.sqrt(np.einsum("ij,ij->i", to_light, to_light)), np.float32(1e-9))
+        shade = np.float32(AMBIENT) + np.float32(DIFFUSE) * np.clip(cos_light, 0.0, 1.0)
+        shade[~valid] = 0.0
+        color = albedo * (shade * np.float32(255.0))[:, None]
+        color += np.float32(0.5)
+        color = np.clip(color, 0, 255).astype(np.uint8)
+        normals_cam = _rotate(normals_base, rot.T)
+        return {"depth_m": depth.reshape(h, w), "normals_cam": normals_cam.reshape(h, w, 3),
+                "color": color.reshape(h, w, 3), "geometry": gid.reshape(h, w),
+                "valid": valid.reshape(h, w), "points_base": points.reshape(h, w, 3)}
+
+
+# ---------------------------------------------------------------------------------- errors
+
+
+def _random_unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+def hand_eye_error_transform(err: PoseError, rng: np.random.Generator) -> np.ndarray:
+    """Error ``E`` with ``cam2flange_reported = cam2flange_true @ E``: exact size, random direction.
+
+    Returns
+    -------
+    (4, 4) float64
+        Translation of length ``err.translation_m``, rotation of angle ``err.rotation_deg``.
+    """
+    t = _random_unit(rng) * err.translation_m
+    w = _random_unit(rng) * math.radians(err.rotation_deg)
+    return make_transform(rotvec_to_matrix(w), t)
+
+
+def robot_noise_transforms(err: PoseError, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Per-frame noise ``N_k`` with ``flange2base_reported = flange2base_true @ N_k``.
+
+    Isotropic Gaussian translation and rotation vector, per-axis std ``x / sqrt(3)`` so
+    that the RMS length is ``translation_m`` and the RMS angle ``rotation_deg``.
+
+    Returns
+    -------
+    (n, 4, 4) float64
+    """
+    t = rng.standard_normal((n, 3)) * (err.translation_m / math.sqrt(3.0))
+    w = rng.standard_normal((n, 3)) * (math.radians(err.rotation_deg) / math.sqrt(3.0))
+    return np.array([make_transform(rotvec_to_matrix(w[k]), t[k]) for k in range(n)])
+
+
+# ---------------------------------------------------------------------------------- main
+
+
+def _rng_streams(rng: np.random.Generator | int | None, seed: int) -> tuple[int, list[np.random.Generator]]:
+    if isinstance(rng, np.random.Generator):
+        return seed, rng.spawn(4)
+    s = seed if rng is None else int(rng)
+    return s, [np.random.default_rng(c) for c in np.random.SeedSequence(s).spawn(4)]
+
+
+def _progress_bar(progress: Any, total: int) -> tuple[Any, Callable[[int], None]]:
+    from tqdm import tqdm
+
+    if callable(progress):
+        return None, lambda k: progress(k, total)
+    disable = (not sys.stderr.isatty()) if progress is None else (not progress)
+    bar = tqdm(total=total, desc="simulate", unit="frame", disable=disable)
+    return bar, lambda k: bar.update(1)
+
+
+def _mat(m: np.ndarray) -> list[list[float]]:
+    return [[float(x) for x in row] for row in np.asarray(m)]
+
+
+def simulate(out_dir: str | os.PathLike, cfg: SimConfig = SimConfig(),
+             rng: np.random.Generator | int | None = None,
+             progress: bool | Callable[[int, int], None] | None = None) -> Path:
+    """Simulate a scan of the cell and write it as a scan folder with ground truth.
+
+    Parameters
+    ----------
+    out_dir : path
+        The scan folder to create (written atomically; replaced if it exists).
+    cfg : SimConfig
+    rng : numpy.random.Generator or int or None
+        Randomness; None uses ``cfg.seed``, an int is used as the seed (and recorded).
+    progress : bool or callable or None
+        None: a tqdm bar on stderr when stderr is a terminal; True/False force it on/off;
+        a callable is called as ``progress(frames_done, frames_total)``.
+
+    Returns
+    -------
+    Path
+        ``out_dir``, absolute.
+
+    Raises
+    ------
+    ConfigError
+        Bad settings (unknown preset or resolution, inconsistent Eq. 1 values, ...).
+    InputError
+        The workpiece file cannot be used.
+    UnreachableError
+        A view (or a point of the continuous path) cannot be reached by the UR5e; the
+        message names the view and the reason.
+    """
+    t_start = time.perf_counter()
+    seed, (g_hand_eye, g_robot, g_depth, _spare) = _rng_streams(rng, int(cfg.seed))
+    errors = cfg.resolved_errors()
+    native = get_mode(cfg.resolution)
+    mode = cfg.sensor_mode()
+    intrinsics = mode.intrinsics(1.0 / cfg.depth_unit_m)
+
+    workpiece = get_workpiece(cfg.workpiece, cfg.mesh_scale)
+    position = DEFAULT_POSITION_M if cfg.position_m is None else tuple(float(c) for c in cfg.position_m)
+    workpiece2base = placement(position, cfg.yaw_rad)
+    vertices_base = workpiece.vertices_in(workpiece2base)
+    center = position if cfg.working_area_center_m is None else tuple(cfg.working_area_center_m)
+    _check_on_table(vertices_base, workpiece.name)
+    spot = _spot_truth(cfg.spot, workpiece, workpiece2base)
+
+    cam2flange_true = DEFAULT_CAM2FLANGE if cfg.cam2flange is None else \
+        check_transform(cfg.cam2flange, "simulator cam2flange")
+    hand_eye_err = hand_eye_error_transform(errors.hand_eye_error, g_hand_eye)
+    cam2flange_reported = cam2flange_true @ hand_eye_err
+
+    path_cfg = cfg.scan_path_config()
+    path: ScanPath = plan_scan_path(center, workpiece.height_m, native.min_range_m, path_cfg,
+                                    vertices_base[:, :2])
+    if cfg.mode == "stop_and_go":
+        cam2base_planned = path.view_cam2base()
+        robot = plan_robot_poses(cam2base_planned, cam2flange_reported,
+                                 table_clearance_m=path_cfg.table_clearance_m)
+        times = stop_and_go_times(path, path_cfg)
+        acquisition = {"mode": "stop_and_go", "views": len(times), "path_length_m": path.stop_and_go_length_m,
+                       "speed_m_s": path_cfg.speed_m_s, "stop_s": path_cfg.stop_s, "fps": None,
+                       "estimated_time_s": float(times[-1])}
+    else:
+        plan = plan_continuous(path, cam2flange_reported, table_clearance_m=path_cfg.table_clearance_m,
+                               **cfg.continuous.as_kwargs())
+        cam2base_planned, robot, times = plan.cam2base, plan.robot, plan.time_s
+        tm = plan.timing
+        acquisition = {"mode": "continuous", "frames": len(times), "path_length_m": tm.path_length_m,
+                       "speed_m_s": tm.speed_m_s, "stop_s": 0.0, "fps": tm.fps, "step_m": tm.step_m,
+                       "estimated_time_s": tm.time_s}
+    flange2base_true = robot.flange2base
+    cam2base_true = flange2base_true @ cam2flange_true
+    noise = robot_noise_transforms(errors.robot_pose_noise, len(flange2base_true), g_robot)
+    flange2base_reported = flange2base_true @ noise
+
+    scene = _Scene(workpiece, workpiece2base, cfg.spot)
+    log.info("simulating %d frames (%s, %dx%d, preset %s, seed %d) of %r at (%.3f, %.3f) m",
+             len(times), cfg.mode, mode.width, mode.height, cfg.preset, seed, workpiece.name, *position)
+    bar, tick = _progress_bar(progress, len(times))
+    t_render = 0.0
+    try:
+        with ScanWriter(out_dir, intrinsics, cam2flange_reported, robot_model="UR5e") as writer:
+            for k in range(len(times)):
+                t0 = time.perf_counter()
+                r = scene.render(cam2base_true[k], mode)
+                depth_m = apply_depth_errors(r["depth_m"], r["normals_cam"], r["color"], errors.depth_errors,
+                                             g_depth, mode=mode)
+                depth = depth_to_uint16(depth_m, mode, intrinsics.depth_scale)
+                t_render += time.perf_counter() - t0
+                writer.add_frame(r["color"], depth, time_s=float(times[k]), flange2base=flange2base_reported[k])
+                tick(k + 1)
+            writer.meta["acquisition"] = acquisition
+            writer.meta["simulator"] = {"preset": cfg.preset, "seed": seed, "workpiece": workpiece.name,
+                                        "image_scale": cfg.image_scale, "config": cfg.to_json()}
+            truth = _truth_doc(cfg, seed, spot, workpiece, workpiece2base, mode, intrinsics, cam2flange_true,
+                               cam2flange_reported, hand_eye_err, errors, cam2base_true, flange2base_true,
+                               flange2base_reported, robot.joints_rad, times)
+            writer.truth_path("truth.json").write_text(json.dumps(truth, indent=1))
+            _write_stl(writer.truth_path("workpiece.stl"), vertices_base, workpiece.triangles)
+    finally:
+        if bar is not None:
+            bar.close()
+    out = Path(out_dir).absolute()
+    log.info("wrote %s: %d frames in %.2f s (rendering + errors %.2f s)", out, len(times),
+             time.perf_counter() - t_start, t_render)
+    return out
+
+
+def _check_on_table(vertices_base: np.ndarray, name: str) -> None:
+    lo = np.array(TABLE_CENTER_M) - np.array(TABLE_SIZE_M) / 2
+    hi = np.array(TABLE_CENTER_M) + np.array(TABLE_SIZE_M) / 2
+    xy = vertices_base[:, :2]
+    if np.any(xy < lo) or np.any(xy > hi):
+        raise ConfigError(f"workpiece {name!r} does not fit on the table (x {lo[0]:.2f}..{hi[0]:.2f} m, "
+                          f"y {lo[1]:.2f}..{hi[1]:.2f} m) at this position")
+    if np.any(np.hypot(xy[:, 0], xy[:, 1]) < 0.1):
+        raise ConfigError(f"workpiece {name!r} overlaps the robot base (within 0.1 m of the origin)")
+
+
+def _write_stl(path: Path, vertices_base: np.ndarray, triangles: np.ndarray) -> None:
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices_base),
+                                     o3d.utility.Vector3iVector(triangles.astype(np.int32)))
+    mesh.compute_triangle_normals()
+    mesh.compute_vertex_normals()
+    if not o3d.io.write_triangle_mesh(str(path), mesh):
+        raise OSError(f"{path}: could not write the workpiece mesh")
+
+
+def _spot_truth(spot_cfg: PaintedSpot | None, workpiece: Workpiece, workpiece2base: np.ndarray
+                ) -> dict[str, Any] | None:
+    """Base-frame description of the painted spot; raises if it misses the workpiece."""
+    if spot_cfg is None:
+        return None
+    cxy = spot_cfg.center_xy_m
+    z = top_height_at(workpiece, cxy)
+    if z is None:
+        raise ConfigError(f"painted spot centre {tuple(cxy)} m (workpiece frame) is outside the "
+                          f"footprint of {workpiece.name!r}")
+    center_base = workpiece2base[:3, :3] @ np.array([cxy[0], cxy[1], z]) + workpiece2base[:3, 3]
+    return {"center_m": [float(c) for c in center_base], "radius_m": float(spot_cfg.radius_m),
+            "rgb": [int(c) for c in spot_cfg.rgb]}
+
+
+def _truth_doc(cfg: SimConfig, seed: int, spot: dict[str, Any] | None, workpiece: Workpiece,
+               workpiece2base: np.ndarray,
+               mode: SensorMode, intrinsics: Any, cam2flange_true: np.ndarray,
+               cam2flange_reported: np.ndarray, hand_eye_err: np.ndarray, errors: Preset,
+               cam2base_true: np.ndarray, flange2base_true: np.ndarray, flange2base_reported: np.ndarray,
+               joints: np.ndarray, times: np.ndarray) -> dict[str, Any]:
+    robot_noise = errors.robot_pose_noise
+    return {
+        "format": "cadless-truth",
+        "version": 1,
+        "preset": cfg.preset,
+        "seed": int(seed),
+        "workpiece": {"name": workpiece.name, "stl": "workpiece.stl", "workpiece2base": _mat(workpiece2base),
+                      "size_m": [float(s) for s in workpiece.size_m], "spot": spot},
+        "table": {"height_m": 0.0, "normal": [0.0, 0.0, 1.0], "size_m": list(TABLE_SIZE_M),
+                  "center_m": list(TABLE_CENTER_M), "floor_height_m": FLOOR_Z_M},
+        "camera": {"width": intrinsics.width, "height": intrinsics.height, "fx": intrinsics.fx,
+                   "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy,
+                   "depth_scale": intrinsics.depth_scale, "min_range_m": mode.min_range_m,
+                   "max_range_m": mode.max_range_m, "depth_focal_px": mode.depth_focal_px},
+        "cam2flange_true": _mat(cam2flange_true),
+        "cam2flange_reported": _mat(cam2flange_reported),
+        "hand_eye_error": {"translation_m": [float(c) for c in hand_eye_err[:3, 3]],
+                           "rotation_rad": [float(c) for c in matrix_to_rotvec(hand_eye_err[:3, :3])],
+                           "convention": "cam2flange_reported = cam2flange_true @ error"},
+        "errors": {**errors.depth_errors.to_json(),
+                   "robot_pose_noise": {"translation_m": robot_noise.translation_m,
+                                        "rotation_rad": math.radians(robot_noise.rotation_deg),
+                                        "convention": "flange2base_reported = flange2base_true @ noise, "
+                                                      "isotropic Gaussian, these are RMS sizes"}},
+        "frames": [{"cam2base": _mat(cam2base_true[k]), "flange2base_true": _mat(flange2base_true[k]),
+                    "flange2base_reported": _mat(flange2base_reported[k]),
+                    "joints_rad": [float(q) for q in joints[k]], "time_s": float(times[k])}
+                   for k in range(len(times))],
+    }
+
+
+def sim_config_from_options(workpiece: str = "box", preset: str = "d415", views: int | None = None,
+                            continuous: bool = False, frames: int | None = None,
+                            step_mm: float | None = None, speed_mm_s: float | None = None,
+                            duration_s: float | None = None, fps: float | None = None,
+                            resolution: str | tuple[int, int] = "1280x720",
+                            position_mm: Sequence[float] | None = None, yaw_deg: float | None = None,
+                            spot: bool = False, mesh_unit: str = "m", seed: int = 0) -> SimConfig:
+    """Build a :class:`SimConfig` from user-facing options (millimetres, degrees).
+
+    This is the one place the simulator's CLI units are converted. For continuous capture,
+    any two of ``frames``/``step_mm`` and ``speed_mm_s``/``duration_s``/``fps`` fix the
+    rest by the papers' Eq. 1 (defaults: 100 frames at 150 mm/s).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown resolution or mesh unit, or options that contradict each other.
+    """
+    if isinstance(resolution, str):
+        try:
+            w, h = (int(v) for v in resolution.lower().split("x"))
+        except ValueError:
+            raise ConfigError(f"resolution {resolution!r}: expected WIDTHxHEIGHT, e.g. 1280x720") from None
+        resolution = (w, h)
+    scales = {"m": 1.0, "mm": 0.001, "cm": 0.01, "in": 0.0254}
+    if mesh_unit not in scales:
+        raise ConfigError(f"mesh unit {mesh_unit!r}: expected one of {', '.join(scales)}")
+    kw: dict[str, Any] = {"workpiece": workpiece, "preset": preset, "resolution": tuple(resolution),
+                          "mesh_scale": scales[mesh_unit], "seed": seed}
+    if position_mm is not None:
+        kw["position_m"] = (float(position_mm[0]) * 1e-3, float(position_mm[1]) * 1e-3)
+    if yaw_deg is not None:
+        kw["yaw_rad"] = math.radians(float(yaw_deg))
+    if spot:
+        kw["spot"] = PaintedSpot()
+    cont_given = any(v is not None for v in (frames, step_mm, duration_s, fps))
+    if continuous or cont_given:
+        if not continuous:
+            raise ConfigError("--frames/--step-mm/--duration-s/--fps describe continuous capture; add --continuous")
+        if views is not None:
+            raise ConfigError("--views is for stop-and-go capture; continuous capture takes --frames or --step-mm")
+        given = {"n_frames": None if frames is None else float(frames),
+                 "step_m": None if step_mm is None else step_mm * 1e-3,
+                 "speed_m_s": None if speed_mm_s is None else speed_mm_s * 1e-3,
+                 "time_s": duration_s, "fps": fps}
+        if given["n_frames"] is None and given["step_m"] is None:
+            given["n_frames"] = 100.0
+        if given["speed_m_s"] is None and given["time_s"] is None and given["fps"] is None:
+            given["speed_m_s"] = ContinuousConfig.speed_m_s
+        kw["mode"] = "continuous"
+        kw["continuous"] = ContinuousConfig(**given)
+    else:
+        kw["views"] = 8 if views is None else int(views)
+        if speed_mm_s is not None:
+            kw["speed_m_s"] = speed_mm_s * 1e-3
+    return SimConfig(**kw)
