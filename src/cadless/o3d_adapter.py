@@ -35,6 +35,22 @@ def intrinsic_tensor(camera: CameraIntrinsics) -> o3c.Tensor:
     return o3c.Tensor(camera.matrix(), o3c.float64)
 
 
+def integration_intrinsic_tensor(camera: CameraIntrinsics, x0: int = 0, y0: int = 0) -> o3c.Tensor:
+    """Intrinsics for Open3D's TSDF integration of an image cropped at column x0, row y0.
+
+    cadless (like OpenCV and the scan folder) puts pixel centres at integer coordinates.
+    Open3D's voxel-block integration projects a voxel to (u, v) and reads the pixel
+    ``int(u), int(v)``, i.e. it treats pixel i as covering [i, i + 1). Shifting the
+    principal point by half a pixel makes that truncation pick the nearest pixel;
+    without it every view's surface moves by half a pixel (0.27 mm across the view at
+    0.5 m on a D415 at 1280x720), differently per view.
+    """
+    k = camera.matrix()
+    k[0, 2] += 0.5 - x0
+    k[1, 2] += 0.5 - y0
+    return o3c.Tensor(k, o3c.float64)
+
+
 def extrinsic_tensor(cam2base: np.ndarray) -> o3c.Tensor:
     """Open3D extrinsic (world -> camera, i.e. ``base2cam``) from ``cam2base``."""
     return o3c.Tensor(invert_transform(cam2base), o3c.float64)

@@ -87,3 +87,24 @@ def test_views_that_do_not_overlap(plane_scan, small_camera):
     far = look_at([3.0, 3.0, 0.5], [3.0, 3.0, 0.0], up=(0, 1, 0))
     with pytest.raises(EmptyRegionError, match="no region is observed by 2 of the 2 views"):
         infer_working_volume(np.stack([cams[0], far]), scan.camera, [depths[0], depths[0] * 0])
+
+
+def test_oblique_views_agree_to_a_twentieth_of_a_mm(tmp_path, small_camera):
+    """Pixel-centre convention: seen at 50 deg, a half-pixel slip would put the plane ~1 mm off."""
+    from conftest import plane_depth
+
+    from cadless.geometry import look_at
+
+    cams = [look_at([0.3 * np.cos(a), 0.3 * np.sin(a), 0.35], [0.0, 0.0, 0.0]) for a in (0.0, 2.1, 4.2)]
+    box = AxisBox([-0.08, -0.08, -0.03], [0.08, 0.08, 0.03])
+    vol = TSDFVolume(small_camera, FusionConfig(voxel_size_m=0.002), box)
+    color = np.full((small_camera.height, small_camera.width, 3), 128, np.uint8)
+    for c in cams:
+        d = np.round(plane_depth(small_camera, c) * small_camera.depth_scale).astype(np.uint16)
+        vol.integrate(d, color, c)
+    v = vol.extract_mesh().vertices_m
+    inner = AxisBox(box.min_m + 0.016, box.max_m - 0.016).contains(v)
+    assert inner.sum() > 1000
+    # Nearest-pixel depth lookup leaves a staircase of up to ~1 mm at this tiny resolution
+    # (4 mm pixels); its mean is zero only when pixel centres are handled right.
+    assert abs(np.mean(v[inner, 2])) < 5e-5

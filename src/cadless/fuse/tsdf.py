@@ -109,7 +109,6 @@ class TSDFVolume:
             capacity = max(1024, min(est, self._max_blocks))
         else:
             capacity = 20000
-        self._K = adapter.intrinsic_tensor(camera)
         self._vbg = o3d.t.geometry.VoxelBlockGrid(
             attr_names=("tsdf", "weight", "color"),
             attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
@@ -219,10 +218,7 @@ class TSDFVolume:
             d[(d < z_lo * s) | (d > z_hi * s)] = 0
             if cfg.edge_jump_m is not None:
                 d[depth_edge_mask(d, cfg.edge_jump_m * s, cfg.edge_band_px)] = 0
-        k = cam.matrix()
-        k[0, 2] -= x0
-        k[1, 2] -= y0
-        return d, c, o3c.Tensor(k, o3c.float64)
+        return d, c, adapter.integration_intrinsic_tensor(cam, x0, y0)
 
     @property
     def block_count(self) -> int:
