@@ -131,6 +131,13 @@ def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = R
         scene = PointSet(model.vertices_m, model.normals, model.colors)
         extraction = extract_workpiece(scene, area, cfg.extraction, rng, cam2base[:, :3, 3],
                                        cfg.fusion.voxel_size_m)
+    warnings = []
+    if extraction.touches:
+        warnings.append(f"the workpiece reaches the working area's {', '.join(extraction.touches)} side(s); "
+                        "it may extend beyond the area and be cut there (give a larger "
+                        "cell.working_area in the job)")
+    for w in warnings:
+        log.warning(w)
     timer.timings_s["planning"] = 0.0
     with atomic_output_dir(out) as tmp:
         with timer.stage("export"):
@@ -149,6 +156,7 @@ def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = R
                       "voxel_size_m": cfg.fusion.voxel_size_m, "blocks": volume.block_count,
                       "volume_memory_mb": round(volume.memory_bytes / 1e6, 1)},
             "workpiece": {"points": len(wp), "bbox_min_m": wp.min(0).tolist(), "bbox_max_m": wp.max(0).tolist()},
+            "warnings": warnings,
         }
         timings = dict(timer.timings_s)
         timings["total"] = time.perf_counter() - timer._t0

@@ -74,12 +74,16 @@ class Extraction:
         The working area that was cropped to.
     counts : dict of str -> int
         Points remaining after each step, in order.
+    touches : tuple of str
+        Sides of the working area (``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``, ``"z+"``) the
+        workpiece reaches: it may extend beyond the area and be cut there.
     """
 
     workpiece: PointSet
     table: Plane
     area: AxisBox
     counts: dict[str, int]
+    touches: tuple[str, ...] = ()
 
 
 def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = ExtractionConfig(),
@@ -141,4 +145,8 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
         raise WorkpieceNotFoundError(
             f"extraction: the largest cluster above the table has {len(pts)} points "
             f"(need {cfg.min_points}); steps: {counts}")
-    return Extraction(pts, table, area, counts)
+    tol = 1.5 * (cfg.cluster_cell_m or 3.0 * voxel_size_m)
+    lo_p, hi_p = pts.points_m.min(0), pts.points_m.max(0)
+    touches = tuple([f"{ax}-" for ax, a, b in zip("xy", lo_p[:2], area.min_m[:2]) if a - b < tol]
+                    + [f"{ax}+" for ax, a, b in zip("xyz", hi_p, area.max_m) if b - a < tol])
+    return Extraction(pts, table, area, counts, touches)
