@@ -33,4 +33,6 @@ echo "setup: installing cadless and its pinned dependencies into .venv"
 .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]' 2>&1 \
   | grep -v "^WARNING: Location" || true
 .venv/bin/python -c 'import open3d, cadless' || { echo "setup: import check failed" >&2; exit 1; }
+# Byte-compile cadless once: start-up time counts in every run (PYTHONDONTWRITEBYTECODE may be set).
+.venv/bin/python -m compileall -q src/cadless >/dev/null || true
 touch .venv/.installed

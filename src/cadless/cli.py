@@ -168,14 +168,27 @@ def _run_config(args: argparse.Namespace) -> Any:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from cadless.scan.folder import FrameLoader, read_scan
+
+    cfg = _run_config(args)
+    # Start decoding the frames now: it overlaps importing Open3D with the pipeline.
+    loader = FrameLoader(read_scan(args.scan), cfg.load_threads)
     from cadless.pipeline import run
 
-    res = run(args.scan, args.out, _run_config(args))
+    res = run(args.scan, args.out, cfg, loader)
     m = res.metrics
     t = m["timings_s"]
-    print(f"run written: {res.out}  ({m['frames']} frames, {m['workpiece']['points']} workpiece points, "
-          f"{t['total']:.2f} s: load {t['load']:.2f}, fusion {t['fusion']:.2f}, extraction {t['extraction']:.2f})")
+    print(f"run written: {res.out}  ({m['frames']} frames, {m['workpiece']['points']} workpiece points; "
+          f"{_timing_line(t)})")
+    for w in m.get("warnings", []):
+        print(f"warning: {w}", file=sys.stderr)
     return 0
+
+
+def _timing_line(t: dict[str, float]) -> str:
+    head = f"{t['process']:.2f} s in all, start-up {t['startup']:.2f}" if "process" in t else f"{t['total']:.2f} s"
+    return (f"{head}; load {t['load']:.2f} (alongside start-up), fusion {t['fusion']:.2f}, "
+            f"extraction {t['extraction']:.2f}")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -221,9 +234,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print()
     print(f"  frames                 {m['frames']} ({m['pose_source']} poses)")
     print(f"  acquisition (robot)    {m['acquisition_time_s']:.2f} s estimated")
-    print(f"  elaboration            {t['total']:.2f} s (load {t['load']:.2f}, fusion {t['fusion']:.2f}, "
-          f"extraction {t['extraction']:.2f})")
+    print(f"  elaboration            {t['total']:.2f} s in the pipeline (load {t['load']:.2f}, "
+          f"fusion {t['fusion']:.2f}, extraction {t['extraction']:.2f}); the papers: 10.02 s for 8 views")
     print(f"  accuracy               {_accuracy_line(acc)}")
+    print("                         (the papers: mean 2.58 mm, max 9.14 mm for 8 views of this box)")
     print(f"  outputs                {res.out}/ (model.ply, workpiece.ply, metrics.json, config.yaml)")
     print(f"  scan                   {scan_dir}/")
     return 0

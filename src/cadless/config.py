@@ -17,7 +17,7 @@ from typing import Any
 import yaml
 
 from cadless.errors import ConfigError
-from cadless.fuse.tsdf import FusionConfig
+from cadless.fuse.config import FusionConfig
 from cadless.fuse.volume import VolumeConfig
 from cadless.geometry import AxisBox
 from cadless.segment.workpiece import ExtractionConfig

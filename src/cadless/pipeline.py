@@ -11,7 +11,6 @@ import logging
 import os
 import resource
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ from cadless.config import RunConfig
 from cadless.errors import ScanFormatError
 from cadless.outdir import atomic_output_dir
 from cadless.progress import progress
-from cadless.scan.folder import Scan, load_frame, read_scan
+from cadless.scan.folder import FrameLoader, Scan, read_scan
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +50,18 @@ class _Stage:
         self.timer.timings_s[self.name] = self.timer.timings_s.get(self.name, 0.0) + time.perf_counter() - self.t
 
 
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux /proc, 10 ms resolution), else None."""
+    try:
+        ticks = os.sysconf("SC_CLK_TCK")
+        with open("/proc/self/stat") as fh:
+            start = int(fh.read().rsplit(")", 1)[1].split()[19]) / ticks
+        with open("/proc/uptime") as fh:
+            return max(0.0, float(fh.read().split()[0]) - start)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 @dataclass(frozen=True, eq=False)
 class RunResult:
     """What :func:`run` produced (the folder is already written)."""
@@ -59,34 +70,29 @@ class RunResult:
     metrics: dict[str, Any]
 
 
-def load_frames(scan: Scan, threads: int = 2) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Decode every frame (PNG decoding runs in ``threads`` threads; OpenCV drops the GIL)."""
-    n = len(scan.frames)
-    if threads <= 1 or n == 1:
-        pairs = [load_frame(scan, i) for i in progress(range(n), "load", n)]
-    else:
-        with ThreadPoolExecutor(max_workers=threads) as ex:
-            pairs = list(progress(ex.map(lambda i: load_frame(scan, i), range(n)), "load", n))
-    colors = [c for c, _ in pairs]
-    depths = [d for _, d in pairs]
+def check_depth_present(scan: Scan, depths: list[np.ndarray]) -> None:
+    """Raise if no frame has depth; warn about single frames without any."""
     empty = [i for i, d in enumerate(depths) if not d.any()]
-    if len(empty) == n:
-        raise ScanFormatError(f"{scan.root}: no frame has any depth (all {n} depth images are 0)")
+    if len(empty) == len(depths):
+        raise ScanFormatError(f"{scan.root}: no frame has any depth (all {len(depths)} depth images are 0)")
     if empty:
         log.warning("frames %s have no depth at all; they add nothing", empty)
-    return colors, depths
 
 
-def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = RunConfig()) -> RunResult:
+def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunConfig = RunConfig(),
+        loader: FrameLoader | None = None) -> RunResult:
     """Reconstruct the workpiece of a scan and write the run folder (contracts section 3).
 
     Parameters
     ----------
-    scan_path : path
-        A scan folder (contracts section 1).
+    scan_path : path or Scan
+        A scan folder (contracts section 1), or one already read.
     out : path
         Output folder; written to a temporary sibling and renamed only when complete.
     cfg : RunConfig
+    loader : FrameLoader, optional
+        Frames already decoding in the background (the CLI starts it before the heavy
+        imports so decoding overlaps them); by default one is started here.
 
     Returns
     -------
@@ -109,8 +115,15 @@ def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = R
     timer = StageTimer()
     rng = np.random.default_rng(cfg.seed)
     with timer.stage("load"):
-        scan = read_scan(scan_path)
-        colors, depths = load_frames(scan, cfg.load_threads)
+        if loader is None:
+            scan = scan_path if isinstance(scan_path, Scan) else read_scan(scan_path)
+            loader = FrameLoader(scan, cfg.load_threads)
+        scan = loader.scan
+        colors, depths = loader.result()
+        check_depth_present(scan, depths)
+    # Decoding ran in the background from the loader's start (overlapping start-up imports
+    # when the CLI started it); report its own duration.
+    timer.timings_s["load"] = max(timer.timings_s["load"], loader.elapsed_s or 0.0)
     with timer.stage("poses"):
         cam2base = robot_camera_poses(scan)
     with timer.stage("working_volume"):
@@ -137,7 +150,7 @@ def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = R
                         "it may extend beyond the area and be cut there (give a larger "
                         "cell.working_area in the job)")
     for w in warnings:
-        log.warning(w)
+        log.info("warning: %s", w)
     timer.timings_s["planning"] = 0.0
     with atomic_output_dir(out) as tmp:
         with timer.stage("export"):
@@ -162,6 +175,12 @@ def run(scan_path: str | os.PathLike, out: str | os.PathLike, cfg: RunConfig = R
         timings["total"] = time.perf_counter() - timer._t0
         order = ["load", "poses", "working_volume", "fusion", "extraction", "planning", "export", "total"]
         metrics["timings_s"] = {k: round(timings.get(k, 0.0), 4) for k in order}
+        # The whole process so far: interpreter start-up and imports (frames decode meanwhile,
+        # so `load` overlaps it), then the stages. Interpreter exit is not included.
+        age = process_age_s()
+        if age is not None:
+            metrics["timings_s"]["startup"] = round(max(0.0, age - timings["total"]), 3)
+            metrics["timings_s"]["process"] = round(age, 3)
         metrics["peak_memory_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return RunResult(Path(out), metrics)

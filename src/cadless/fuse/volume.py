@@ -147,7 +147,8 @@ def infer_working_volume(cam2base: np.ndarray, camera: CameraIntrinsics,
     observed = _bounds(pts, cfg.percentile, cfg.margin_m)
     try:
         viewpoints = cam2base[:, :3, 3]
-        table = fit_table_plane(pts, PlaneConfig(distance_m=0.004, min_inlier_fraction=0.1), rng, viewpoints)
+        rough = PlaneConfig(distance_m=0.004, iterations=300, score_samples=2000, min_inlier_fraction=0.1)
+        table = fit_table_plane(pts, rough, rng, viewpoints)
     except PlaneNotFoundError:
         return WorkingVolume(observed, center, "co-observed")
     h = table.height(pts)

@@ -394,3 +394,50 @@ def _check_png(path: Path, camera: CameraIntrinsics, bit_depth: int, colour_type
                               f"{camera.width}x{camera.height} in scan.json")
     if depth_bits != bit_depth or ctype not in colour_types:
         raise ScanFormatError(f"{path}: expected {what} PNG, got bit depth {depth_bits}, colour type {ctype}")
+
+
+class FrameLoader:
+    """Decode every frame of a scan in background threads, starting at construction.
+
+    PNG decoding (OpenCV) releases the GIL, so frames decode on the other core while the
+    caller does other work, such as importing Open3D. :meth:`result` waits for all frames.
+
+    Parameters
+    ----------
+    scan : Scan
+    threads : int
+        Decoding threads.
+    """
+
+    def __init__(self, scan: Scan, threads: int = 2):
+        import time
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.scan = scan
+        self._t0 = time.perf_counter()
+        self._pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="cadless-load")
+        self._futures = [self._pool.submit(load_frame, scan, i) for i in range(len(scan.frames))]
+        self._pool.shutdown(wait=False)
+        self.elapsed_s: float | None = None
+
+    def result(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Colours (H, W, 3) uint8 and depths (H, W) uint16 of every frame, in order.
+
+        Raises
+        ------
+        ScanFormatError
+            The first frame (in order) that failed to decode; the others are cancelled.
+        """
+        import time
+
+        pairs = []
+        try:
+            for f in self._futures:
+                pairs.append(f.result())
+        except BaseException:
+            for f in self._futures:
+                f.cancel()
+            raise
+        if self.elapsed_s is None:
+            self.elapsed_s = time.perf_counter() - self._t0
+        return [c for c, _ in pairs], [d for _, d in pairs]
