@@ -91,3 +91,21 @@ def test_workpiece_not_in_any_view(tmp_path, capsys):
     _fails(["run", str(scan), "--out", str(tmp_path / "out"), "--voxel-mm", "3"], capsys, 1,
            "nothing on the table was seen")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_part_the_pipeline_was_not_tuned_on(tmp_path):
+    """A user's STL (a 90 mm cylinder, 80 mm tall) placed off-centre and rotated."""
+    import open3d as o3d
+
+    stl = tmp_path / "cylinder.stl"
+    mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=0.045, height=0.08, resolution=96, split=6)
+    mesh.compute_vertex_normals()
+    o3d.io.write_triangle_mesh(str(stl), mesh)
+    scan = tmp_path / "scan"
+    simulate(scan, SimConfig(workpiece=str(stl), position_m=(0.06, -0.5), yaw_rad=0.4, views=5,
+                             image_scale=0.5, preset="d415", seed=11), progress=False)
+    out = tmp_path / "run"
+    assert main(["run", str(scan), "--out", str(out), "--voxel-mm", "2"]) == 0
+    assert main(["evaluate", str(out), "--truth", str(scan / "truth")]) == 0
+    acc = json.loads((out / "metrics.json").read_text())["accuracy"]
+    assert acc["to_cad"]["mean"] < 0.0008 and acc["from_cad"]["coverage_within_2mm"] > 0.9
