@@ -22,7 +22,6 @@ from cadless.fuse.volume import VolumeConfig
 from cadless.geometry import AxisBox
 from cadless.segment.workpiece import ExtractionConfig
 
-POSE_SOURCES = ("robot",)
 MM = 1e-3
 
 
@@ -118,6 +117,8 @@ class RunConfig:
     load_threads: int = 2
 
     def check(self) -> RunConfig:
+        from cadless.poses.source import POSE_SOURCES
+
         if self.poses not in POSE_SOURCES:
             raise ConfigError(f"poses: expected one of {', '.join(POSE_SOURCES)}, got {self.poses!r}")
         self.fusion.check()

@@ -107,7 +107,8 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     from cadless import o3d_adapter
     from cadless.fuse.tsdf import TSDFVolume
     from cadless.fuse.volume import infer_working_volume
-    from cadless.poses.robot import acquisition_time_s, robot_camera_poses
+    from cadless.poses.robot import acquisition_time_s
+    from cadless.poses.source import camera_poses
     from cadless.segment.workpiece import extract_workpiece
     from cadless.surface import PointSet
 
@@ -125,7 +126,11 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     # when the CLI started it); report its own duration.
     timer.timings_s["load"] = max(timer.timings_s["load"], loader.elapsed_s or 0.0)
     with timer.stage("poses"):
-        cam2base = robot_camera_poses(scan)
+        poses = camera_poses(cfg.poses, scan, colors, depths, cfg)
+        cam2base = poses.cam2base
+        if len(poses.frames) != len(scan.frames):  # the source skipped frames
+            colors = [colors[i] for i in poses.frames]
+            depths = [depths[i] for i in poses.frames]
     with timer.stage("working_volume"):
         if cfg.job.working_area is not None:
             area = cfg.job.working_area
@@ -137,7 +142,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     log.info("working volume (%s): %s", area_source, area)
     with timer.stage("fusion"):
         volume = TSDFVolume(scan.camera, cfg.fusion, area)
-        for i in progress(range(len(scan.frames)), "fuse", len(scan.frames)):
+        for i in progress(range(len(depths)), "fuse", len(depths)):
             volume.integrate(depths[i], colors[i], cam2base[i])
         model = volume.extract_mesh()
     with timer.stage("extraction"):
@@ -161,6 +166,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         metrics = {
             "format": "cadless-metrics", "version": 1, "cadless": __version__,
             "scan": str(scan.root), "frames": len(scan.frames), "pose_source": cfg.poses,
+            "poses": {"frames_used": len(poses.frames), **poses.info},
             "timings_s": {}, "acquisition_time_s": acquisition_time_s(scan), "accuracy": None,
             "working_area": {"source": area_source, **area.to_json()},
             "table_plane": extraction.table.to_json(),
