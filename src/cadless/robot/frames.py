@@ -1,0 +1,183 @@
+"""Robot frames: camera -> flange -> base, the tool's TCP, and reachability of a trajectory.
+
+Every transform is named ``a2b`` (``p_b = a2b @ p_a``):
+
+* ``cam2base = flange2base @ cam2flange`` (hand-eye calibration on the flange);
+* ``tcp2base = flange2base @ tcp2flange``, so the flange pose the robot must reach for a
+  TCP target is ``flange2base = tcp2base @ inv(tcp2flange)``;
+* a TCP orientation is a ``tcp2base`` rotation whose third column is the tool z axis
+  (into the surface); UR poses ``p[x, y, z, rx, ry, rz]`` carry it as a rotation vector.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import UnreachableError
+from cadless.geometry import invert_transform, matrix_to_rotvec, rotvec_to_matrix
+from cadless.robot.kinematics import UR5E, DHRobot
+
+#: A "tool pointing down, elbow up" UR5e configuration; the IK of the first waypoint is
+#: chosen nearest to it, then each next waypoint nearest to the previous solution.
+HOME_JOINTS_RAD = (math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+#: Largest joint change between consecutive contact waypoints before the path is called
+#: discontinuous (a configuration flip the controller would not blend), radians.
+MAX_JOINT_STEP_RAD = math.radians(30.0)
+
+
+def cam2base_from(flange2base: np.ndarray, cam2flange: np.ndarray) -> np.ndarray:
+    """``cam2base = flange2base @ cam2flange``; (4, 4) or (N, 4, 4)."""
+    return np.asarray(flange2base) @ np.asarray(cam2flange)
+
+
+def flange2base_from_tcp(tcp2base: np.ndarray, tcp2flange: np.ndarray) -> np.ndarray:
+    """The flange pose that puts the TCP at ``tcp2base``: ``tcp2base @ inv(tcp2flange)``."""
+    return np.asarray(tcp2base) @ invert_transform(tcp2flange)
+
+
+def tcp2base_from_flange(flange2base: np.ndarray, tcp2flange: np.ndarray) -> np.ndarray:
+    """``tcp2base = flange2base @ tcp2flange``; (4, 4) or (N, 4, 4)."""
+    return np.asarray(flange2base) @ np.asarray(tcp2flange)
+
+
+def rotations_from_tool_z(tool_z: np.ndarray, x_ref: Any) -> np.ndarray:
+    """``tcp2base`` rotations with the given tool z axes and tool x as close to ``x_ref``.
+
+    Parameters
+    ----------
+    tool_z : (N, 3) float, base frame
+        Tool z axes (into the surface); normalised here.
+    x_ref : (3,) float, base frame
+        Preferred tool x direction (projected onto the plane normal to tool z). Must not
+        be parallel to any tool z.
+
+    Returns
+    -------
+    (N, 3, 3) float64
+        Columns: tool x, y, z in the base frame; proper rotations.
+    """
+    z = np.asarray(tool_z, dtype=np.float64).reshape(-1, 3)
+    z = z / np.linalg.norm(z, axis=1, keepdims=True)
+    xr = np.asarray(x_ref, dtype=np.float64)
+    x = xr - (z @ xr)[:, None] * z
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=2)
+
+
+def reference_x(mean_tool_z: np.ndarray) -> np.ndarray:
+    """A tool-x reference for a pass: base +x, or base -z when tool z is nearly along x.
+
+    With the tool pointing down this gives ``rotvec [pi, 0, 0]`` (tool x = base x, tool y = -base y)
+    for a side face facing +-x the tool x points down.
+    """
+    z = np.asarray(mean_tool_z, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    return np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.8 else np.array([0.0, 0.0, -1.0])
+
+
+def continuous_rotvecs(rotations: np.ndarray) -> np.ndarray:
+    """Rotation vectors (N, 3) of a sequence of rotations, without sign flips near pi.
+
+    A rotation by about pi about ``k`` is both ``pi k`` and ``-pi k``; the principal
+    vectors of two nearly equal tool-down poses can point opposite ways. Where consecutive
+    vectors disagree, the equivalent ``v - 2 pi v / |v|`` (same rotation) is used, so the
+    numbers follow the motion. Each vector still encodes exactly its rotation.
+    """
+    out = np.array([matrix_to_rotvec(r) for r in rotations]).reshape(-1, 3)
+    for i in range(1, len(out)):
+        v = out[i]
+        th = float(np.linalg.norm(v))
+        if th > 1e-9 and v @ out[i - 1] < 0:
+            alt = v - 2 * math.pi * v / th
+            if np.linalg.norm(alt - out[i - 1]) < np.linalg.norm(v - out[i - 1]):
+                out[i] = alt
+    return out
+
+
+def poses_to_ur(positions_m: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """UR poses ``[x, y, z, rx, ry, rz]`` (metres, continuous rotation vectors in radians), (N, 6)."""
+    rv = continuous_rotvecs(rotations)
+    return np.hstack([np.asarray(positions_m).reshape(-1, 3), rv])
+
+
+def ur_to_matrix(pose: Any) -> np.ndarray:
+    """4x4 transform of a UR pose ``[x, y, z, rx, ry, rz]``."""
+    p = np.asarray(pose, dtype=np.float64)
+    m = np.eye(4)
+    m[:3, :3] = rotvec_to_matrix(p[3:6])
+    m[:3, 3] = p[:3]
+    return m
+
+
+def tcp2base_matrices(positions_m: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) ``tcp2base`` from positions (N, 3) and rotations (N, 3, 3)."""
+    n = len(positions_m)
+    m = np.tile(np.eye(4), (n, 1, 1))
+    m[:, :3, :3] = rotations
+    m[:, :3, 3] = positions_m
+    return m
+
+
+def check_reachable_path(traj: Any, robot: DHRobot = UR5E, joints_start_rad: Any = HOME_JOINTS_RAD
+                         ) -> np.ndarray:
+    """Inverse kinematics of every waypoint of a trajectory (TCP target -> flange pose).
+
+    Parameters
+    ----------
+    traj : cadless.toolpath.types.Trajectory
+        Waypoints in the base frame with rotations and ``tcp2flange``.
+    robot : DHRobot
+        Kinematic model (joint limits, singularity margins of ``check_reachable``).
+    joints_start_rad : (6,) float, radians
+        Configuration the first solution is chosen nearest to.
+
+    Returns
+    -------
+    joints_rad : (N, 6) float64, radians
+        One solution per waypoint, each nearest to the previous one.
+
+    Raises
+    ------
+    UnreachableError
+        Listing the unreachable waypoints (global indices, as in ``trajectory.json``) and
+        why (beyond reach, joint limits, singularity, or a configuration flip between two
+        contact waypoints).
+    """
+    from cadless.toolpath.types import CONTACT
+
+    w = traj.stacked()
+    flange2base = flange2base_from_tcp(tcp2base_matrices(w["positions_m"], w["rotations"]), traj.tcp2flange)
+    near = np.asarray(joints_start_rad, dtype=np.float64)
+    joints = np.zeros((len(flange2base), 6))
+    bad: list[tuple[int, str]] = []
+    for i, f2b in enumerate(flange2base):
+        r = robot.check_reachable(f2b, near)
+        if not r.ok:
+            bad.append((i, r.reason))
+            joints[i] = np.nan
+            continue
+        q = np.asarray(r.joints_rad)
+        if (i > 0 and w["kind"][i] == CONTACT and w["kind"][i - 1] == CONTACT
+                and np.abs(q - near).max() > MAX_JOINT_STEP_RAD):
+            bad.append((i, f"joint jump of {math.degrees(np.abs(q - near).max()):.0f} deg from the previous "
+                           "waypoint (configuration change)"))
+        joints[i] = q
+        near = q
+    if bad:
+        reasons: dict[str, tuple[str, list[int]]] = {}
+        for i, why in bad:  # group by the kind of reason; show the first one's numbers
+            reasons.setdefault(re.sub(r"\d+(\.\d+)?", "#", why), (why, []))[1].append(i)
+        parts = [f"waypoints {_short_list(v)}: {why}" for why, v in list(reasons.values())[:4]]
+        more = "" if len(reasons) <= 4 else f"; and {len(reasons) - 4} other reasons"
+        raise UnreachableError(f"{len(bad)} of {len(flange2base)} waypoints not reachable by the {robot.name} "
+                               f"(segment of the first: {int(w['segment'][bad[0][0]])}): " + "; ".join(parts) + more)
+    return joints
+
+
+def _short_list(idx: list[int], limit: int = 6) -> str:
+    return "[" + ", ".join(map(str, idx[:limit])) + (", ..." if len(idx) > limit else "") + f"] ({len(idx)})"

@@ -1,0 +1,186 @@
+"""URScript for a UR e-Series controller: a force-controlled program from a trajectory.
+
+Per segment (pass) the program
+
+1. moves in free motion to the approach pose above the first contact waypoint;
+2. zeroes the force/torque sensor there (``zero_ftsensor``: the tool is unloaded);
+3. touch-stop: moves along tool z at the approach speed until ``tool_contact`` reports
+   contact (at most twice the approach distance; no contact stops the program);
+4. enters ``force_mode`` compliant along tool z only, pushing with the job's force, with
+   the speed limit on that axis and deviation limits on the others always set (the task
+   frame follows the surface normal: it is re-issued when tool z turns by more than
+   2 degrees);
+5. follows the contact waypoints with ``movep`` at the job's speed, blend radius below
+   0.4 times the shorter neighbouring step (so always less than half a segment);
+6. ``end_force_mode`` and retracts along tool z.
+
+``set_tcp`` (``tcp2flange``), ``set_payload``, ``force_mode_set_damping`` and
+``force_mode_set_gain_scaling`` are set explicitly at the start (their defaults differ
+between controller versions). Poses are ``p[x, y, z, rx, ry, rz]`` in the base frame,
+metres and rotation vectors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cadless import __version__
+from cadless.geometry import matrix_to_rotvec
+from cadless.robot.frames import continuous_rotvecs
+from cadless.robot.safety import SafetyLimits
+from cadless.toolpath.types import APPROACH, CONTACT, RETRACT, Trajectory
+
+
+@dataclass(frozen=True)
+class URScriptConfig:
+    """Settings of the generated program (SI units).
+
+    Attributes
+    ----------
+    damping : float
+        ``force_mode_set_damping``, 0..1 (0 no damping, 1 full).
+    gain_scaling : float
+        ``force_mode_set_gain_scaling``, 0..2.
+    accel_m_s2 : float
+        Tool acceleration of ``movel``/``movep``.
+    blend_fraction : float
+        Blend radius as a fraction of the shorter neighbouring step (< 0.5).
+    max_blend_m : float
+        Largest blend radius.
+    rotation_deviation_rad : float
+        Force-mode deviation limit about the non-compliant rotation axes.
+    retask_rad : float
+        Re-issue ``force_mode`` with a new task frame when tool z has turned this much.
+    """
+
+    damping: float = 0.1
+    gain_scaling: float = 1.0
+    accel_m_s2: float = 0.5
+    blend_fraction: float = 0.4
+    max_blend_m: float = 0.002
+    rotation_deviation_rad: float = 0.17
+    retask_rad: float = math.radians(2.0)
+
+
+def _f(x: float) -> str:
+    s = f"{x:.6f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def _pose(p: np.ndarray, r: np.ndarray | None = None, rv: np.ndarray | None = None) -> str:
+    rv = matrix_to_rotvec(r) if rv is None else rv
+    return "p[" + ", ".join(_f(v) for v in (*p, *rv)) + "]"
+
+
+def blend_radii(positions_m: np.ndarray, fraction: float, max_m: float) -> np.ndarray:
+    """Blend radius per waypoint: ``fraction`` x the shorter neighbouring step, 0 at the ends."""
+    n = len(positions_m)
+    r = np.zeros(n)
+    if n < 3:
+        return r
+    step = np.linalg.norm(np.diff(positions_m, axis=0), axis=1)
+    r[1:-1] = np.minimum(np.minimum(step[:-1], step[1:]) * fraction, max_m)
+    return r
+
+
+def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits(),
+                           cfg: URScriptConfig = URScriptConfig(), name: str = "cadless_program") -> str:
+    """The URScript program for ``traj`` (see the module docstring).
+
+    Parameters
+    ----------
+    traj : Trajectory
+        Segments of approach, contact and retract waypoints (base frame).
+    limits : SafetyLimits
+        Deviation limit and compliant-axis speed limit of ``force_mode``.
+    cfg : URScriptConfig
+    name : str
+        Name of the top-level ``def``.
+
+    Returns
+    -------
+    str
+        The program text, ending in a newline.
+    """
+    t = traj.tcp2flange
+    tcp = _pose(t[:3, 3], t[:3, :3])
+    out = [f"# cadless {__version__}: force-controlled program, {len(traj.segments)} segment(s), "
+           f"{len(traj)} waypoints",
+           "# frame: UR base; poses p[x, y, z, rx, ry, rz] in metres and rotation vectors (radians)",
+           f"# limits: force <= {_f(limits.max_force_n)} N, contact speed <= {_f(limits.max_speed_m_s)} m/s, "
+           f"touch-stop <= {_f(limits.max_approach_speed_m_s)} m/s, deviation <= {_f(limits.max_deviation_m)} m",
+           f"def {name}():",
+           f"  set_tcp({tcp})",
+           f"  set_payload({_f(traj.payload_kg)}, [{', '.join(_f(v) for v in traj.cog_m)}])",
+           f"  force_mode_set_damping({_f(cfg.damping)})",
+           f"  force_mode_set_gain_scaling({_f(cfg.gain_scaling)})",
+           "",
+           "  # Touch-stop: move along the unit direction d (base frame) at speed v until the tool",
+           "  # touches, at most max_travel metres; then go back to the first contact pose.",
+           "  def cadless_touch_stop(d, v, max_travel):",
+           "    local xd = [d[0] * v, d[1] * v, d[2] * v, 0, 0, 0]",
+           "    local t = 0",
+           "    local steps = 0",
+           "    while steps == 0:",
+           "      if t > max_travel / v:",
+           "        stopl(1.0)",
+           "        popup(\"cadless: no contact within the touch-stop travel\", title=\"cadless\", error=True, blocking=True)",
+           "        halt",
+           "      end",
+           "      speedl(xd, 0.5, 0.008)",
+           "      t = t + 0.008",
+           "      steps = tool_contact(xd)",
+           "    end",
+           "    stopl(3.0)",
+           "    movel(get_forward_kin(get_actual_joint_positions_history(steps)), a=0.1, v=v)",
+           "  end",
+           ""]
+    for si, seg in enumerate(traj.segments):
+        c = np.flatnonzero(seg.kind == CONTACT)
+        if len(c) == 0:
+            continue
+        a = np.flatnonzero(seg.kind == APPROACH)
+        rt = np.flatnonzero(seg.kind == RETRACT)
+        p, rot = seg.positions_m, seg.rotations
+        rvs = continuous_rotvecs(rot)
+        force = float(seg.force_n[c].max())
+        first = c[0]
+        out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
+        out.append(f"  textmsg(\"cadless: segment {si}\")")
+        if len(a):
+            out.append(f"  movel({_pose(p[a[0]], rv=rvs[a[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[a[0]])})")
+            dist = float(np.linalg.norm(p[first] - p[a[0]]))
+        else:
+            dist = 0.02
+        out.append("  sleep(0.2)")
+        out.append("  zero_ftsensor()")
+        z = rot[first][:, 2]
+        v_touch = min(float(seg.speed_m_s[first]), limits.max_approach_speed_m_s)
+        out.append(f"  cadless_touch_stop([{', '.join(_f(v) for v in z)}], {_f(v_touch)}, {_f(2 * dist)})")
+        lim = (f"[{_f(limits.max_deviation_m)}, {_f(limits.max_deviation_m)}, {_f(limits.max_approach_speed_m_s)}, "
+               f"{_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}]")
+
+        def fm(i: int) -> str:
+            return (f"  force_mode({_pose(p[i], rv=rvs[i])}, [0, 0, 1, 0, 0, 0], [0, 0, {_f(seg.force_n[i])}, 0, 0, 0], "
+                    f"2, {lim})")
+
+        out.append(fm(first))
+        task_z = z
+        radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
+        for k, i in enumerate(c[1:], start=1):
+            zi = rot[i][:, 2]
+            if math.acos(max(-1.0, min(1.0, float(zi @ task_z)))) > cfg.retask_rad:
+                out.append(fm(i))
+                task_z = zi
+            out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[i])}, "
+                       f"r={_f(radii[k])})")
+        out.append("  end_force_mode()")
+        if len(rt):
+            out.append(f"  movel({_pose(p[rt[0]], rv=rvs[rt[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[rt[0]])})")
+        out.append("")
+    out.append("  textmsg(\"cadless: done\")")
+    out.append("end")
+    return "\n".join(out) + "\n"

@@ -1,0 +1,1 @@
+"""Tool paths: planners (zigzag, edge, spot), modifiers and the trajectory types."""

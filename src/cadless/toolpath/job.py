@@ -1,0 +1,388 @@
+"""The typed planning job: the job file's ``area``/``areas``, ``path``, ``process``, ``tool``
+and ``limits`` sections, converted from millimetres/degrees to SI in this one place.
+
+:func:`plan_job_from` takes the raw sections that :class:`cadless.config.Job` keeps and
+returns a frozen :class:`PlanJob`; every bad value raises a one-line
+:class:`~cadless.errors.ConfigError` naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import ConfigError
+from cadless.geometry import make_transform, rotvec_to_matrix
+
+MM = 1e-3
+DEG = math.pi / 180.0
+
+AREA_MODES = ("center", "face", "edges", "color", "box")
+FACES = ("top", "front", "back", "left", "right")
+#: Keys each area mode accepts (besides ``mode`` and ``label``).
+AREA_KEYS: dict[str, tuple[str, ...]] = {
+    "center": ("size_mm", "angle_deg", "top_tolerance_deg"),
+    "face": ("face", "top_tolerance_deg"),
+    "edges": ("angle_deg", "min_length_mm", "radius_mm"),
+    "color": ("rgb", "tolerance", "min_area_mm2"),
+    "box": ("min_mm", "max_mm"),
+}
+PATH_KEYS = ("pattern", "stepover_mm", "point_spacing_mm", "angle_deg", "margin_mm", "max_waypoints",
+             "approach_mm")
+PROCESS_KEYS = ("speed_mm_s", "force_n", "approach_speed_mm_s", "retract_speed_mm_s", "travel_speed_mm_s")
+TOOL_KEYS = ("tcp_mm", "tcp_rotvec_deg", "payload_kg", "cog_mm")
+
+
+@dataclass(frozen=True)
+class AreaSpec:
+    """Which part of the workpiece to work (SI units).
+
+    Attributes
+    ----------
+    mode : str
+        ``center``, ``face``, ``edges``, ``color`` or ``box``.
+    size_m : (2,) float, metres
+        ``center``: extent along base x and y (rotated by ``angle_rad`` about z).
+    angle_rad : float
+        ``center``: rotation of the rectangle about base z. ``edges``: smallest angle
+        between neighbouring normals that makes an edge.
+    top_tolerance_rad : float
+        ``center``/``face``: largest angle of a top-face normal from base +z.
+    face : str
+        ``face``: ``top``, ``front``, ``back``, ``left`` or ``right`` (contracts section 5).
+    rgb : (3,) float, 0..255
+        ``color``: reference colour.
+    tolerance : float
+        ``color``: largest CIELAB colour difference (Delta E, CIE76) to the reference.
+    min_area_m2 : float
+        ``color``: smallest spot kept, square metres.
+    min_length_m : float
+        ``edges``: shortest edge polyline kept, metres.
+    radius_m : float
+        ``edges``: neighbourhood radius of the normal-variation test, metres.
+    min_m, max_m : (3,) float, metres, base frame
+        ``box`` bounds.
+    label : str
+        Name in messages and logs (default: the mode).
+    """
+
+    mode: str = "center"
+    size_m: tuple[float, float] = (0.060, 0.040)
+    angle_rad: float = 0.0
+    top_tolerance_rad: float = 45.0 * DEG
+    face: str = "top"
+    rgb: tuple[float, float, float] = (200.0, 30.0, 30.0)
+    tolerance: float = 20.0
+    min_area_m2: float = 20e-6
+    min_length_m: float = 0.020
+    radius_m: float = 0.004
+    min_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    max_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    label: str = ""
+
+    def describe(self) -> str:
+        """The mode and its parameters in job-file units, for error messages."""
+        m = self.mode
+        if m == "center":
+            return f"center (size_mm {[round(v / MM, 1) for v in self.size_m]})"
+        if m == "face":
+            return f"face {self.face}"
+        if m == "edges":
+            return f"edges (angle_deg {self.angle_rad / DEG:.0f}, min_length_mm {self.min_length_m / MM:.0f})"
+        if m == "color":
+            return f"color (rgb {[round(c) for c in self.rgb]}, tolerance {self.tolerance:g})"
+        return f"box (min_mm {[round(v / MM, 1) for v in self.min_m]}, max_mm {[round(v / MM, 1) for v in self.max_m]})"
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """How to cover a selected area.
+
+    Attributes
+    ----------
+    pattern : str
+        Planner name: ``zigzag`` or ``spot`` (``edges`` areas always use ``edge``).
+    stepover_m : float, metres
+        Distance between neighbouring raster lines / spiral turns (the tool's working width).
+    point_spacing_m : float, metres
+        Distance between consecutive waypoints along the path.
+    angle_rad : float or None
+        Raster direction about the area's normal; None: along the area's long side.
+    margin_m : float or None
+        Inset from the area's border; None: half the stepover (the tool stays inside).
+    max_waypoints : int
+        Most contact waypoints in one segment; a longer pass gets a larger spacing.
+    approach_m : float, metres
+        Distance of the approach and retract poses from the surface, along tool z.
+    """
+
+    pattern: str = "zigzag"
+    stepover_m: float = 0.005
+    point_spacing_m: float = 0.002
+    angle_rad: float | None = None
+    margin_m: float | None = None
+    max_waypoints: int = 1000
+    approach_m: float = 0.020
+
+    @property
+    def inset_m(self) -> float:
+        return self.stepover_m / 2.0 if self.margin_m is None else self.margin_m
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """Speeds and force of the contact operation (SI).
+
+    Attributes
+    ----------
+    speed_m_s : float
+        Tool speed along the path in contact.
+    force_n : float
+        Contact force along tool z.
+    approach_speed_m_s : float
+        Touch-stop speed towards the surface.
+    retract_speed_m_s : float
+        Speed leaving the surface.
+    travel_speed_m_s : float
+        Free-motion speed to the approach poses.
+    """
+
+    speed_m_s: float = 0.020
+    force_n: float = 10.0
+    approach_speed_m_s: float = 0.005
+    retract_speed_m_s: float = 0.050
+    travel_speed_m_s: float = 0.100
+
+
+@dataclass(frozen=True, eq=False)
+class ToolSpec:
+    """The tool on the flange.
+
+    Attributes
+    ----------
+    tcp2flange : (4, 4) float64
+        Tool centre point in the flange frame (default: 100 mm along flange z).
+    payload_kg : float
+    cog_m : (3,) float64, metres, flange frame
+    """
+
+    tcp2flange: np.ndarray = field(default_factory=lambda: make_transform(None, (0.0, 0.0, 0.100)))
+    payload_kg: float = 0.5
+    cog_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.050]))
+
+
+@dataclass(frozen=True)
+class AreaJob:
+    """One area with the path and process to cover it."""
+
+    area: AreaSpec
+    path: PathSpec
+    process: ProcessSpec
+
+
+@dataclass(frozen=True, eq=False)
+class PlanJob:
+    """Everything planning needs: areas in execution order, the tool and the safety limits."""
+
+    areas: tuple[AreaJob, ...]
+    tool: ToolSpec
+    limits: Any  # cadless.robot.safety.SafetyLimits (kept untyped here to avoid a cycle)
+
+
+# ------------------------------------------------------------------------------- parsing
+
+
+def _num(d: dict[str, Any], key: str, where: str, default: float, lo: float | None = 0.0,
+         hi: float | None = None, strict: bool = True) -> float:
+    if key not in d or d[key] is None:
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f"{where}.{key}: expected a number, got {v!r}")
+    v = float(v)
+    if lo is not None and (v <= lo if strict else v < lo):
+        raise ConfigError(f"{where}.{key}: expected a number {'>' if strict else '>='} {lo:g}, got {v:g}")
+    if hi is not None and v > hi:
+        raise ConfigError(f"{where}.{key}: expected at most {hi:g}, got {v:g}")
+    return v
+
+
+def _vec(d: dict[str, Any], key: str, where: str, n: int, default: Any) -> tuple[float, ...]:
+    if key not in d or d[key] is None:
+        return tuple(default)
+    v = d[key]
+    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+        raise ConfigError(f"{where}.{key}: expected {n} numbers, got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+def _mapping(v: Any, where: str) -> dict[str, Any]:
+    if v is None:
+        return {}
+    if not isinstance(v, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {v!r}")
+    return v
+
+
+def _unknown(d: dict[str, Any], known: tuple[str, ...], where: str) -> None:
+    extra = sorted(set(d) - set(known))
+    if extra:
+        raise ConfigError(f"{where}: unknown keys {extra}; expected some of {list(known)}")
+
+
+def parse_area(d: Any, where: str = "area") -> AreaSpec:
+    """An :class:`AreaSpec` from a job file's ``area`` mapping (millimetres, degrees)."""
+    d = _mapping(d, where)
+    mode = d.get("mode", "center")
+    if mode not in AREA_MODES:
+        raise ConfigError(f"{where}.mode: expected one of {', '.join(AREA_MODES)}, got {mode!r}")
+    _unknown(d, ("mode", "label", "path", "process") + AREA_KEYS[mode], where)
+    label = d.get("label", mode)
+    if not isinstance(label, str):
+        raise ConfigError(f"{where}.label: expected a string, got {label!r}")
+    kw: dict[str, Any] = {"mode": mode, "label": label}
+    base = AreaSpec()
+    if mode == "center":
+        size = _vec(d, "size_mm", where, 2, [v / MM for v in base.size_m])
+        if min(size) <= 0:
+            raise ConfigError(f"{where}.size_mm: expected 2 positive numbers, got {list(size)}")
+        kw["size_m"] = (size[0] * MM, size[1] * MM)
+        kw["angle_rad"] = _num(d, "angle_deg", where, 0.0, lo=None) * DEG
+    if mode in ("center", "face"):
+        kw["top_tolerance_rad"] = _num(d, "top_tolerance_deg", where, 45.0, hi=89.0) * DEG
+    if mode == "face":
+        face = d.get("face", "top")
+        if face not in FACES:
+            raise ConfigError(f"{where}.face: expected one of {', '.join(FACES)}, got {face!r}")
+        kw["face"] = face
+    if mode == "edges":
+        kw["angle_rad"] = _num(d, "angle_deg", where, 30.0, hi=150.0) * DEG
+        kw["min_length_m"] = _num(d, "min_length_mm", where, base.min_length_m / MM) * MM
+        kw["radius_m"] = _num(d, "radius_mm", where, base.radius_m / MM) * MM
+    if mode == "color":
+        if "rgb" not in d:
+            raise ConfigError(f"{where}.rgb: color mode needs a reference colour rgb: [r, g, b] (0..255)")
+        rgb = _vec(d, "rgb", where, 3, base.rgb)
+        if min(rgb) < 0 or max(rgb) > 255:
+            raise ConfigError(f"{where}.rgb: expected 3 numbers in 0..255, got {list(rgb)}")
+        kw["rgb"] = rgb
+        kw["tolerance"] = _num(d, "tolerance", where, base.tolerance)
+        kw["min_area_m2"] = _num(d, "min_area_mm2", where, base.min_area_m2 / MM**2, strict=False) * MM**2
+    if mode == "box":
+        if "min_mm" not in d or "max_mm" not in d:
+            raise ConfigError(f"{where}: box mode needs min_mm: [x, y, z] and max_mm: [x, y, z] (base frame)")
+        lo, hi = _vec(d, "min_mm", where, 3, ()), _vec(d, "max_mm", where, 3, ())
+        if any(h <= l for l, h in zip(lo, hi)):
+            raise ConfigError(f"{where}: max_mm must exceed min_mm on every axis, got {list(lo)} .. {list(hi)}")
+        kw["min_m"] = tuple(v * MM for v in lo)
+        kw["max_m"] = tuple(v * MM for v in hi)
+    return AreaSpec(**kw)
+
+
+def parse_path(d: Any, where: str = "path") -> PathSpec:
+    """A :class:`PathSpec` from a job file's ``path`` mapping (millimetres, degrees)."""
+    from cadless.toolpath.planners import PLANNERS
+
+    d = _mapping(d, where)
+    _unknown(d, PATH_KEYS, where)
+    base = PathSpec()
+    pattern = d.get("pattern", base.pattern)
+    if pattern not in PLANNERS:
+        raise ConfigError(f"{where}.pattern: expected one of {', '.join(PLANNERS)}, got {pattern!r}")
+    stepover = _num(d, "stepover_mm", where, base.stepover_m / MM) * MM
+    spacing = _num(d, "point_spacing_mm", where, base.point_spacing_m / MM) * MM
+    if spacing < 0.2 * MM:
+        raise ConfigError(f"{where}.point_spacing_mm: expected at least 0.2 mm, got {spacing / MM:g}")
+    angle = d.get("angle_deg")
+    margin = d.get("margin_mm")
+    mw = d.get("max_waypoints", base.max_waypoints)
+    if isinstance(mw, bool) or not isinstance(mw, int) or mw < 2:
+        raise ConfigError(f"{where}.max_waypoints: expected an integer >= 2, got {mw!r}")
+    return PathSpec(
+        pattern=pattern, stepover_m=stepover, point_spacing_m=spacing,
+        angle_rad=None if angle is None else _num(d, "angle_deg", where, 0.0, lo=None) * DEG,
+        margin_m=None if margin is None else _num(d, "margin_mm", where, 0.0, strict=False) * MM,
+        max_waypoints=mw, approach_m=_num(d, "approach_mm", where, base.approach_m / MM) * MM)
+
+
+def parse_process(d: Any, where: str = "process") -> ProcessSpec:
+    """A :class:`ProcessSpec` from a job file's ``process`` mapping (mm/s, newtons)."""
+    d = _mapping(d, where)
+    _unknown(d, PROCESS_KEYS, where)
+    b = ProcessSpec()
+    return ProcessSpec(
+        speed_m_s=_num(d, "speed_mm_s", where, b.speed_m_s / MM) * MM,
+        force_n=_num(d, "force_n", where, b.force_n),
+        approach_speed_m_s=_num(d, "approach_speed_mm_s", where, b.approach_speed_m_s / MM) * MM,
+        retract_speed_m_s=_num(d, "retract_speed_mm_s", where, b.retract_speed_m_s / MM) * MM,
+        travel_speed_m_s=_num(d, "travel_speed_mm_s", where, b.travel_speed_m_s / MM) * MM)
+
+
+def parse_tool(d: Any, where: str = "tool") -> ToolSpec:
+    """A :class:`ToolSpec` from a job file's ``tool`` mapping.
+
+    ``tcp_mm`` (flange frame, default [0, 0, 100]), ``tcp_rotvec_deg`` (rotation vector in
+    degrees, default [0, 0, 0]), ``payload_kg`` (default 0.5), ``cog_mm`` (default
+    [0, 0, 50]).
+    """
+    d = _mapping(d, where)
+    _unknown(d, TOOL_KEYS, where)
+    tcp = np.array(_vec(d, "tcp_mm", where, 3, (0.0, 0.0, 100.0))) * MM
+    rv = np.array(_vec(d, "tcp_rotvec_deg", where, 3, (0.0, 0.0, 0.0))) * DEG
+    payload = _num(d, "payload_kg", where, 0.5, strict=False, hi=5.0)  # UR5e payload 5 kg
+    cog = np.array(_vec(d, "cog_mm", where, 3, (0.0, 0.0, 50.0))) * MM
+    if np.linalg.norm(tcp) > 0.5:
+        raise ConfigError(f"{where}.tcp_mm: a TCP {np.linalg.norm(tcp) / MM:.0f} mm from the flange is "
+                          "implausible (expected under 500 mm; millimetres, not metres?)")
+    return ToolSpec(make_transform(rotvec_to_matrix(rv), tcp), payload, cog)
+
+
+def plan_job_from(area: Any = None, path: Any = None, process: Any = None, areas: Any = None,
+                  tool: Any = None, limits: Any = None) -> PlanJob:
+    """Build and validate the typed :class:`PlanJob` from the job file's raw sections.
+
+    Parameters
+    ----------
+    area : mapping
+        The ``area`` section (one area), used when ``areas`` is absent.
+    path, process : mapping
+        Defaults for every area (contracts section 5).
+    areas : list of mappings, optional
+        Several areas, in execution order; each is an ``area`` mapping that may carry its
+        own ``path`` and ``process`` mappings, overriding the job's keys.
+    tool, limits : mapping, optional
+        See :func:`parse_tool` and :func:`cadless.robot.safety.parse_limits`.
+
+    Raises
+    ------
+    ConfigError
+        Naming the field, on any bad value, and when a process asks for more than the
+        safety limits allow (see :func:`cadless.robot.safety.check_process`).
+    """
+    from cadless.robot.safety import check_process, parse_limits
+
+    path = _mapping(path, "path")
+    process = _mapping(process, "process")
+    if areas is not None:
+        if not isinstance(areas, list) or not areas:
+            raise ConfigError(f"areas: expected a non-empty list of area mappings, got {areas!r}")
+        raw = [(a, f"areas[{i}]") for i, a in enumerate(areas)]
+    else:
+        raw = [(area if area is not None else {"mode": "center", "size_mm": [60, 40]}, "area")]
+    lim = parse_limits(limits)
+    jobs = []
+    for a, where in raw:
+        a = _mapping(a, where)
+        spec = parse_area(a, where)
+        p = parse_path({**path, **_mapping(a.get("path"), f"{where}.path")},
+                       f"{where}.path" if "path" in a else "path")
+        pr = parse_process({**process, **_mapping(a.get("process"), f"{where}.process")},
+                           f"{where}.process" if "process" in a else "process")
+        check_process(pr, lim, f"{where}.process" if "process" in a else "process")
+        jobs.append(AreaJob(spec, p, pr))
+    return PlanJob(tuple(jobs), parse_tool(tool), lim)
+

@@ -1,0 +1,229 @@
+"""Planners: a selected region of the surface -> tool paths (contact waypoints only).
+
+A planner is a function ``(region, path_spec) -> list[ToolPath]``; :data:`PLANNERS` is the
+registry (style guide, convention 9). Waypoints come out on the region's surface with its
+smoothed outward normals; the modifiers then snap them to the reconstructed surface,
+space them uniformly, attach speed and force and add approach and retract moves.
+
+Area planners work in a 2D chart of the region: the plane through its centroid normal to
+its mean outward normal, with ``u`` along the long side (or ``path_spec.angle_rad``). The
+region's footprint in the chart is rasterised (0.5 mm cells), closed over the point
+spacing, and eroded by the inset (half the stepover by default, so a tool as wide as the
+stepover stays inside the area). Heights and normals come from the nearest region points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from cadless.o3d_adapter import KDTree
+
+from cadless.errors import EmptyRegionError
+from cadless.robot.frames import reference_x
+from cadless.select.regions import Region
+from cadless.toolpath.job import PathSpec
+from cadless.toolpath.types import ToolPath
+
+#: Cell of the 2D footprint raster, metres.
+GRID_M = 0.0005
+#: The first and last raster lines are kept this far inside the footprint's border, metres.
+EDGE_TOL_M = 0.001
+
+
+class Planner(Protocol):
+    def __call__(self, region: Region, spec: PathSpec) -> list[ToolPath]: ...
+
+
+@dataclass(frozen=True, eq=False)
+class Chart:
+    """A 2D chart of a region: ``p = origin + u e_u + v e_v + w normal``."""
+
+    origin: np.ndarray
+    e_u: np.ndarray
+    e_v: np.ndarray
+    normal: np.ndarray
+
+    def to_uvw(self, p: np.ndarray) -> np.ndarray:
+        d = p - self.origin
+        return np.stack([d @ self.e_u, d @ self.e_v, d @ self.normal], axis=1)
+
+    def to_xyz(self, uvw: np.ndarray) -> np.ndarray:
+        return self.origin + uvw[:, :1] * self.e_u + uvw[:, 1:2] * self.e_v + uvw[:, 2:3] * self.normal
+
+
+def make_chart(region: Region, angle_rad: float | None) -> Chart:
+    """Chart with ``u`` along the region's long side (PCA) or at ``angle_rad`` from tool x."""
+    n = region.mean_normal
+    o = region.points.points_m.mean(axis=0)
+    x = reference_x(-n)
+    x = x - (x @ n) * n
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    if angle_rad is None:
+        d = region.points.points_m - o
+        uv = np.stack([d @ x, d @ y], 1)
+        evals, evecs = np.linalg.eigh(np.cov(uv.T))
+        a = evecs[:, int(np.argmax(evals))]
+        if a[0] < 0:
+            a = -a
+        e_u = a[0] * x + a[1] * y
+    else:
+        e_u = math.cos(angle_rad) * x + math.sin(angle_rad) * y
+    e_u /= np.linalg.norm(e_u)
+    return Chart(o, e_u, np.cross(n, e_u), n)
+
+
+@dataclass(frozen=True, eq=False)
+class Footprint:
+    """The region's inner footprint in its chart: a boolean raster of allowed tool centres."""
+
+    inner: np.ndarray  # (nu, nv) bool
+    u0: float
+    v0: float
+
+    def index(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return (np.round((u - self.u0) / GRID_M).astype(int), np.round((v - self.v0) / GRID_M).astype(int))
+
+    def contains(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        i, j = self.index(u, v)
+        ok = (i >= 0) & (j >= 0) & (i < self.inner.shape[0]) & (j < self.inner.shape[1])
+        out = np.zeros(len(u), bool)
+        out[ok] = self.inner[i[ok], j[ok]]
+        return out
+
+    def uv(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.u0 + i * GRID_M, self.v0 + j * GRID_M
+
+
+def footprint(uv: np.ndarray, inset_m: float) -> Footprint:
+    """Inner footprint of chart points ``uv`` (N, 2): closed over the point gaps, eroded by the inset."""
+    tree = KDTree(uv)
+    # Typical point spacing: the median distance to the 4th neighbour (robust to noise,
+    # which makes nearest-neighbour distances misleadingly small).
+    gap = float(np.median(tree.query(uv[:: max(1, len(uv) // 2000)], k=min(5, len(uv)))[0][:, -1]))
+    close = 1.5 * max(gap, GRID_M)
+    pad = close + 2 * GRID_M
+    lo = uv.min(0) - pad
+    shape = np.ceil((uv.max(0) + pad - lo) / GRID_M).astype(int) + 1
+    occ = np.zeros(shape, bool)
+    ij = np.round((uv - lo) / GRID_M).astype(int)
+    occ[ij[:, 0], ij[:, 1]] = True
+    dilated = _distance_to_false(~occ) * GRID_M <= close
+    inner = _distance_to_false(dilated) * GRID_M > close + inset_m
+    return Footprint(inner, float(lo[0]), float(lo[1]))
+
+
+def _distance_to_false(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance (cells) of each True cell to the nearest False cell.
+
+    OpenCV's precise distance transform: the same result as scipy.ndimage's
+    ``distance_transform_edt`` without importing scipy.ndimage (0.2 s) in every run.
+    """
+    import cv2
+
+    return cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+
+
+def lift(chart: Chart, region: Region, uv: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """3D points and normals over chart coordinates from the k nearest region points."""
+    uvw = chart.to_uvw(region.points.points_m)
+    _, idx = KDTree(uvw[:, :2]).query(uv, k=min(k, len(uvw)))
+    idx = np.atleast_2d(idx.T).T if idx.ndim == 1 else idx
+    w = uvw[idx, 2].mean(axis=1)
+    nrm = region.points.normals[idx].mean(axis=1)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    return chart.to_xyz(np.column_stack([uv, w])), nrm
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs (inclusive) of the True runs of a 1D mask."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+
+
+def _line(a: float, b: float, spacing: float) -> np.ndarray:
+    n = max(1, int(math.ceil(abs(b - a) / spacing - 1e-9)))
+    return np.linspace(a, b, n + 1)
+
+
+def plan_zigzag(region: Region, spec: PathSpec) -> list[ToolPath]:
+    """Zigzag raster: lines ``stepover`` apart along ``u``, alternating direction; one pass."""
+    chart = make_chart(region, spec.angle_rad)
+    uv = chart.to_uvw(region.points.points_m)[:, :2]
+    fp = footprint(uv, spec.inset_m)
+    cols = np.flatnonzero(fp.inner.any(axis=0))
+    if len(cols) == 0:
+        raise EmptyRegionError(f"area {region.label}: narrower than twice the inset "
+                               f"({spec.inset_m * 1e3:.1f} mm); nothing to cover with a zigzag")
+    v_lo, v_hi = fp.v0 + cols[0] * GRID_M, fp.v0 + cols[-1] * GRID_M
+    # The footprint's border is ragged by the depth noise: keep the outer lines 1 mm inside.
+    if v_hi - v_lo > 4 * EDGE_TOL_M:
+        v_lo, v_hi = v_lo + EDGE_TOL_M, v_hi - EDGE_TOL_M
+    n_lines = max(1, int(math.ceil((v_hi - v_lo) / spec.stepover_m - 1e-6)) + 1)
+    vs = np.linspace(v_lo, v_hi, n_lines) if n_lines > 1 else np.array([(v_lo + v_hi) / 2])
+    pieces = []
+    for v in vs:
+        j = int(round((v - fp.v0) / GRID_M))
+        runs = _runs(fp.inner[:, j])
+        longest = max((e - a for a, e in runs), default=0)
+        # drop fragments shorter than a step (noise on the border), unless nothing else is there
+        runs = [(a, e) for a, e in runs if (e - a) * GRID_M >= spec.point_spacing_m or e - a == longest]
+        if not runs:
+            continue
+        us = np.concatenate([_line(fp.u0 + a * GRID_M, fp.u0 + b * GRID_M, spec.point_spacing_m)
+                             for a, b in runs])
+        if len(pieces) % 2:
+            us = us[::-1]
+        pieces.append(np.column_stack([us, np.full(len(us), v)]))
+    pts, nrm = lift(chart, region, np.vstack(pieces))
+    return [ToolPath.contact_only(pts, nrm, region.label)]
+
+
+def plan_spot(region: Region, spec: PathSpec) -> list[ToolPath]:
+    """Spot coverage: an Archimedean spiral from the region's centre, ``stepover`` per turn."""
+    chart = make_chart(region, spec.angle_rad)
+    uv = chart.to_uvw(region.points.points_m)[:, :2]
+    fp = footprint(uv, spec.inset_m)
+    ii, jj = np.nonzero(fp.inner)
+    if len(ii) == 0:
+        c = uv.mean(axis=0, keepdims=True)
+        pts, nrm = lift(chart, region, c)
+        return [ToolPath.contact_only(pts, nrm, region.label)]
+    cu, cv = fp.uv(ii, jj)
+    centre = np.array([cu.mean(), cv.mean()])
+    r_max = float(np.sqrt((cu - centre[0]) ** 2 + (cv - centre[1]) ** 2).max())
+    b = spec.stepover_m / (2 * math.pi)
+    theta, out = 0.0, [centre]
+    while b * theta <= r_max:
+        r = b * theta
+        theta += spec.point_spacing_m / math.hypot(r, b) if r > spec.point_spacing_m else 2 * math.pi / 6
+        r = b * theta
+        out.append(centre + r * np.array([math.cos(theta), math.sin(theta)]))
+    q = np.array(out)
+    q = q[fp.contains(q[:, 0], q[:, 1]) | (np.arange(len(q)) == 0)]
+    pts, nrm = lift(chart, region, q)
+    return [ToolPath.contact_only(pts, nrm, region.label)]
+
+
+def plan_edge(region: Region, spec: PathSpec) -> list[ToolPath]:
+    """Follow an edge polyline; normals are the mean of the region's normals nearby (the bisector)."""
+    line = region.polyline_m
+    if line is None or len(line) < 2:
+        raise EmptyRegionError(f"area {region.label}: the edge planner needs an edge polyline")
+    from scipy.spatial import cKDTree  # radius queries: edge paths only
+
+    tree = cKDTree(region.points.points_m)
+    nb = tree.query_ball_point(line, 0.004)
+    nrm = np.array([region.points.normals[i].mean(0) if len(i) else region.mean_normal for i in nb])
+    return [ToolPath.contact_only(line, nrm, region.label)]
+
+
+#: Path patterns; a new pattern is one new entry. ``edge`` is used for ``edges`` areas.
+PLANNERS: dict[str, Planner] = {
+    "zigzag": plan_zigzag,
+    "spot": plan_spot,
+    "edge": plan_edge,
+}

@@ -1,0 +1,102 @@
+"""Planning on small simulated scans (d415 preset): accuracy, every area mode, colour spot, CLI.
+
+Half-resolution images, 5 views and 2 mm voxels keep this to a few seconds; the full-size
+figures are in docs/planning.md.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cadless.cli import main
+from cadless.robot.urscript_lint import lint_urscript
+from cadless.scan.simulate import SimConfig, simulate
+from cadless.scan.workpieces import PaintedSpot
+from cadless.toolpath.accuracy import trajectory_accuracy
+
+
+@pytest.fixture(scope="module", params=["box", "curved"])
+def finished_run(request, tmp_path_factory):
+    root = tmp_path_factory.mktemp(f"plan-{request.param}")
+    scan, out = root / "scan", root / "run"
+    simulate(scan, SimConfig(workpiece=request.param, views=5, image_scale=0.5, preset="d415", seed=3,
+                             spot=PaintedSpot(center_xy_m=(0.01, 0.005), radius_m=0.012)), progress=False)
+    assert main(["run", str(scan), "--out", str(out), "--voxel-mm", "2"]) == 0
+    return scan, out
+
+
+def _waypoints(out):
+    return json.loads((out / "trajectory.json").read_text())["waypoints"]
+
+
+def test_default_job_accuracy_and_speed(finished_run):
+    scan, out = finished_run
+    assert (out / "program.script").is_file()
+    acc = trajectory_accuracy(out / "trajectory.json", scan / "truth" / "workpiece.stl")
+    assert acc["missed"] == 0 and acc["contact_waypoints"] > 150
+    assert acc["distance_mm"]["mean"] < 0.6 and acc["distance_mm"]["max"] < 1.5
+    assert acc["angle_deg"]["mean"] < 3.0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["planning"]["ok"] and 0 < m["timings_s"]["planning"] < 1.0   # noisy on a shared machine
+    assert lint_urscript((out / "program.script").read_text()) == []
+
+
+AREAS = {
+    "center": "area: {mode: center, size_mm: [30, 20]}",
+    "top": "area: {mode: face, face: top}\npath: {stepover_mm: 10}",
+    "front": "area: {mode: face, face: front}",
+    "left": "area: {mode: face, face: left}",
+    "right": "area: {mode: face, face: right}",
+    "edges": "area: {mode: edges}",
+    "color": "area: {mode: color, rgb: [200, 30, 30], tolerance: 20}\npath: {pattern: spot}",
+    "box": "area: {mode: box, min_mm: [-20, -490, 0], max_mm: [20, -450, 200]}",
+}
+
+
+@pytest.mark.parametrize("mode", list(AREAS))
+def test_every_area_mode_plans_an_ordered_reachable_path(finished_run, mode, tmp_path, capsys):
+    scan, out = finished_run
+    job = tmp_path / "job.yaml"
+    job.write_text(AREAS[mode] + "\n")
+    assert main(["plan", str(out), "--job", str(job)]) == 0, capsys.readouterr().err  # checks reachability
+    w = _waypoints(out)
+    contact = [x for x in w if x["force_n"] > 0]
+    assert len(contact) >= 10
+    for seg in {x["segment"] for x in contact}:
+        p = np.array([x["position_m"] for x in contact if x["segment"] == seg])
+        step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        assert step.max() < 0.0021 if mode != "top" else step.max() < 0.0101   # ordered: no jumps
+    assert lint_urscript((out / "program.script").read_text()) == []
+    if mode == "color":   # the painted spot, found by colour
+        spot = json.loads((scan / "truth" / "truth.json").read_text())["workpiece"]["spot"]
+        centre = np.mean([x["position_m"] for x in contact], axis=0)
+        assert np.linalg.norm(centre[:2] - np.asarray(spot["center_m"])[:2]) < 0.003
+
+
+def test_plan_refuses_unsafe_and_bad_jobs(finished_run, tmp_path, capsys):
+    _, out = finished_run
+    before = (out / "trajectory.json").read_text()
+    job = tmp_path / "job.yaml"
+    for text, code, pattern in [("process: {force_n: 45}", 2, "exceeds the safety limit 30 N"),
+                                ("area: {mode: color, rgb: [0, 0, 255]}", 1, "nearest colour present"),
+                                ("area: {mode: face, face: frnt}", 2, "area.face")]:
+        job.write_text(text + "\n")
+        assert main(["plan", str(out), "--job", str(job)]) == code
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and pattern in err, err
+    assert (out / "trajectory.json").read_text() == before   # a failed plan leaves the run as it was
+
+
+def test_run_keeps_the_reconstruction_when_planning_fails(finished_run, tmp_path, capsys):
+    scan, _ = finished_run
+    job = tmp_path / "job.yaml"
+    job.write_text("area: {mode: color, rgb: [0, 0, 255], tolerance: 5}\n")
+    out = tmp_path / "run"
+    assert main(["run", str(scan), "--out", str(out), "--voxel-mm", "2", "--job", str(job)]) == 0
+    assert (out / "workpiece.ply").is_file() and not (out / "trajectory.json").exists()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["planning"]["ok"] is False and "nearest colour present" in m["planning"]["error"]
+    assert "no trajectory planned" in capsys.readouterr().err
