@@ -1,0 +1,124 @@
+"""Pose source ``odometry``: short simulated sequences against the true poses, and failures."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cadless.errors import ConfigError, OdometryFailedError, ScanFormatError
+from cadless.geometry import invert_transform, make_transform, rotvec_to_matrix
+from cadless.poses.odometry import OdometryConfig, motion_size, odometry_camera_poses
+from cadless.scan.folder import load_frame, read_scan
+from cadless.scan.simulate import SimConfig, simulate
+
+#: 320x180 test images: odometry at full (test) resolution.
+CFG = OdometryConfig(stride_px=1)
+
+
+def _relative_errors(cam2base, frames, truth):
+    """(mm, deg) of each frame's pose relative to frame 0, estimate vs truth."""
+    out = []
+    for k, f in enumerate(frames):
+        est = invert_transform(cam2base[0]) @ cam2base[k]
+        true = invert_transform(truth[frames[0]]) @ truth[f]
+        m, d = motion_size(invert_transform(true) @ est)
+        out.append((m * 1e3, d))
+    return np.array(out)
+
+
+def test_odometry_follows_the_sweep(sweep):
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, CFG)
+    assert frames == tuple(range(12)) and info["skipped_frames"] == [] and info["failures"] == []
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    # 12 frames x 14 mm = 154 mm of camera travel, tracked to ~1-2 mm at 320x180.
+    assert err[:, 0].max() < 3.0, err
+    assert err[:, 1].max() < 0.3, err
+    # Anchored in the base frame by frame 0's robot pose (d415 hand-eye error 0.3 mm).
+    assert np.allclose(cam2base[0], sweep.scan.frames[0].flange2base @ sweep.scan.cam2flange)
+    assert info["keyframes"] >= 3 and 0.5 < info["fitness"]["min"] <= 1.0
+    assert info["vs_robot"]["translation_m"]["max"] < 0.004   # robot poses recorded too: compared
+
+
+def test_odometry_results_stay_rigid(sweep):
+    cam2base, _, _ = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, CFG)
+    r = cam2base[:, :3, :3]
+    assert np.abs(np.einsum("nji,njk->nik", r, r) - np.eye(3)).max() < 1e-9
+    assert np.allclose(np.linalg.det(r), 1.0)
+
+
+def test_pose_graph_option_runs(sweep):
+    cfg = dataclasses.replace(CFG, loop_closure=True, loop_max_deg=30.0)
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, cfg)
+    assert info["loop_closures"]["tried"] >= 1
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    assert err[:, 0].max() < 3.0 and err[:, 1].max() < 0.3
+
+
+@pytest.fixture(scope="module")
+def elsewhere(tmp_path_factory):
+    """A view of another part of the table (workpiece moved 0.35 m): no common texture."""
+    out = tmp_path_factory.mktemp("elsewhere") / "scan"
+    simulate(out, SimConfig(views=5, image_scale=0.25, position_m=(0.3, -0.45), seed=1), progress=False)
+    scan = read_scan(out)
+    return load_frame(scan, 0)
+
+
+def test_frames_without_overlap_fail_naming_the_pair(sweep, elsewhere):
+    scan = dataclasses.replace(sweep.scan, frames=sweep.scan.frames[:2])
+    colors, depths = [sweep.colors[0], elsewhere[0]], [sweep.depths[0], elsewhere[1]]
+    with pytest.raises(OdometryFailedError, match=r"odometry frames 1 -> 0: "):
+        odometry_camera_poses(scan, colors, depths, CFG)
+
+
+def test_a_frame_without_overlap_is_skipped_when_allowed(sweep, elsewhere):
+    colors, depths = list(sweep.colors), list(sweep.depths)
+    colors[6], depths[6] = elsewhere
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, colors, depths,
+                                                   dataclasses.replace(CFG, on_failure="skip"))
+    assert 6 not in frames and info["skipped_frames"] == [6] and info["failures"][0]["frames"][0] == 6
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    assert err[:, 0].max() < 3.0
+
+
+def test_a_frame_with_no_depth_is_named(sweep):
+    depths = list(sweep.depths)
+    depths[4] = np.zeros_like(depths[4])
+    with pytest.raises(OdometryFailedError, match=r"frames 4 -> \d+: frame 4 has no depth"):
+        odometry_camera_poses(sweep.scan, sweep.colors, depths, CFG)
+    _, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, depths,
+                                            dataclasses.replace(CFG, on_failure="skip"))
+    assert 4 not in frames and len(frames) == 11
+
+
+def test_too_many_failures_in_a_row_is_an_error(sweep):
+    depths = list(sweep.depths)
+    for i in (3, 4, 5):
+        depths[i] = np.zeros_like(depths[i])
+    with pytest.raises(OdometryFailedError, match="in a row"):
+        odometry_camera_poses(sweep.scan, sweep.colors, depths,
+                              dataclasses.replace(CFG, on_failure="skip", max_skipped=2))
+
+
+def test_no_first_frame_pose_is_named(sweep):
+    f0 = dataclasses.replace(sweep.scan.frames[0], flange2base=None)
+    scan = dataclasses.replace(sweep.scan, frames=(f0,) + sweep.scan.frames[1:])
+    with pytest.raises(ScanFormatError, match=r"frames\[0\].*first frame's robot pose"):
+        odometry_camera_poses(scan, sweep.colors, sweep.depths, CFG)
+
+
+def test_only_the_first_frame_needs_a_pose(sweep):
+    frames = (sweep.scan.frames[0],) + tuple(dataclasses.replace(f, flange2base=None) for f in sweep.scan.frames[1:6])
+    scan = dataclasses.replace(sweep.scan, frames=frames)
+    cam2base, used, _ = odometry_camera_poses(scan, sweep.colors[:6], sweep.depths[:6], CFG)
+    assert used == tuple(range(6))
+
+
+def test_motion_size_and_config_checks():
+    t = make_transform(rotvec_to_matrix([0.0, 0.0, np.radians(3.0)]), [0.003, 0.004, 0.0])
+    m, d = motion_size(t)
+    assert m == pytest.approx(0.005) and d == pytest.approx(3.0)
+    for bad in ({"stride_px": 3}, {"method": "icp"}, {"on_failure": "ignore"}, {"min_fitness": 1.5}):
+        with pytest.raises(ConfigError, match="odometry."):
+            OdometryConfig(**bad).check()
