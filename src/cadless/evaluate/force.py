@@ -1,0 +1,245 @@
+"""Stability of the contact force along the path: the papers' 2 / 5 / 10 N zigzag test.
+
+:func:`force_kpis` summarises an :class:`~cadless.robot.execution.ExecutionLog` over the
+phase where the contact waypoints are followed: force mean / std / min / max and the
+share of that phase (by time and by path length) with contact lost. :func:`force_sweep`
+runs one trajectory at several setpoints on an execution backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import EmptyRegionError, InputError
+
+log = logging.getLogger(__name__)
+
+#: The papers' setpoints (newtons).
+PAPER_SETPOINTS_N = (2.0, 5.0, 10.0)
+
+
+@dataclass(frozen=True)
+class ForceKpiConfig:
+    """How contact loss is judged.
+
+    Attributes
+    ----------
+    contact_lost_n : float, newtons
+        Without a physical contact flag in the log: force below this counts as lost.
+    """
+
+    contact_lost_n: float = 0.2
+
+
+def force_kpis(log_: Any, cfg: ForceKpiConfig = ForceKpiConfig()) -> dict[str, Any]:
+    """Force KPIs over the following phase of an execution log.
+
+    Parameters
+    ----------
+    log_ : ExecutionLog
+    cfg : ForceKpiConfig
+
+    Returns
+    -------
+    dict
+        ``setpoint_n``, ``mean_n``, ``std_n``, ``min_n``, ``max_n``, ``mean_error_n``,
+        ``contact_lost_time_fraction``, ``contact_lost_path_fraction``, ``duration_s``,
+        ``path_m``, ``samples``, ``contact_source`` ("physical" or "force threshold").
+
+    Raises
+    ------
+    EmptyRegionError
+        If the log has no following phase.
+    """
+    fol = np.asarray(log_.following, dtype=bool)
+    if not fol.any():
+        raise EmptyRegionError("force KPIs: the execution never followed a contact waypoint")
+    f = np.asarray(log_.force_n)[fol]
+    sp = np.asarray(log_.setpoint_n)[fol]
+    if log_.contact is not None:
+        touching = np.asarray(log_.contact, dtype=bool)[fol]
+        source = "physical"
+    else:
+        touching = f >= cfg.contact_lost_n
+        source = f"force below {cfg.contact_lost_n} N"
+    s = np.asarray(log_.path_s_m)[fol]
+    ds = np.clip(np.diff(s, prepend=s[0]), 0.0, None)  # a backend may restart s at each pass
+    path = float(ds.sum())
+    lost_path = float(ds[~touching].sum()) / path if path > 0 else float(np.mean(~touching))
+    t = np.asarray(log_.time_s)[fol]
+    return {"setpoint_n": float(np.median(sp)), "mean_n": float(f.mean()), "std_n": float(f.std()),
+            "min_n": float(f.min()), "max_n": float(f.max()), "mean_error_n": float(f.mean() - np.median(sp)),
+            "contact_lost_time_fraction": float(np.mean(~touching)), "contact_lost_path_fraction": lost_path,
+            "duration_s": float(len(t) * np.median(np.diff(log_.time_s))) if len(log_.time_s) > 1 else 0.0,
+            "path_m": path, "samples": int(len(f)),
+            "contact_source": source}
+
+
+def force_curve(log_: Any, max_points: int = 3000) -> dict[str, list[float]]:
+    """Time, force and setpoint of the following phase, downsampled, for the report."""
+    fol = np.asarray(log_.following, dtype=bool)
+    idx = np.flatnonzero(fol)
+    step = max(1, int(np.ceil(len(idx) / max_points)))
+    idx = idx[::step]
+    t0 = float(log_.time_s[idx[0]]) if len(idx) else 0.0
+    return {"time_s": (np.asarray(log_.time_s)[idx] - t0).round(4).tolist(),
+            "force_n": np.asarray(log_.force_n)[idx].round(4).tolist(),
+            "setpoint_n": np.asarray(log_.setpoint_n)[idx].round(4).tolist()}
+
+
+def _run_one(backend: Any, trajectory: Any, force_n: float, cfg: ForceKpiConfig,
+             progress: Callable[[float], None] | None = None) -> tuple[dict[str, Any], Any]:
+    lg = backend.execute(trajectory.with_force(float(force_n)), progress)
+    k = force_kpis(lg, cfg)
+    k["execution"] = lg.info
+    return k, lg
+
+
+def force_sweep(backend: Any, trajectory: Any, setpoints_n: Sequence[float] = PAPER_SETPOINTS_N,
+                cfg: ForceKpiConfig = ForceKpiConfig(),
+                progress: Callable[[float], None] | None = None) -> list[tuple[dict[str, Any], Any]]:
+    """Run ``trajectory`` on ``backend`` once per setpoint (every contact waypoint set to it).
+
+    Parameters
+    ----------
+    backend : ExecutionBackend
+    trajectory : Trajectory
+    setpoints_n : sequence of float, newtons
+    cfg : ForceKpiConfig
+    progress : callable, optional
+        Called with the fraction done.
+
+    Returns
+    -------
+    list of (kpis, ExecutionLog)
+        In the order of ``setpoints_n``; each ``kpis`` also holds the backend's info.
+    """
+    n = len(setpoints_n)
+    out = []
+    for i, f in enumerate(setpoints_n):
+        part = None if progress is None else (lambda fr, i=i: progress((i + fr) / n))
+        out.append(_run_one(backend, trajectory, f, cfg, part))
+    for k, lg in out:
+        log.info("force %.1f N: mean %.2f N, std %.2f N, contact lost %.1f %% of the path (%.1fx real time)",
+                 k["setpoint_n"], k["mean_n"], k["std_n"], 100 * k["contact_lost_path_fraction"],
+                 lg.info.get("real_time_factor", float("nan")))
+    return out
+
+
+def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLike, table_z_m: float = 0.0,
+                          setpoints_n: Sequence[float] | None = None, backend_cfg: Any = None,
+                          progress: Callable[[float], None] | None = None,
+                          heightfield_cell_m: float = 0.001) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Simulate ``OUT/trajectory.json`` in MuJoCo on the true workpiece at several setpoints.
+
+    Parameters
+    ----------
+    out_dir : path
+        Run folder with ``trajectory.json``.
+    truth_stl : path
+        The true workpiece (base frame); made into a heightfield.
+    table_z_m : float, metres
+        Table height (where the heightfield's rays miss the workpiece).
+    setpoints_n : sequence of float, newtons, optional
+        Default: the papers' 2, 5, 10 N plus the trajectory's own setpoint.
+    backend_cfg : MujocoConfig, optional
+    progress : callable, optional
+        Called with the fraction done.
+    heightfield_cell_m : float, metres
+        Grid of the workpiece heightfield (contact cost grows with the cells under the tip:
+        0.5 mm is about 1.5 times slower than 1 mm).
+
+    Returns
+    -------
+    report : dict
+        ``{"backend", "trajectory_setpoint_n", "runs": [kpis per setpoint]}``.
+    curves : dict
+        ``{"<setpoint>": force_curve}``.
+
+    Raises
+    ------
+    InputError
+        If the trajectory or STL is missing or invalid, or has no contact waypoint.
+    """
+    from cadless.evaluate.distance import load_cad
+    from cadless.robot.execution import get_backend, read_trajectory
+    from cadless.robot.execution.heightfield import heightfield_from_mesh
+    from cadless.robot.execution.mujoco_backend import MujocoConfig
+
+    traj = read_trajectory(Path(out_dir) / "trajectory.json")
+    if not traj.contact.any():
+        raise InputError(f"{Path(out_dir) / 'trajectory.json'}: no contact waypoint (force_n > 0)")
+    own = float(np.median(traj.forces_n[traj.contact]))
+    if setpoints_n is None:
+        setpoints_n = sorted(set(PAPER_SETPOINTS_N) | {round(own, 3)})
+    cad = load_cad(truth_stl)
+    hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
+    backend = get_backend("mujoco", heightfield=hf, cfg=backend_cfg or MujocoConfig())
+    runs = force_sweep(backend, traj, setpoints_n, progress=progress)
+    report = {"backend": backend.name, "trajectory_setpoint_n": own,
+              "runs": [k for k, _ in runs],
+              "definition": "over the following of the contact waypoints (after touch-down and settling); "
+                            "contact lost = no physical tip contact"}
+    curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}
+    return report, curves
+
+
+def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike, execution: bool = True,
+                               setpoints_n: Sequence[float] | None = None,
+                               progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """Touch-stop and (optionally) force simulation of ``OUT/trajectory.json`` against the truth.
+
+    Fills ``metrics.json["trajectory_accuracy"]`` and ``["force"]`` (replaced atomically)
+    and writes the curves for the report to ``OUT/evaluation.json``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Run folder with ``trajectory.json`` and ``metrics.json``.
+    truth_dir : path
+        The simulator's ``truth/`` folder.
+    execution : bool
+        Also run the MuJoCo force sweep (about 10 s of CPU per setpoint for the default
+        zigzag).
+    setpoints_n : sequence of float, optional
+    progress : callable, optional
+
+    Returns
+    -------
+    dict
+        ``{"trajectory_accuracy": ..., "force": ... or None}``.
+
+    Raises
+    ------
+    InputError
+        If a file is missing or invalid.
+    """
+    import json
+
+    from cadless.evaluate.distance import _read_metrics, _write_json_atomic, read_truth
+    from cadless.evaluate.touch import evaluate_touch_output
+
+    out = Path(out_dir)
+    truth = read_truth(truth_dir)
+    touch, touch_c = evaluate_touch_output(out, truth.stl_path)
+    curves: dict[str, Any] = {"touch": touch_c}
+    force = None
+    if execution:
+        force, force_c = evaluate_force_output(out, truth.stl_path, truth.table.height_m, setpoints_n,
+                                               progress=progress)
+        curves["force"] = force_c
+    metrics = _read_metrics(out / "metrics.json")
+    metrics["trajectory_accuracy"] = touch
+    metrics["force"] = force
+    _write_json_atomic(out / "metrics.json", metrics)
+    tmp = out / ".evaluation.json.tmp"
+    tmp.write_text(json.dumps({"format": "cadless-evaluation-curves", "version": 1, **curves}))
+    os.replace(tmp, out / "evaluation.json")
+    return {"trajectory_accuracy": touch, "force": force}

@@ -1,0 +1,334 @@
+"""``report.html``: one self-contained page per run (contracts section 3).
+
+Everything is inline (the viewer script, SVG figures, data as JSON); the page makes no
+network request. Point sets are downsampled so the file stays a few MB.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import html
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadless.report.figures import error_colors, hex_colors, histogram_plot, line_plot
+from cadless.report.viewer import VIEWER_JS
+
+log = logging.getLogger(__name__)
+
+#: The papers' Table 1 (robot poses, 8 and 5 views; odometry, 100 images), for comparison.
+PAPER_ROWS = (
+    ("papers: odometry, 100 images", 13.25, 864.0, (0.0009, 3.16, 10.49)),
+    ("papers: robot poses, 5 images", 10.12, 5.70, (0.0002, 2.44, 10.38)),
+    ("papers: robot poses, 8 images", 14.15, 10.02, (0.0001, 2.58, 9.14)),
+)
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Sizes of what the page embeds.
+
+    Attributes
+    ----------
+    max_model_points : int
+        Mesh vertices shown in the 3D view.
+    max_workpiece_points : int
+    max_cad_points : int
+        CAD samples in the colour map.
+    colormap_max_m : float, metres
+        Distance mapped to the top (red) of the colour map.
+    """
+
+    max_model_points: int = 25_000
+    max_workpiece_points: int = 15_000
+    max_cad_points: int = 20_000
+    colormap_max_m: float = 0.003
+
+
+def _subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    return np.arange(n) if n <= k else np.sort(rng.choice(n, k, replace=False))
+
+
+def _layer(name: str, points_m: np.ndarray, *, color: str = "#888", rgb: np.ndarray | None = None,
+           kind: str = "points", size: float = 2, visible: bool = True) -> dict[str, Any]:
+    d: dict[str, Any] = {"name": name, "kind": kind, "size": size, "visible": visible, "color": color,
+                         "p": np.round(np.asarray(points_m) * 1000.0, 2).ravel().tolist()}
+    if rgb is not None:
+        d["rgb"] = np.asarray(rgb, dtype=np.uint8).ravel().tolist()
+    return d
+
+
+def _view(view_id: str, layers: list[dict[str, Any]], width: int = 900, height: int = 520) -> str:
+    boxes = "".join(f'<label><input type="checkbox" data-for="{view_id}" data-layer="{i}"'
+                    f'{" checked" if l["visible"] else ""}> {html.escape(l["name"])}</label> '
+                    for i, l in enumerate(layers))
+    data = json.dumps({"layers": layers}, separators=(",", ":")).replace("</", "<\\/")
+    return (f'<div class="view"><canvas id="{view_id}" data-view="{view_id}-data" width="{width}" '
+            f'height="{height}"></canvas><div class="layers">{boxes} <span class="hint">drag to rotate, '
+            f'wheel to zoom</span></div><script type="application/json" id="{view_id}-data">{data}</script></div>')
+
+
+def _mm(x: float | None, nd: int = 3) -> str:
+    return "–" if x is None else f"{1000 * x:.{nd}f}"
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> str:
+    h = "".join(f"<th>{html.escape(str(c))}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
+
+
+CSS = """
+body{font-family:sans-serif;margin:24px;max-width:1000px;color:#222}
+h1{font-size:22px}h2{font-size:17px;margin-top:28px;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px;text-align:right}
+th{background:#f2f2f2}td:first-child{text-align:left}canvas{border:1px solid #ccc;cursor:grab;display:block}
+.layers{font-size:12px;margin:4px 0}.hint{color:#888}pre{background:#f6f6f6;padding:8px;font-size:11px;overflow:auto}
+.note{color:#555;font-size:13px}.warn{color:#a40}
+"""
+
+
+def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = None,
+                 model_colors: np.ndarray | None = None, workpiece_points: np.ndarray | None = None,
+                 trajectory_points: np.ndarray | None = None, cad_samples: np.ndarray | None = None,
+                 cad_sample_error_m: np.ndarray | None = None, evaluation: dict[str, Any] | None = None,
+                 config_text: str = "", cfg: ReportConfig = ReportConfig(), rng: Any = 0) -> str:
+    """The report page as a string.
+
+    Parameters
+    ----------
+    metrics : dict
+        ``metrics.json`` (timings, acquisition time, accuracy, and when evaluated
+        ``trajectory_accuracy`` and ``force``).
+    model_points, model_colors : (N, 3) float64 metres / RGB in [0, 1], optional
+        The fused model (base frame).
+    workpiece_points : (M, 3) float64, metres, optional
+    trajectory_points : (K, 3) float64, metres, optional
+        Waypoints in order.
+    cad_samples : (P, 3) float64, metres, optional
+        CAD points for the colour map, with ``cad_sample_error_m`` (P,) metres (NaN: not
+        covered by the reconstruction).
+    evaluation : dict, optional
+        Curves: ``touch`` (:func:`~cadless.evaluate.touch.touch_curves`), ``force``
+        ({setpoint: :func:`~cadless.evaluate.force.force_curve`}).
+    config_text : str
+        ``config.yaml``.
+    cfg : ReportConfig
+    rng : numpy.random.Generator, int or None
+        For the downsampling.
+
+    Returns
+    -------
+    str
+        HTML.
+    """
+    gen = np.random.default_rng(rng)
+    ev = evaluation or {}
+    t = metrics.get("timings_s", {})
+    acc = metrics.get("accuracy")
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>cadless report</title>"
+             f"<style>{CSS}</style></head><body>",
+             "<h1>cadless report</h1>",
+             f"<p class='note'>scan <code>{html.escape(str(metrics.get('scan', '?')))}</code>, "
+             f"{metrics.get('frames', '?')} frames, {html.escape(str(metrics.get('pose_source', '?')))} poses, "
+             f"cadless {html.escape(str(metrics.get('cadless', '')))}, written "
+             f"{_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>"]
+    for w in metrics.get("warnings", []) or []:
+        parts.append(f"<p class='warn'>warning: {html.escape(str(w))}</p>")
+
+    # ---- KPI table (papers' Table 1 form)
+    elab = t.get("total")
+    rows = [["this run", f"{metrics.get('acquisition_time_s', float('nan')):.2f}",
+             f"{elab:.2f}" if elab is not None else "–",
+             _mm(acc["to_cad"]["min"], 4) if acc else "–", _mm(acc["to_cad"]["mean"]) if acc else "–",
+             _mm(acc["to_cad"]["max"]) if acc else "–"]]
+    rows += [[name, f"{a:.2f}", f"{e:.2f}", f"{lo:g}", f"{me:g}", f"{hi:g}"] for name, a, e, (lo, me, hi) in PAPER_ROWS]
+    parts += ["<h2>Key figures</h2>",
+              _table(["", "acquisition time (s)", "elaboration time (s)", "accuracy min (mm)",
+                      "accuracy mean (mm)", "accuracy max (mm)"], rows),
+              "<p class='note'>Acquisition: estimated robot time of the scan. Elaboration: the pipeline from "
+              "loading to the written outputs. Accuracy: distance of every workpiece point to the true surface "
+              + (f"(alignment {html.escape(acc['alignment'])})" if acc else "(not evaluated: run "
+                 "<code>cadless evaluate</code>)") + ".</p>"]
+    ta, fo = metrics.get("trajectory_accuracy"), metrics.get("force")
+    if ta or fo:
+        krows = []
+        if ta:
+            e = ta["abs_error_m"]
+            krows.append(["trajectory height error, touch-stop (mm)", _mm(e["min"]), _mm(e["mean"]), _mm(e["max"])])
+        for r in (fo or {}).get("runs", []):
+            krows.append([f"contact force at {r['setpoint_n']:g} N: min / mean / max (N)", f"{r['min_n']:.2f}",
+                          f"{r['mean_n']:.2f}", f"{r['max_n']:.2f}"])
+        parts.append(_table(["", "min", "mean", "max"], krows))
+
+    # ---- 3D view
+    layers = []
+    if model_points is not None and len(model_points):
+        i = _subsample(len(model_points), cfg.max_model_points, gen)
+        rgb = None if model_colors is None else np.clip(np.asarray(model_colors)[i] * 255, 0, 255)
+        layers.append(_layer("model (fused mesh vertices)", model_points[i], rgb=rgb, size=2))
+    if workpiece_points is not None and len(workpiece_points):
+        i = _subsample(len(workpiece_points), cfg.max_workpiece_points, gen)
+        layers.append(_layer("workpiece", workpiece_points[i], color="#3b7dd8", size=2, visible=model_points is None))
+    if trajectory_points is not None and len(trajectory_points):
+        layers.append(_layer("trajectory", trajectory_points, color="#e02020", kind="line", size=2))
+    if layers:
+        parts += ["<h2>Model, workpiece and trajectory</h2>", _view("view3d", layers)]
+
+    # ---- Model accuracy
+    if acc:
+        parts.append("<h2>Model accuracy</h2>")
+        vmax = cfg.colormap_max_m
+        if cad_samples is not None and cad_sample_error_m is not None and len(cad_samples):
+            i = _subsample(len(cad_samples), cfg.max_cad_points, gen)
+            err = np.asarray(cad_sample_error_m)[i]
+            rgb = error_colors(np.nan_to_num(err, nan=0.0), vmax)
+            rgb[~np.isfinite(err)] = (190, 190, 190)
+            parts.append("<p class='note'>Each true-surface point coloured by the distance to the CAD of its nearest "
+                         f"reconstructed point (blue 0 mm to red ≥ {vmax * 1e3:g} mm; grey: no reconstructed point "
+                         "within 2 mm).</p>")
+            parts.append(_view("viewcad", [_layer("CAD points, error colour", cad_samples[i], rgb=rgb, size=2)],
+                               height=460))
+        h = acc.get("histogram")
+        if h:
+            edges = np.asarray(h["edges_m"]) * 1000
+            centres = 0.5 * (edges[:-1] + edges[1:]) / 1000
+            cols = hex_colors(error_colors(centres, vmax))
+            parts.append(histogram_plot(edges.tolist(), h["counts"], "Distance of workpiece points to the true "
+                                        "surface", "distance (mm)", colors=cols))
+        s = acc["to_cad"]
+        parts.append(_table(["workpiece → CAD (mm)", "min", "mean", "median", "p95", "max"],
+                            [["", _mm(s["min"], 4), _mm(s["mean"]), _mm(s["median"]), _mm(s["p95"]), _mm(s["max"])]]))
+        fc = acc.get("from_cad", {})
+        if "coverage" in fc:
+            over = html.escape(str(fc.get("coverage_over", "")))
+            parts.append(f"<p class='note'>Coverage: {100 * fc['coverage']:.1f} % of the {over} "
+                         f"within {fc.get('coverage_threshold_m', 0.002) * 1e3:g} mm of a reconstructed point.</p>")
+
+    # ---- Trajectory accuracy
+    tc = ev.get("touch")
+    if ta and tc:
+        s_mm = [x * 1000 for x in tc["path_s_m"]]
+        gen_z = [z * 1000 for z in tc["generated_z_m"]]
+        tou_z = [None if z is None else z * 1000 for z in tc["touched_z_m"]]
+        mg, mt = float(np.mean(gen_z)), float(np.nanmean([z for z in tou_z if z is not None]))
+        parts += ["<h2>Trajectory accuracy (touch-stop)</h2>",
+                  "<p class='note'>At each contact waypoint the tool moves along tool z until it meets the true "
+                  "surface; error = generated minus touched height. Dashed: the means.</p>",
+                  line_plot([("generated (model)", s_mm, gen_z), ("touched (true surface)", s_mm, tou_z),
+                             ("mean generated", [s_mm[0], s_mm[-1]], [mg, mg]),
+                             ("mean touched", [s_mm[0], s_mm[-1]], [mt, mt])],
+                            "Height along the path", "path (mm)", "height z (mm)",
+                            dashed=("mean generated", "mean touched")),
+                  line_plot([("error", s_mm, [None if b is None else a - b for a, b in zip(gen_z, tou_z)])],
+                            "Height error along the path", "path (mm)", "generated − touched (mm)"),
+                  _table(["|error| (mm)", "min", "mean", "max", "p95", "signed mean", "missed"],
+                         [["", _mm(ta["abs_error_m"]["min"]), _mm(ta["abs_error_m"]["mean"]),
+                           _mm(ta["abs_error_m"]["max"]), _mm(ta["abs_error_m"]["p95"]),
+                           _mm(ta["signed_error_m"]["mean"]), ta["missed"]]])]
+
+    # ---- Force
+    fcur = ev.get("force")
+    if fo and fcur:
+        parts += ["<h2>Contact force along the path (simulated force mode)</h2>",
+                  f"<p class='note'>{html.escape(fo.get('backend', ''))}: the UR5e built from its DH table follows the "
+                  "trajectory in force mode along tool z on the true workpiece (heightfield); force measured at the "
+                  f"flange. {html.escape(fo.get('definition', ''))}.</p>"]
+        for key, c in fcur.items():
+            parts.append(line_plot([("force", c["time_s"], c["force_n"]), ("setpoint", c["time_s"], c["setpoint_n"])],
+                                   f"Contact force, setpoint {key} N", "time in contact (s)", "force (N)",
+                                   height=220))
+        parts.append(_table(["setpoint (N)", "mean (N)", "std (N)", "min (N)", "max (N)", "contact lost (% path)",
+                             "contact lost (% time)", "real-time factor"],
+                            [[f"{r['setpoint_n']:g}", f"{r['mean_n']:.2f}", f"{r['std_n']:.2f}", f"{r['min_n']:.2f}",
+                              f"{r['max_n']:.2f}", f"{100 * r['contact_lost_path_fraction']:.2f}",
+                              f"{100 * r['contact_lost_time_fraction']:.2f}",
+                              f"{r.get('execution', {}).get('real_time_factor', float('nan')):.1f}x"]
+                             for r in fo.get("runs", [])]))
+
+    # ---- Timings and config
+    if t:
+        parts += ["<h2>Timings</h2>", _table(["stage", "seconds"], [[k, f"{v:.3f}"] for k, v in t.items()])]
+    if config_text:
+        parts += ["<h2>Configuration</h2>", f"<pre>{html.escape(config_text)}</pre>"]
+    parts.append(f"<script>{VIEWER_JS}</script></body></html>")
+    return "".join(parts)
+
+
+def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = None, *,
+                 truth_dir: str | os.PathLike | None = None, evaluation: dict[str, Any] | None = None,
+                 cfg: ReportConfig = ReportConfig()) -> Path:
+    """Write ``report.html`` from what a run folder holds.
+
+    Parameters
+    ----------
+    out_dir : path
+        The run folder (``metrics.json``, ``model.ply``, ``workpiece.ply``, and when
+        present ``trajectory.json``, ``config.yaml``, ``evaluation.json``).
+    target : path, optional
+        Where to write (default ``out_dir/report.html``).
+    truth_dir : path, optional
+        The simulator's truth folder: enables the colour map on the true surface.
+    evaluation : dict, optional
+        Curves (default: ``out_dir/evaluation.json`` when it exists).
+    cfg : ReportConfig
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    from cadless import o3d_adapter
+
+    out = Path(out_dir)
+    metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
+    model_p = model_c = wp = traj_p = None
+    if (out / "model.ply").is_file():
+        m = o3d_adapter.read_mesh(out / "model.ply")
+        model_p, model_c = m.vertices_m, m.colors
+    if (out / "workpiece.ply").is_file():
+        wp = o3d_adapter.read_points(out / "workpiece.ply").points_m
+    if (out / "trajectory.json").is_file():
+        try:
+            from cadless.robot.execution.trajectory import read_trajectory
+
+            traj_p = read_trajectory(out / "trajectory.json").positions_m
+        except Exception as exc:  # noqa: BLE001 - a broken trajectory must not stop the report
+            log.warning("report: trajectory not shown (%s)", exc)
+    if evaluation is None and (out / "evaluation.json").is_file():
+        evaluation = json.loads((out / "evaluation.json").read_text())
+    cad_s = cad_e = None
+    if truth_dir is not None and wp is not None and metrics.get("accuracy"):
+        cad_s, cad_e = _cad_colour_map(wp, Path(truth_dir), metrics["accuracy"])
+    cfg_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else ""
+    page = build_report(metrics, model_points=model_p, model_colors=model_c, workpiece_points=wp,
+                        trajectory_points=traj_p, cad_samples=cad_s, cad_sample_error_m=cad_e,
+                        evaluation=evaluation, config_text=cfg_text, cfg=cfg)
+    path = Path(target) if target is not None else out / "report.html"
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(page, encoding="utf-8")
+    os.replace(tmp, path)
+    log.info("report: %s (%.1f MB)", path, path.stat().st_size / 1e6)
+    return path
+
+
+def _cad_colour_map(points_base: np.ndarray, truth_dir: Path,
+                    accuracy: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Visible true-surface samples and the to-CAD error of their nearest reconstructed point."""
+    from cadless.evaluate.distance import NearestPoints, load_cad, read_truth, visible_surface_samples
+    from cadless.geometry import transform_points
+
+    truth = read_truth(truth_dir)
+    cad = load_cad(truth.stl_path)
+    samples = visible_surface_samples(cad, truth.views, 0.001, (truth.table,), 0)
+    aligned = transform_points(np.asarray(accuracy.get("recon2cad", np.eye(4).tolist())), points_base)
+    to_cad = cad.distance(aligned)
+    d, idx = NearestPoints(aligned).query(samples)
+    err = np.where(d <= 0.002, to_cad[idx], np.nan)
+    return samples, err

@@ -1,0 +1,126 @@
+"""report.html: generated from a small run folder, self-contained, and drawn by a real browser."""
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cadless import o3d_adapter
+from cadless.report import write_report
+from cadless.robot.execution import write_trajectory, zigzag_trajectory
+from cadless.surface import Mesh, PointSet
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+
+
+@pytest.fixture
+def small_run(tmp_path):
+    """A run folder with a model, workpiece, trajectory, accuracy and evaluation curves."""
+    out = tmp_path / "out"
+    out.mkdir()
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 40), np.linspace(-0.52, -0.42, 40)), -1).reshape(-1, 2)
+    pts = np.column_stack([g, 0.04 + rng.normal(0, 3e-4, len(g))])
+    tri = np.array([[i, i + 1, i + 40] for i in range(40 * 39) if (i + 1) % 40])
+    col = np.tile([0.7, 0.7, 0.72], (len(pts), 1))
+    nrm = np.tile([0, 0, 1.0], (len(pts), 1))
+    o3d_adapter.write_mesh(out / "model.ply", Mesh(pts, tri.astype(np.int32), nrm, col))
+    o3d_adapter.write_points(out / "workpiece.ply", PointSet(pts, nrm, col))
+    write_trajectory(out / "trajectory.json", zigzag_trajectory([0, -0.47, 0.04], (0.04, 0.02), force_n=10.0))
+    d = np.abs(pts[:, 2] - 0.04)
+    counts = np.bincount(np.minimum((d / 2.5e-4).astype(int), 39), minlength=40)
+    stats = {k: float(v) for k, v in zip(("min", "mean", "median", "p95", "max"),
+                                          (d.min(), d.mean(), np.median(d), np.percentile(d, 95), d.max()))}
+    metrics = {"format": "cadless-metrics", "version": 1, "frames": 8, "pose_source": "robot", "scan": "scan",
+               "timings_s": {"load": 0.1, "total": 0.5}, "acquisition_time_s": 13.5,
+               "accuracy": {"alignment": "none", "to_cad": stats, "from_cad": {"coverage": 0.97},
+                            "histogram": {"edges_m": (np.arange(41) * 2.5e-4).tolist(), "counts": counts.tolist()}},
+               "trajectory_accuracy": {"abs_error_m": {"min": 1e-4, "mean": 5e-4, "max": 9e-4, "p95": 8e-4},
+                                       "signed_error_m": {"mean": -5e-4, "std": 1e-4}, "missed": 0},
+               "force": {"backend": "mujoco", "definition": "test",
+                         "runs": [{"setpoint_n": 10.0, "mean_n": 10.0, "std_n": 0.4, "min_n": 8.0, "max_n": 11.0,
+                                   "contact_lost_path_fraction": 0.0, "contact_lost_time_fraction": 0.0,
+                                   "execution": {"real_time_factor": 3.0}}]}}
+    (out / "metrics.json").write_text(json.dumps(metrics))
+    t = np.linspace(0, 5, 200)
+    s = np.linspace(0, 0.2, 50)
+    ev = {"touch": {"path_s_m": s.tolist(), "generated_z_m": (0.0395 + 1e-4 * np.sin(40 * s)).tolist(),
+                    "touched_z_m": [0.04] * 50},
+          "force": {"10": {"time_s": t.tolist(), "force_n": (10 + 0.4 * np.sin(7 * t)).tolist(),
+                           "setpoint_n": [10.0] * 200}}}
+    (out / "evaluation.json").write_text(json.dumps(ev))
+    return out
+
+
+def test_report_sections_and_no_external_urls(small_run):
+    path = write_report(small_run)
+    page = path.read_text()
+    for title in ("Key figures", "Model, workpiece and trajectory", "Model accuracy",
+                  "Trajectory accuracy (touch-stop)", "Contact force along the path"):
+        assert title in page
+    assert "papers: robot poses, 8 images" in page
+    # Self-contained: no URL the browser would fetch (xmlns names are not fetched).
+    urls = [u for u in re.findall(r"(?:https?:)?//[\w.-]+\.[a-z]{2,}[^\s\"'<>)]*", page)
+            if not u.startswith("http://www.w3.org/2000/svg")]
+    assert urls == []
+    assert not re.search(r"<(script|link|img|iframe)[^>]+(src|href)=", page)
+    assert path.stat().st_size < 5e6
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian package `chromium`; "
+                                              "scripts/setup.sh installs it)")
+def test_report_renders_in_headless_chromium(small_run, tmp_path):
+    path = write_report(small_run)
+    shot = tmp_path / "shot.png"
+    flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             "--enable-logging=stderr", "--v=0"]
+    dom = subprocess.run(flags + [f"--user-data-dir={tmp_path / 'u1'}", "--dump-dom", path.as_uri()],
+                         capture_output=True, text=True, timeout=60)
+    body = re.search(r"<body[^>]*>", dom.stdout)
+    assert body, dom.stderr[-2000:]
+    assert 'data-errors="0"' in body.group(0), body.group(0)
+    assert 'data-views-drawn="1"' in body.group(0), body.group(0)  # the 3D view (no truth: no colour map)
+    console = [ln for ln in dom.stderr.splitlines() if "CONSOLE" in ln]
+    assert console == [], console
+    res = subprocess.run(flags + [f"--user-data-dir={tmp_path / 'u2'}", "--window-size=1000,1400",
+                                  f"--screenshot={shot}", path.as_uri()], capture_output=True, text=True, timeout=60)
+    assert shot.is_file(), res.stderr[-2000:]
+    import cv2
+
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[0] >= 1000
+    # Not blank: the 3D view (canvas at ~y 300-820) has drawn points and the red trajectory.
+    view = img[250:900, 20:900]
+    non_bg = np.mean(np.abs(view.astype(int) - 251).sum(-1) > 30)
+    assert non_bg > 0.02, non_bg  # an empty canvas is ~0.002 (its border)
+    red = (view[..., 2] > 180) & (view[..., 1] < 90) & (view[..., 0] < 90)
+    assert red.sum() > 50
+    # The plots further down are drawn too (not a uniform page).
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+
+
+def test_colour_map_on_the_true_surface(small_run, tmp_path):
+    import open3d as o3d
+
+    from cadless.geometry import look_at
+
+    truth = tmp_path / "truth"
+    truth.mkdir()
+    box = o3d.geometry.TriangleMesh.create_box(0.1, 0.1, 0.04)
+    box.translate((-0.05, -0.52, 0.0))
+    o3d.io.write_triangle_mesh(str(truth / "workpiece.stl"), box.compute_triangle_normals())
+    cam2base = look_at([0.0, -0.47, 0.5], [0.0, -0.47, 0.0], up=(0, 1, 0))
+    (truth / "truth.json").write_text(json.dumps({
+        "format": "cadless-truth", "version": 1, "workpiece": {"stl": "workpiece.stl"},
+        "camera": {"width": 640, "height": 480, "fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5},
+        "frames": [{"cam2base": cam2base.tolist()}]}))
+    page = write_report(small_run, truth_dir=truth).read_text()
+    assert 'id="viewcad"' in page
+    data = json.loads(re.search(r'id="viewcad-data">(.*?)</script>', page).group(1))
+    rgb = np.asarray(data["layers"][0]["rgb"]).reshape(-1, 3)
+    assert len(rgb) > 1000 and len(np.unique(rgb, axis=0)) > 5  # a real colour map, not one colour
