@@ -17,7 +17,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	bash bench/setup_baseline_env.sh
-	$(VENV)/bin/python bench/run_bench.py
+	$(VENV)/bin/cadless bench
 
 clean:
 	rm -rf demo-out demo-out-scan bench/out .pytest_cache

@@ -7,6 +7,7 @@ import pytest
 
 from cadless.geometry import look_at
 from cadless.scan.folder import CameraIntrinsics, ScanWriter
+from synthetic_scenes import plane_depth
 
 SMALL_CAMERA = CameraIntrinsics(width=160, height=120, fx=115.0, fy=115.0, cx=79.5, cy=59.5,
                                 depth_scale=10000.0, model="test")
@@ -15,16 +16,6 @@ SMALL_CAMERA = CameraIntrinsics(width=160, height=120, fx=115.0, fy=115.0, cx=79
 @pytest.fixture
 def small_camera() -> CameraIntrinsics:
     return SMALL_CAMERA
-
-
-def plane_depth(camera: CameraIntrinsics, cam2base: np.ndarray, height_m: float = 0.0) -> np.ndarray:
-    """Exact depth (metres, along optical z) of the plane z = height_m seen by the camera."""
-    v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
-    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1)
-    r = rays @ cam2base[:3, :3].T                      # ray directions in base, per unit optical z
-    o = cam2base[:3, 3]
-    t = (height_m - o[2]) / r[..., 2]
-    return np.where(t > 0, t, 0.0)
 
 
 @pytest.fixture

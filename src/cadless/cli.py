@@ -95,6 +95,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--config", metavar="CONFIG.yaml", help="a saved config.yaml to reproduce a run")
     r.add_argument("--voxel-mm", type=float, help="TSDF voxel size in mm (default 1.3)")
     r.add_argument("--seed", type=int, help="random seed (RANSAC)")
+    r.add_argument("--extract", choices=["table", "scene"],
+                   help="table: a part on a table (default); scene: no table (shelf bin), keep the "
+                        "largest cluster in the working area")
     r.set_defaults(func=_cmd_run)
 
     e = sub.add_parser("evaluate", help="distance of the workpiece to the true surface / CAD")
@@ -105,7 +108,17 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--cad2base", metavar="FILE", help="4x4 matrix (text or JSON) placing the CAD in the base frame")
     e.add_argument("--align", default="none", choices=["none", "bbox", "icp"],
                    help="alignment before measuring (default: none, same frame)")
+    e.add_argument("--no-execution", action="store_true",
+                   help="skip the force-controlled execution in MuJoCo (touch-stop only)")
     e.set_defaults(func=_cmd_evaluate)
+
+    bn = sub.add_parser("bench", help="benchmarks: the papers' Table 1 + the straightforward baseline")
+    from cadless.benchmark import add_arguments as _bench_arguments
+
+    _bench_arguments(bn)
+    bn.set_defaults(func=_cmd_bench)
+    _plan_parser(sub)
+    _device_parsers(sub)
     return p
 
 
@@ -164,6 +177,8 @@ def _run_config(args: argparse.Namespace) -> Any:
         cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, voxel_size_m=args.voxel_mm * 1e-3))
     if args.seed is not None:
         cfg = dataclasses.replace(cfg, seed=args.seed)
+    if getattr(args, "extract", None):
+        cfg = dataclasses.replace(cfg, extraction=dataclasses.replace(cfg.extraction, mode=args.extract))
     return cfg.check()
 
 
@@ -191,6 +206,13 @@ def _timing_line(t: dict[str, float]) -> str:
             f"extraction {t['extraction']:.2f}")
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from cadless.benchmark import options_from_args, run_bench
+
+    run_bench(options_from_args(args))
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from cadless.evaluate.distance import evaluate_output, read_matrix_file
 
@@ -200,14 +222,37 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     acc = evaluate_output(args.out, truth_dir=args.truth, cad_path=args.cad, cad2base=cad2base,
                           align=args.align)
     print(_accuracy_line(acc))
+    _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
     return 0
+
+
+def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, Any] | None:
+    """Touch-stop + force simulation when the run has a trajectory and truth; then the report."""
+    from cadless.report import write_report
+
+    res = None
+    if truth is not None and (out / "trajectory.json").is_file():
+        from cadless.evaluate.force import evaluate_trajectory_output
+        from cadless.progress import progress_callback
+
+        with progress_callback("force simulation") as cb:
+            res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb)
+        ta = res["trajectory_accuracy"]["abs_error_m"]
+        print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
+              f"max {ta['max'] * 1e3:.3f} mm")
+        for r in (res["force"] or {}).get("runs", []):
+            print(f"force {r['setpoint_n']:g} N: mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, contact lost "
+                  f"{100 * r['contact_lost_path_fraction']:.1f} % of the path "
+                  f"({r['execution']['real_time_factor']:.1f}x real time)")
+    print(f"report: {write_report(out, truth_dir=truth)}")
+    return res
 
 
 def _accuracy_line(acc: dict[str, Any]) -> str:
     to, fr = acc["to_cad"], acc["from_cad"]
     return (f"workpiece -> CAD ({acc['alignment']}): min {to['min'] * 1e3:.3f} / mean {to['mean'] * 1e3:.3f} / "
             f"max {to['max'] * 1e3:.3f} mm (p95 {to['p95'] * 1e3:.3f}); CAD covered within 2 mm: "
-            f"{100 * fr['coverage_within_2mm']:.1f} %")
+            f"{100 * fr['coverage_within_2mm']:.1f} %; CAD -> workpiece median {fr['median'] * 1e3:.3f} mm")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -229,6 +274,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     res = run(scan_dir, out, RunConfig(seed=args.seed))
     print("[3/3] evaluating against the true workpiece surface")
     acc = evaluate_output(out, truth_dir=scan_dir / "truth")
+    _evaluate_trajectory(out, scan_dir / "truth", True)
     m = json.loads((out / "metrics.json").read_text())
     t = m["timings_s"]
     print()
@@ -238,8 +284,109 @@ def _cmd_demo(args: argparse.Namespace) -> int:
           f"fusion {t['fusion']:.2f}, extraction {t['extraction']:.2f}); the papers: 10.02 s for 8 views")
     print(f"  accuracy               {_accuracy_line(acc)}")
     print("                         (the papers: mean 2.58 mm, max 9.14 mm for 8 views of this box)")
+    ta = m.get("trajectory_accuracy")
+    if ta:
+        e = ta["abs_error_m"]
+        print(f"  trajectory (touch)     |height error| min {e['min'] * 1e3:.2f} / mean {e['mean'] * 1e3:.2f} / "
+              f"max {e['max'] * 1e3:.2f} mm (the papers: 0.16 / 1.1 / 3 mm, cardboard box)")
+    for r in (m.get("force") or {}).get("runs", []):
+        print(f"  force {r['setpoint_n']:>4g} N           mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, contact "
+              f"lost {100 * r['contact_lost_path_fraction']:.1f} % of the path (simulated, MuJoCo)")
     print(f"  outputs                {res.out}/ (model.ply, workpiece.ply, metrics.json, config.yaml)")
     print(f"  scan                   {scan_dir}/")
+    print(f"  report                 {(out / 'report.html').absolute()}")
+    return 0
+
+
+# -- import / capture / calibrate (docs/inputs/) -------------------------------------------
+
+
+def _device_parsers(sub: Any) -> None:
+    i = sub.add_parser("import", help="convert a dataset or recording to a scan folder")
+    i.add_argument("src", metavar="SRC")
+    i.add_argument("out", metavar="OUT_SCAN")
+    i.add_argument("--format", required=True, choices=["3dmatch", "apc2016", "open3d", "bag", "tum"])
+    i.add_argument("--depth-scale", type=float, help="depth units per metre (default: the format's)")
+    i.add_argument("--stride", type=int, default=1, help="keep every N-th frame")
+    i.add_argument("--max-frames", type=int, help="keep at most N frames")
+    i.set_defaults(func=_cmd_import)
+
+    c = sub.add_parser("capture", help="capture a scan with a RealSense (and a UR robot's flange poses)")
+    c.add_argument("out", metavar="OUT_SCAN")
+    c.add_argument("--mode", default="stop-and-go", choices=["stop-and-go", "continuous", "free"],
+                   help="stop-and-go: a frame at each robot stop; continuous: poses matched by timestamp; "
+                        "free: no robot")
+    c.add_argument("--robot", metavar="HOST", help="UR controller address (RTDE)")
+    c.add_argument("--tcp-offset", metavar="X,Y,Z,RX,RY,RZ",
+                   help="the controller's TCP offset (m, rad) to undo; default: read it from the controller")
+    c.add_argument("--views", type=int, default=8, help="stop-and-go: number of stops")
+    c.add_argument("--frames", type=int, default=60, help="continuous/free: number of frames")
+    c.add_argument("--resolution", default="1280x720", help="WxH of colour and depth (default 1280x720)")
+    c.add_argument("--fps", type=int, default=30)
+    c.add_argument("--preset", default="high-accuracy", help="D415 visual preset (default high-accuracy)")
+    c.add_argument("--serial", help="camera serial number (default: the first camera)")
+    c.add_argument("--cam2flange", metavar="FILE", help="hand-eye result (JSON/text 4x4) to record")
+    c.set_defaults(func=_cmd_capture)
+
+    k = sub.add_parser("calibrate", help="hand-eye calibration (eye-in-hand) from target images + flange poses")
+    k.add_argument("folder", metavar="DIR", help="a scan folder (color/ + flange2base) of a calibration target")
+    k.add_argument("--target", default="charuco", choices=["charuco", "chessboard"])
+    k.add_argument("--squares", type=int, nargs=2, default=[7, 5], metavar=("NX", "NY"),
+                   help="squares along x and y (chessboard: inner corners are NX-1, NY-1)")
+    k.add_argument("--square-mm", type=float, required=True, help="square edge, mm")
+    k.add_argument("--marker-mm", type=float, help="ChArUco marker edge, mm (default 0.75 x square)")
+    k.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary (default DICT_5X5_100)")
+    k.add_argument("--method", default="park", help="tsai|park|horaud|andreff|daniilidis (result written)")
+    k.add_argument("--out", metavar="FILE", default=None, help="write cam2flange JSON here (default DIR/cam2flange.json)")
+    k.add_argument("--apply-to", metavar="SCAN", action="append", default=[],
+                   help="also set cam2flange in this scan folder's scan.json (repeatable)")
+    k.set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from cadless.scan.importers import ImportConfig, import_dataset
+
+    cfg = ImportConfig(depth_scale=args.depth_scale, stride=args.stride, max_frames=args.max_frames)
+    out = import_dataset(args.src, args.out, args.format, cfg)
+    print(f"scan written: {out}")
+    return 0
+
+
+def _cmd_capture(args: argparse.Namespace) -> int:
+    from cadless.scan.capture import capture_from_options
+
+    out = capture_from_options(args)
+    print(f"scan written: {out}")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from cadless.poses.calibrate import calibrate_from_options
+
+    report = calibrate_from_options(args)
+    print(report)
+    return 0
+
+
+# -- plan (issue 3) -------------------------------------------------------------------------
+
+
+def _plan_parser(sub: Any) -> None:
+    pl = sub.add_parser("plan", help="re-plan tool paths and the robot program on a finished run folder")
+    pl.add_argument("out", metavar="OUT")
+    pl.add_argument("--job", metavar="JOB.yaml", help="job file (default: the job in OUT/config.yaml)")
+    pl.set_defaults(func=_cmd_plan)
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from cadless.config import load_job
+    from cadless.pipeline import replan
+
+    res = replan(args.out, load_job(args.job) if args.job else None)
+    i = res.info
+    print(f"plan written: {args.out}/trajectory.json, program.script  ({i['segments']} segment(s), "
+          f"{i['contact_waypoints']} contact waypoints, {i['contact_length_m'] * 1e3:.0f} mm in contact; "
+          f"{i['time_s']:.2f} s)")
     return 0
 
 

@@ -20,6 +20,8 @@ from cadless.errors import ConfigError
 from cadless.fuse.config import FusionConfig
 from cadless.fuse.volume import VolumeConfig
 from cadless.geometry import AxisBox
+from cadless.poses.hybrid import HybridConfig
+from cadless.poses.odometry import OdometryConfig
 from cadless.segment.workpiece import ExtractionConfig
 
 MM = 1e-3
@@ -38,12 +40,25 @@ class Job:
                                                           "point_spacing_mm": 2})
     process: dict[str, Any] = field(default_factory=lambda: {"speed_mm_s": 20, "force_n": 10})
     working_area: AxisBox | None = None
+    #: Planning extras (issue 3), raw as written: several areas, the tool, safety limits.
+    areas: list[Any] | None = None
+    tool: dict[str, Any] | None = None
+    limits: dict[str, Any] | None = None
+
+    def plan_job(self) -> Any:
+        """The typed planning job (:class:`cadless.toolpath.job.PlanJob`); raises ConfigError."""
+        from cadless.toolpath.job import plan_job_from
+
+        return plan_job_from(self.area, self.path, self.process, self.areas, self.tool, self.limits)
 
     def to_yaml_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"area": self.area, "path": self.path, "process": self.process}
         if self.working_area is not None:
             d["cell"] = {"working_area": {"min_mm": [round(v / MM, 3) for v in self.working_area.min_m],
                                           "max_mm": [round(v / MM, 3) for v in self.working_area.max_m]}}
+        for key in ("areas", "tool", "limits"):
+            if getattr(self, key) is not None:
+                d[key] = getattr(self, key)
         return d
 
 
@@ -69,9 +84,10 @@ def load_job(path: str | os.PathLike) -> Job:
 def job_from_dict(doc: Any, where: str = "job") -> Job:
     if not isinstance(doc, dict):
         raise ConfigError(f"{where}: expected a mapping at top level, got {type(doc).__name__}")
-    unknown = set(doc) - {"area", "path", "process", "cell"}
+    unknown = set(doc) - {"area", "path", "process", "cell", "areas", "tool", "limits"}
     if unknown:
-        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; expected area, path, process, cell")
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; expected area, path, process, cell, "
+                          "areas, tool, limits")
     base = Job()
     kw: dict[str, Any] = {}
     for key in ("area", "path", "process"):
@@ -85,7 +101,15 @@ def job_from_dict(doc: Any, where: str = "job") -> Job:
     wa = cell.get("working_area")
     if wa is not None:
         kw["working_area"] = _box_mm(wa, f"{where} cell.working_area")
-    return Job(**kw)
+    for key in ("areas", "tool", "limits"):
+        if doc.get(key) is not None:
+            kw[key] = doc[key]
+    job = Job(**kw)
+    try:
+        job.plan_job()  # validate the planning sections now, before any work
+    except ConfigError as exc:
+        raise ConfigError(f"{where} {exc}") from None
+    return job
 
 
 def _box_mm(wa: Any, where: str) -> AxisBox:
@@ -112,6 +136,8 @@ class RunConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     volume: VolumeConfig = field(default_factory=VolumeConfig)
     extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    hybrid: HybridConfig = field(default_factory=HybridConfig)
     job: Job = field(default_factory=Job)
     seed: int = 0
     load_threads: int = 2
@@ -123,11 +149,13 @@ class RunConfig:
             raise ConfigError(f"poses: expected one of {', '.join(POSE_SOURCES)}, got {self.poses!r}")
         self.fusion.check()
         self.extraction.check()
+        self.odometry.check()
+        self.hybrid.check()
         return self
 
     def to_yaml(self) -> str:
         d = {k: _plain(getattr(self, k)) for k in ("poses", "seed", "load_threads")}
-        for k in ("fusion", "volume", "extraction"):
+        for k in ("fusion", "volume", "extraction", "odometry", "hybrid"):
             d[k] = _plain(getattr(self, k))
         d["job"] = self.job.to_yaml_dict()
         head = "# cadless run configuration (SI units; job section in millimetres as in job files)\n"

@@ -143,3 +143,186 @@ def statistical_inlier_mask(points_m: np.ndarray, nb_neighbors: int, std_ratio: 
     pc = o3d.t.geometry.PointCloud(o3c.Tensor(points_m.astype(np.float32)))
     _, mask = pc.remove_statistical_outliers(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
     return mask.numpy().astype(bool)
+
+
+# ------------------------------------------------------------------ RGB-D odometry (issue 4)
+#
+# Open3D's odometry returns ``source2target``: it maps points in the *source* camera frame
+# to the *target* camera frame (``p_target = T @ p_source``). With ``source = frame j`` and
+# ``target = frame i`` that is ``cam_j2cam_i = inv(cam_i2base) @ cam_j2base``. The
+# functions below keep that meaning and say so in their names; nothing else converts.
+
+
+def odometry_frame(color: np.ndarray, depth: np.ndarray, stride: int = 2) -> o3d.t.geometry.RGBDImage:
+    """An Open3D tensor RGB-D image for odometry, subsampled by ``stride``.
+
+    Depth keeps every ``stride``-th pixel (no averaging across depth edges); colour is
+    box-filtered over the ``stride`` x ``stride`` cell that starts at that pixel (its centre
+    sits half an original pixel off the depth sample; on the simulated sweep this tracked
+    better than a centred Gaussian, 0.64 vs 0.74 mm mean pose error, with fewer retries).
+    Intrinsics: :func:`odometry_intrinsic_tensor`.
+
+    Parameters
+    ----------
+    color : (H, W, 3) uint8, RGB
+    depth : (H, W) uint16, scan units
+    stride : int
+        1 (full resolution) or 2 (half resolution, the default).
+    """
+    import cv2
+
+    if stride > 1:
+        c = cv2.blur(color, (stride, stride), anchor=(0, 0))
+        c = np.ascontiguousarray(c[::stride, ::stride])
+        d = np.ascontiguousarray(depth[::stride, ::stride])
+    else:
+        c, d = np.ascontiguousarray(color), np.ascontiguousarray(depth)
+    return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(c)), o3d.t.geometry.Image(o3c.Tensor(d)))
+
+
+def odometry_intrinsic_tensor(camera: CameraIntrinsics, stride: int = 2) -> o3c.Tensor:
+    """3x3 intrinsics of :func:`odometry_frame`'s images: pixel ``u'`` is original ``stride * u'``."""
+    k = camera.matrix()
+    k[:2] /= stride
+    return o3c.Tensor(k, o3c.float64)
+
+
+def rgbd_odometry_source2target(source: o3d.t.geometry.RGBDImage, target: o3d.t.geometry.RGBDImage,
+                                intrinsic: o3c.Tensor, init_source2target: np.ndarray, depth_scale: float,
+                                depth_max_m: float, iterations: tuple[int, ...] = (10, 5, 3),
+                                method: str = "hybrid") -> tuple[np.ndarray, float, float]:
+    """Open3D tensor multi-scale RGB-D odometry (Eq. 2 of the papers for ``"hybrid"``).
+
+    Returns
+    -------
+    source2target : (4, 4) float64
+        Maps points in the source camera frame to the target camera frame.
+    fitness : float
+        Inlier correspondences / valid target pixels (Open3D's definition), 0..1.
+    inlier_rmse : float
+        Open3D's RMS of the inlier residuals (mixed units for hybrid; small is good).
+    """
+    m = {"hybrid": o3d.t.pipelines.odometry.Method.Hybrid,
+         "intensity": o3d.t.pipelines.odometry.Method.Intensity,
+         "point_to_plane": o3d.t.pipelines.odometry.Method.PointToPlane}[method]
+    crit = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(int(k)) for k in iterations]
+    res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
+        source, target, intrinsic, o3c.Tensor(np.asarray(init_source2target, np.float64)),
+        float(depth_scale), float(depth_max_m), crit, m)
+    return _rigid(res.transformation.numpy()), float(res.fitness), float(res.inlier_rmse)
+
+
+def _rigid(m: np.ndarray) -> np.ndarray:
+    """Nearest rigid transform (SVD): Open3D's odometry composes its updates without
+    re-orthonormalising, so its rotation drifts from SO(3) by up to ~1e-3 on large
+    corrections, which chaining then amplifies."""
+    m = np.array(m, dtype=np.float64)
+    u, _, vt = np.linalg.svd(m[:3, :3])
+    r = u @ vt
+    if np.linalg.det(r) < 0:
+        u[:, -1] *= -1
+        r = u @ vt
+    out = np.eye(4)
+    out[:3, :3] = r
+    out[:3, 3] = m[:3, 3]
+    return out
+
+
+def odometry_information(source: o3d.t.geometry.RGBDImage, target: o3d.t.geometry.RGBDImage,
+                         intrinsic: o3c.Tensor, source2target: np.ndarray, dist_threshold_m: float,
+                         depth_scale: float, depth_max_m: float) -> np.ndarray:
+    """(6, 6) float64 information matrix of an odometry edge (Open3D's, rotation first)."""
+    info = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
+        source.depth, target.depth, intrinsic, o3c.Tensor(np.asarray(source2target, np.float64)),
+        float(dist_threshold_m), float(depth_scale), float(depth_max_m))
+    return info.numpy().astype(np.float64)
+
+
+def optimize_pose_graph(cam2world: np.ndarray, edges: list[tuple[int, int, np.ndarray, np.ndarray, bool]],
+                        max_correspondence_m: float, edge_prune_threshold: float = 0.25,
+                        preference_loop_closure: float = 1.0) -> np.ndarray:
+    """Open3D pose-graph optimisation (Levenberg-Marquardt, line process for loop closures).
+
+    Parameters
+    ----------
+    cam2world : (N, 4, 4) float64
+        Initial camera poses (Open3D's node ``pose`` is camera -> world, as here).
+    edges : list of (source, target, source2target, information, uncertain)
+        ``source2target`` maps points in camera ``source`` to camera ``target`` (Open3D's
+        edge convention); ``uncertain`` marks loop closures that may be pruned.
+    max_correspondence_m : float
+        Open3D's ``max_correspondence_distance`` (used to scale the line process).
+
+    Returns
+    -------
+    (N, 4, 4) float64 optimised cam2world, node 0 held fixed.
+    """
+    reg = o3d.pipelines.registration
+    graph = reg.PoseGraph()
+    for c in cam2world:
+        graph.nodes.append(reg.PoseGraphNode(np.asarray(c, np.float64)))
+    for s, t, s2t, info, uncertain in edges:
+        # Open3D's edge(s, t) takes the odometry of source s to target t, with node poses
+        # camera -> world (checked: consistent poses are a fixed point of the optimiser).
+        graph.edges.append(reg.PoseGraphEdge(int(s), int(t), np.asarray(s2t, np.float64),
+                                             np.asarray(info, np.float64), uncertain=bool(uncertain)))
+    option = reg.GlobalOptimizationOption(max_correspondence_distance=float(max_correspondence_m),
+                                          edge_prune_threshold=float(edge_prune_threshold),
+                                          preference_loop_closure=float(preference_loop_closure),
+                                          reference_node=0)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
+                                reg.GlobalOptimizationConvergenceCriteria(), option)
+    return np.stack([np.asarray(n.pose) for n in graph.nodes])
+
+
+class KDTree:
+    """Exact k-nearest-neighbour queries on Open3D's search (the ``query`` of scipy's cKDTree).
+
+    Open3D is imported by every run anyway; ``scipy.spatial`` would add 0.2-0.3 s of
+    start-up to each ``cadless run``. Points of 1 to 3 dimensions.
+
+    Parameters
+    ----------
+    points : (N, D) float, D <= 3
+    """
+
+    def __init__(self, points: np.ndarray):
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim != 2 or not 1 <= p.shape[1] <= 3 or len(p) == 0:
+            raise ValueError(f"KDTree: expected (N, 1..3) points with N > 0, got shape {p.shape}")
+        self.n, self.dim = p.shape
+        self._nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(self._pad(p)))
+        self._nns.knn_index()
+
+    def _pad(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)
+        if self.dim < 3:
+            x = np.hstack([x, np.zeros((len(x), 3 - self.dim))])
+        return np.ascontiguousarray(x)
+
+    def query(self, x: np.ndarray, k: int = 1, distance_upper_bound: float = np.inf
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and indices of the ``k`` nearest points to each of ``x`` (M, D).
+
+        As scipy: shapes (M,) for k = 1 else (M, k); neighbours farther than
+        ``distance_upper_bound`` (or missing, k > N) get distance inf and index N.
+        """
+        single = np.asarray(x).ndim == 1
+        q = self._pad(x)
+        kk = min(k, self.n)
+        idx, d2 = self._nns.knn_search(o3c.Tensor(q), kk)
+        idx = idx.numpy().astype(np.int64)
+        d = np.sqrt(np.maximum(d2.numpy().astype(np.float64), 0.0))
+        if kk < k:
+            idx = np.hstack([idx, np.full((len(q), k - kk), self.n, np.int64)])
+            d = np.hstack([d, np.full((len(q), k - kk), np.inf)])
+        if np.isfinite(distance_upper_bound):
+            far = d > distance_upper_bound
+            d[far] = np.inf
+            idx[far] = self.n
+        if k == 1:
+            d, idx = d[:, 0], idx[:, 0]
+        if single:
+            d, idx = d[0], idx[0]
+        return d, idx

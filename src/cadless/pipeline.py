@@ -1,7 +1,8 @@
 """The one place that knows the order of the stages.
 
 ``run``: scan -> camera poses -> working volume -> TSDF fusion -> workpiece extraction ->
-(planning and export, added by later stages) -> outputs written atomically.
+planning (areas, tool paths, safety limits, UR5e reachability) -> outputs written atomically
+(``replan`` re-plans a finished run folder).
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ from cadless.progress import progress
 from cadless.scan.folder import FrameLoader, Scan, read_scan
 
 log = logging.getLogger(__name__)
+
+#: The working volume is inferred from at most this many views, evenly spread over the scan
+#: (its co-observation check costs N^2; 100 continuous frames took 6 s, 16 take 0.2 s).
+VOLUME_MAX_VIEWS = 16
 
 
 @dataclass
@@ -113,6 +118,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     from cadless.surface import PointSet
 
     cfg = cfg.check()
+    plan_job = cfg.job.plan_job()  # planning sections validated before any work
     timer = StageTimer()
     rng = np.random.default_rng(cfg.seed)
     with timer.stage("load"):
@@ -131,12 +137,23 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         if len(poses.frames) != len(scan.frames):  # the source skipped frames
             colors = [colors[i] for i in poses.frames]
             depths = [depths[i] for i in poses.frames]
+        if poses.camera is not None:  # the source corrected the intrinsics (e.g. depth scale)
+            import dataclasses
+
+            scan = dataclasses.replace(scan, camera=poses.camera)
     with timer.stage("working_volume"):
         if cfg.job.working_area is not None:
             area = cfg.job.working_area
             area_source = "job"
+        elif cfg.extraction.mode == "scene":  # no table: bounds of what the views see
+            from cadless.segment.workpiece import scene_volume
+
+            area = scene_volume(cam2base, scan.camera, depths, max_range_m=cfg.fusion.depth_max_m)
+            area_source = "inferred (scene bounds)"
         else:
-            inferred = infer_working_volume(cam2base, scan.camera, depths, cfg.volume, rng)
+            # Where the views converge needs a few views, not all (the check is N^2).
+            sub = np.unique(np.linspace(0, len(depths) - 1, min(len(depths), VOLUME_MAX_VIEWS)).round().astype(int))
+            inferred = infer_working_volume(cam2base[sub], scan.camera, [depths[i] for i in sub], cfg.volume, rng)
             area = inferred.box
             area_source = f"inferred ({inferred.method})"
     log.info("working volume (%s): %s", area_source, area)
@@ -156,12 +173,15 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
                         "cell.working_area in the job)")
     for w in warnings:
         log.info("warning: %s", w)
-    timer.timings_s["planning"] = 0.0
+    with timer.stage("planning"):
+        planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False)
+    warnings.extend(planning.warnings)
     with atomic_output_dir(out) as tmp:
         with timer.stage("export"):
             o3d_adapter.write_mesh(tmp / "model.ply", model)
             o3d_adapter.write_points(tmp / "workpiece.ply", extraction.workpiece)
             (tmp / "config.yaml").write_text(cfg.to_yaml())
+            export_planning(tmp, planning, plan_job)
         wp = extraction.workpiece.points_m
         metrics = {
             "format": "cadless-metrics", "version": 1, "cadless": __version__,
@@ -169,13 +189,14 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             "poses": {"frames_used": len(poses.frames), **poses.info},
             "timings_s": {}, "acquisition_time_s": acquisition_time_s(scan), "accuracy": None,
             "working_area": {"source": area_source, **area.to_json()},
-            "table_plane": extraction.table.to_json(),
+            "table_plane": extraction.table.to_json() if extraction.table is not None else None,
             "points": extraction.counts,
             "model": {"vertices": len(model), "triangles": int(len(model.triangles)),
                       "voxel_size_m": cfg.fusion.voxel_size_m, "blocks": volume.block_count,
                       "volume_memory_mb": round(volume.memory_bytes / 1e6, 1)},
             "workpiece": {"points": len(wp), "bbox_min_m": wp.min(0).tolist(), "bbox_max_m": wp.max(0).tolist()},
             "warnings": warnings,
+            "planning": planning.info,
         }
         timings = dict(timer.timings_s)
         timings["total"] = time.perf_counter() - timer._t0
@@ -189,4 +210,123 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             metrics["timings_s"]["process"] = round(age, 3)
         metrics["peak_memory_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
+
+        write_report(tmp)
     return RunResult(Path(out), metrics)
+
+
+# ------------------------------------------------------------------------------ planning
+
+
+@dataclass(frozen=True, eq=False)
+class Planning:
+    """What the planning stage produced: the trajectory (None if it failed) and a summary."""
+
+    trajectory: Any
+    info: dict[str, Any]
+    warnings: list[str]
+
+
+def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> Planning:
+    """Select, plan, and check (safety limits, UR5e reachability) the job on a workpiece.
+
+    Parameters
+    ----------
+    workpiece : cadless.surface.PointSet
+        The extracted workpiece, base frame.
+    plan_job : cadless.toolpath.job.PlanJob
+    raise_errors : bool
+        If False, a planning stage error (empty selection, unreachable, refused by the
+        limits) becomes a warning and ``trajectory`` is None, so ``cadless run`` keeps the
+        reconstruction (re-plan it with ``cadless plan``).
+
+    Raises
+    ------
+    CadlessError
+        With ``raise_errors``: EmptyRegionError, UnreachableError, SafetyLimitError.
+    """
+    from cadless.errors import StageError
+    from cadless.robot.frames import check_reachable_path
+    from cadless.robot.safety import check_trajectory
+    from cadless.toolpath.plan import plan_trajectory
+
+    t0 = time.perf_counter()
+    try:
+        traj = plan_trajectory(workpiece, plan_job)
+        check_trajectory(traj, plan_job.limits)
+        check_reachable_path(traj)
+    except StageError as exc:
+        if raise_errors:
+            raise
+        msg = " ".join(str(exc).split())
+        return Planning(None, {"ok": False, "error": msg}, [f"no trajectory planned: {msg} "
+                                                            "(fix the job and run `cadless plan`)"])
+    info = {"ok": True, "segments": len(traj.segments), "waypoints": len(traj),
+            "contact_waypoints": int(sum(s.contact.sum() for s in traj.segments)),
+            "contact_length_m": round(sum(s.length_m() for s in traj.segments), 4),
+            "time_s": round(time.perf_counter() - t0, 4)}
+    return Planning(traj, info, [])
+
+
+def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
+    """Write ``trajectory.json`` and ``program.script`` into ``folder`` (nothing if planning failed)."""
+    from cadless.robot.exporters import ExportContext, export
+
+    if planning.trajectory is None:
+        return []
+    return export(planning.trajectory, folder, ctx=ExportContext(limits=plan_job.limits))
+
+
+def replan(out: str | os.PathLike, job: Any = None) -> Planning:
+    """Re-plan a finished run folder (``cadless plan OUT --job JOB.yaml``) without fusing again.
+
+    Reads ``OUT/workpiece.ply``, plans ``job`` (default: the job in ``OUT/config.yaml``),
+    and replaces ``trajectory.json`` and ``program.script`` (each written to a temporary
+    file, then renamed); ``config.yaml`` gets the new job and ``metrics.json`` the new
+    planning time and summary.
+
+    Raises
+    ------
+    InputError
+        If the folder is not a finished run (no ``workpiece.ply`` / ``config.yaml``).
+    CadlessError
+        Planning errors (empty selection, unreachable, refused by the safety limits).
+    """
+    import dataclasses
+    import tempfile
+
+    from cadless import o3d_adapter
+    from cadless.config import load_run_config
+    from cadless.errors import InputError
+
+    folder = Path(out)
+    for name in ("workpiece.ply", "config.yaml"):
+        if not (folder / name).is_file():
+            raise InputError(f"{folder}: not a finished run folder ({name} missing); run `cadless run` first")
+    cfg = load_run_config(folder / "config.yaml")
+    if job is not None:
+        cfg = dataclasses.replace(cfg, job=job)
+    plan_job = cfg.job.plan_job()
+    workpiece = o3d_adapter.read_points(folder / "workpiece.ply")
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".plan-", dir=folder))
+    try:
+        written = export_planning(tmp, planning, plan_job)
+        (tmp / "config.yaml").write_text(cfg.to_yaml())
+        written.append(tmp / "config.yaml")
+        metrics_path = folder / "metrics.json"
+        if metrics_path.is_file():
+            m = json.loads(metrics_path.read_text())
+            m.setdefault("timings_s", {})["planning"] = planning.info["time_s"]
+            m["planning"] = planning.info
+            m["warnings"] = [w for w in m.get("warnings", []) if not w.startswith("no trajectory planned")]
+            (tmp / "metrics.json").write_text(json.dumps(m, indent=1))
+            written.append(tmp / "metrics.json")
+        for p in written:
+            os.replace(p, folder / p.name)
+    finally:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+    return planning

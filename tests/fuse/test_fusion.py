@@ -91,7 +91,7 @@ def test_views_that_do_not_overlap(plane_scan, small_camera):
 
 def test_oblique_views_agree_to_a_twentieth_of_a_mm(tmp_path, small_camera):
     """Pixel-centre convention: seen at 50 deg, a half-pixel slip would put the plane ~1 mm off."""
-    from conftest import plane_depth
+    from synthetic_scenes import plane_depth
 
     from cadless.geometry import look_at
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from cadless.scan.folder import Scan
+from cadless.scan.folder import CameraIntrinsics, Scan
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,11 +28,15 @@ class PoseResult:
         frames (and says so in ``info``).
     info : dict
         JSON-ready details (failures, residuals, calibration health, ...).
+    camera : CameraIntrinsics or None
+        Corrected intrinsics (e.g. a depth scale the source estimated) that fusion must
+        use instead of the scan's; None keeps the scan's.
     """
 
     cam2base: np.ndarray
     frames: tuple[int, ...]
     info: dict[str, Any] = field(default_factory=dict)
+    camera: CameraIntrinsics | None = None
 
 
 PoseSource = Callable[[Scan, list, list, Any], PoseResult]
@@ -44,7 +48,21 @@ def _robot(scan: Scan, colors: list, depths: list, cfg: Any) -> PoseResult:
     return PoseResult(robot_camera_poses(scan), tuple(range(len(scan.frames))), {})
 
 
-POSE_SOURCES: dict[str, PoseSource] = {"robot": _robot}
+def _odometry(scan: Scan, colors: list, depths: list, cfg: Any) -> PoseResult:
+    from cadless.poses.odometry import odometry_camera_poses
+
+    cam2base, frames, info = odometry_camera_poses(scan, colors, depths, cfg.odometry)
+    return PoseResult(cam2base, frames, info)
+
+
+def _hybrid(scan: Scan, colors: list, depths: list, cfg: Any) -> PoseResult:
+    from cadless.poses.hybrid import hybrid_camera_poses
+
+    res = hybrid_camera_poses(scan, colors, depths, cfg.hybrid)
+    return PoseResult(res.cam2base, tuple(range(len(scan.frames))), res.info, res.camera)
+
+
+POSE_SOURCES: dict[str, PoseSource] = {"robot": _robot, "odometry": _odometry, "hybrid": _hybrid}
 
 
 def camera_poses(name: str, scan: Scan, colors: list, depths: list, cfg: Any) -> PoseResult:

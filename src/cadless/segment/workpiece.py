@@ -17,6 +17,11 @@ from cadless.segment.table import Plane, PlaneConfig, fit_table_plane
 from cadless.surface import PointSet
 
 
+EXTRACTION_MODES = ("table", "scene")
+#: Smallest connected-cluster cell in ``"scene"`` mode (``cluster_cell_m`` None).
+SCENE_MIN_CLUSTER_CELL_M = 0.02
+
+
 @dataclass(frozen=True)
 class ExtractionConfig:
     """Workpiece extraction settings.
@@ -39,6 +44,11 @@ class ExtractionConfig:
         Keep only the largest connected cluster (the workpiece).
     min_points : int
         Fewer remaining points means no workpiece was found.
+    mode : str
+        ``"table"`` (the papers: a part on a table; the table plane is found and removed) or
+        ``"scene"`` (no table: a shelf bin, a fixture; keep the surface inside the working
+        area, remove outliers, keep the largest cluster; the working volume, unless the job
+        gives one, is the bounds of what the views see, see :func:`scene_volume`).
     """
 
     plane: PlaneConfig = field(default_factory=PlaneConfig)
@@ -49,8 +59,11 @@ class ExtractionConfig:
     cluster_cell_m: float | None = None
     keep_largest_cluster: bool = True
     min_points: int = 200
+    mode: str = "table"
 
     def check(self) -> ExtractionConfig:
+        if self.mode not in EXTRACTION_MODES:
+            raise InputError(f"extraction.mode: expected one of {', '.join(EXTRACTION_MODES)}, got {self.mode!r}")
         self.plane.check()
         if self.max_height_m <= 0:
             raise InputError(f"extraction.max_height_m: expected > 0, got {self.max_height_m}")
@@ -68,8 +81,8 @@ class Extraction:
     ----------
     workpiece : PointSet
         Workpiece points, base frame.
-    table : Plane
-        The table plane found.
+    table : Plane or None
+        The table plane found (None in ``"scene"`` mode).
     area : AxisBox
         The working area that was cropped to.
     counts : dict of str -> int
@@ -80,7 +93,7 @@ class Extraction:
     """
 
     workpiece: PointSet
-    table: Plane
+    table: Plane | None
     area: AxisBox
     counts: dict[str, int]
     touches: tuple[str, ...] = ()
@@ -122,6 +135,8 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
     if len(pts) == 0:
         raise WorkpieceNotFoundError(f"extraction: no surface inside the working area {area!r} "
                                      f"({len(scene)} scene points outside it)")
+    if cfg.mode == "scene":
+        return _extract_scene(pts, area, cfg, counts, voxel_size_m)
     table = fit_table_plane(pts.points_m, cfg.plane, rng, viewpoints_m)
     h = table.height(pts.points_m)
     lo = cfg.plane.distance_m if cfg.min_height_m is None else cfg.min_height_m
@@ -150,3 +165,73 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
     touches = tuple([f"{ax}-" for ax, a, b in zip("xy", lo_p[:2], area.min_m[:2]) if a - b < tol]
                     + [f"{ax}+" for ax, a, b in zip("xyz", hi_p, area.max_m) if b - a < tol])
     return Extraction(pts, table, area, counts, touches)
+
+
+def _extract_scene(pts: PointSet, area: AxisBox, cfg: ExtractionConfig, counts: dict[str, int],
+                   voxel_size_m: float) -> Extraction:
+    """``"scene"`` mode: no table removal; outliers out, largest cluster kept."""
+    if len(pts) < cfg.min_points:
+        raise WorkpieceNotFoundError(f"extraction (scene mode): only {len(pts)} points in the working "
+                                     f"area (need {cfg.min_points})")
+    pts = pts.subset(statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio))
+    counts["outliers_removed"] = len(pts)
+    if cfg.keep_largest_cluster and len(pts):
+        # Real scenes have holes (dark, shiny, grazing surfaces): a coarser cell than the
+        # part-on-a-table default keeps a wall with holes in one piece.
+        cell = cfg.cluster_cell_m or max(3.0 * voxel_size_m, SCENE_MIN_CLUSTER_CELL_M)
+        labels = cluster_labels(pts.points_m, cell)
+        pts = pts.subset(labels == 0)
+        counts["largest_cluster"] = len(pts)
+    if len(pts) < cfg.min_points:
+        raise WorkpieceNotFoundError(f"extraction (scene mode): the largest cluster has {len(pts)} points "
+                                     f"(need {cfg.min_points}); steps: {counts}")
+    return Extraction(pts, None, area, counts, ())
+
+
+def scene_volume(cam2base: np.ndarray, camera, depths, stride_px: int = 8, max_range_m: float = 3.0,
+                 percentile: float = 1.0, margin_m: float = 0.02) -> AxisBox:
+    """Working volume of a scan without a table: robust bounds of every view's depth.
+
+    Parameters
+    ----------
+    cam2base : (N, 4, 4) float64
+        Camera poses.
+    camera : CameraIntrinsics
+        Of the depth images; ``depth_scale`` converts them to metres.
+    depths : sequence of N (H, W) uint16
+    stride_px : int
+        Sample every ``stride_px``-th pixel.
+    max_range_m : float
+        Depth beyond this is ignored.
+    percentile : float
+        Bounds are the ``percentile`` and ``100 - percentile`` of the samples (flying pixels
+        and far background out).
+    margin_m : float
+        Added on every side.
+
+    Returns
+    -------
+    AxisBox
+        Base frame, metres.
+
+    Raises
+    ------
+    EmptyRegionError
+        If no view has depth within ``max_range_m``.
+    """
+    from cadless.errors import EmptyRegionError
+
+    v, u = np.mgrid[0:camera.height:stride_px, 0:camera.width:stride_px]
+    rays = np.stack([(u.ravel() - camera.cx) / camera.fx, (v.ravel() - camera.cy) / camera.fy,
+                     np.ones(u.size)], 1)
+    pts = []
+    for c, d in zip(cam2base, depths):
+        z = d[::stride_px, ::stride_px].ravel() / camera.depth_scale
+        ok = (z > 0) & (z < max_range_m)
+        pts.append((rays[ok] * z[ok, None]) @ c[:3, :3].T + c[:3, 3])
+    p = np.concatenate(pts) if pts else np.zeros((0, 3))
+    if len(p) < 20:
+        raise EmptyRegionError(f"scene volume: only {len(p)} depth samples within {max_range_m} m in "
+                               f"{len(depths)} views")
+    return AxisBox(np.percentile(p, percentile, axis=0) - margin_m,
+                   np.percentile(p, 100.0 - percentile, axis=0) + margin_m)
