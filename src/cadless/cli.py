@@ -195,8 +195,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     t = m["timings_s"]
     print(f"run written: {res.out}  ({m['frames']} frames, {m['workpiece']['points']} workpiece points; "
           f"{_timing_line(t)})")
+    planning = m.get("planning") or {}
     for w in m.get("warnings", []):
-        print(f"warning: {w}", file=sys.stderr)
+        if planning.get("ok", True) or not w.startswith("no trajectory planned"):
+            print(f"warning: {w}", file=sys.stderr)
+    if not planning.get("ok", True):
+        # The reconstruction is kept (it is the expensive part); the job is what failed.
+        print(f"cadless: error: planning failed: {planning.get('error')}; the reconstruction is in "
+              f"{res.out} without trajectory.json/program.script; fix the job and run "
+              f"`cadless plan {res.out} --job JOB.yaml`", file=sys.stderr)
+        return EXIT_STAGE
     return 0
 
 

@@ -9,7 +9,7 @@ from cadless.errors import PlaneNotFoundError, WorkpieceNotFoundError
 from cadless.geometry import AxisBox
 from cadless.segment.filters import cluster_labels, statistical_inliers
 from cadless.segment.table import PlaneConfig, fit_table_plane
-from cadless.segment.workpiece import extract_workpiece
+from cadless.segment.workpiece import ExtractionConfig, extract_workpiece
 from cadless.surface import PointSet
 
 
@@ -85,7 +85,8 @@ def test_extract_workpiece_keeps_the_box_only():
     table, box = _table_and_box(rng, table_z=0.0)
     speck = rng.uniform(-0.001, 0.001, (30, 3)) + [0.12, 0.12, 0.02]  # floating debris
     scene = _ps(np.vstack([table, box, speck]))
-    res = extract_workpiece(scene, AxisBox([-0.15, -0.15, -0.05], [0.15, 0.15, 0.2]), rng=0)
+    res = extract_workpiece(scene, AxisBox([-0.15, -0.15, -0.05], [0.15, 0.15, 0.2]),
+                            ExtractionConfig(uniform_spacing_m=0), rng=0)
     wp = res.workpiece.points_m
     assert wp[:, 2].min() > 0.0019 and wp[:, 2].max() < 0.031
     assert len(wp) > 0.9 * (len(box) - 1500 * 2 / 30)  # side points within 2 mm of the table go
@@ -97,3 +98,24 @@ def test_nothing_on_the_table():
     table, _ = _table_and_box(rng)
     with pytest.raises(WorkpieceNotFoundError, match="nothing on the table was seen"):
         extract_workpiece(_ps(table), AxisBox([-0.2, -0.2, -0.1], [0.2, 0.2, 0.2]), rng=0)
+
+
+def test_faces_of_different_density_all_survive_outlier_removal():
+    """Marching cubes can give one face twice the vertices of another; thinning first keeps both."""
+    rng = np.random.default_rng(2)
+    table, _ = _table_and_box(rng, table_z=0.0)
+    g = np.arange(-0.03, 0.03, 0.0005)                                       # dense top: 0.5 mm grid
+    top = np.array([[x, y, 0.03] for x in g for y in g[:80]])
+    gs = np.arange(0.0, 0.03, 0.0013)                                       # sparse side: 1.3 mm grid
+    side = np.array([[0.03, y, z] for y in np.arange(-0.02, 0.02, 0.0013) for z in gs if z > 0.003])
+    scene = _ps(np.vstack([table, top, side]))
+    area = AxisBox([-0.15, -0.15, -0.05], [0.15, 0.15, 0.2])
+
+    def side_covered(kept):  # share of the side face with a kept point within 1.5 mm
+        d = np.linalg.norm(side[:, None, :] - kept[None, np.abs(kept[:, 0] - 0.03) < 1e-3, :], axis=2)
+        return np.mean(d.min(1) < 0.0015) if d.size else 0.0
+
+    kept = extract_workpiece(scene, area, ExtractionConfig(uniform_spacing_m=0.0013), rng=0).workpiece.points_m
+    assert side_covered(kept) > 0.95
+    raw = extract_workpiece(scene, area, ExtractionConfig(uniform_spacing_m=0), rng=0).workpiece.points_m
+    assert side_covered(raw) < 0.5  # without thinning the global outlier test cuts the sparse side

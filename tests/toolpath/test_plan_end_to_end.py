@@ -68,7 +68,9 @@ def test_every_area_mode_plans_an_ordered_reachable_path(finished_run, mode, tmp
     for seg in {x["segment"] for x in contact}:
         p = np.array([x["position_m"] for x in contact if x["segment"] == seg])
         step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        assert step.max() < 0.0021 if mode != "top" else step.max() < 0.0101   # ordered: no jumps
+        # Ordered: no jumps (a jump is many spacings; projection onto the surface may stretch a
+        # 2 mm step by a few per cent).
+        assert step.max() < 0.003 if mode != "top" else step.max() < 0.0101
     assert lint_urscript((out / "program.script").read_text()) == []
     if mode == "color":   # the painted spot, found by colour
         spot = json.loads((scan / "truth" / "truth.json").read_text())["workpiece"]["spot"]
@@ -95,8 +97,10 @@ def test_run_keeps_the_reconstruction_when_planning_fails(finished_run, tmp_path
     job = tmp_path / "job.yaml"
     job.write_text("area: {mode: color, rgb: [0, 0, 255], tolerance: 5}\n")
     out = tmp_path / "run"
-    assert main(["run", str(scan), "--out", str(out), "--voxel-mm", "2", "--job", str(job)]) == 0
+    # The run fails (exit 1, one line) but keeps the expensive reconstruction for `cadless plan`.
+    assert main(["run", str(scan), "--out", str(out), "--voxel-mm", "2", "--job", str(job)]) == 1
     assert (out / "workpiece.ply").is_file() and not (out / "trajectory.json").exists()
     m = json.loads((out / "metrics.json").read_text())
     assert m["planning"]["ok"] is False and "nearest colour present" in m["planning"]["error"]
-    assert "no trajectory planned" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "planning failed" in err and "cadless plan" in err

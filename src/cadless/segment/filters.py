@@ -22,6 +22,28 @@ def statistical_inliers(points_m: np.ndarray, nb_neighbors: int = 20, std_ratio:
     return statistical_inlier_mask(points_m, nb_neighbors, std_ratio)
 
 
+def statistical_inliers_uniform(points_m: np.ndarray, cell_m: float, nb_neighbors: int = 20,
+                                std_ratio: float = 2.0) -> np.ndarray:
+    """(N,) bool: statistical outlier removal judged on a uniform thinning of the points.
+
+    The points are binned on a ``cell_m`` grid; the test runs on the cells' mean points
+    (uniform density) and each point inherits its cell's verdict. A global mean + k sigma
+    test on the raw points would drop whole faces that are merely sparser than others
+    (marching cubes gives a planar face one or two vertices per voxel, depending on where
+    it cuts the grid).
+    """
+    if len(points_m) == 0:
+        return np.zeros(0, bool)
+    cells = np.floor((points_m - points_m.min(0)) / cell_m).astype(np.int64)
+    dims = cells.max(0) + 1
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    centers = np.zeros((len(counts), 3))
+    np.add.at(centers, inverse, points_m)
+    centers /= counts[:, None]
+    return statistical_inliers(centers, nb_neighbors, std_ratio)[inverse]
+
+
 # Half of the 26-neighbourhood; the other half is covered by symmetry.
 _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
                      if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)

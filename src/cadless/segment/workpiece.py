@@ -12,7 +12,8 @@ import numpy as np
 
 from cadless.errors import InputError, WorkpieceNotFoundError
 from cadless.geometry import AxisBox
-from cadless.segment.filters import cluster_labels, crop_mask, statistical_inliers
+from cadless.segment.filters import (cluster_labels, crop_mask, statistical_inliers,
+                                     statistical_inliers_uniform)
 from cadless.segment.table import Plane, PlaneConfig, fit_table_plane
 from cadless.surface import PointSet
 
@@ -38,6 +39,12 @@ class ExtractionConfig:
         Statistical outlier removal: neighbours per point.
     sor_std_ratio : float
         Statistical outlier removal: keep mean neighbour distance < mean + k sigma.
+    uniform_spacing_m : float or None
+        Statistical outlier removal is judged on the points thinned to one per cell of
+        this size, and each point takes its cell's verdict (all points are kept or
+        dropped, none are moved). Marching cubes gives a planar face one or two vertices
+        per voxel depending on where it cuts the grid; a global test on the raw points
+        would drop the sparser faces. None: the fusion voxel size. 0 tests the raw points.
     cluster_cell_m : float or None
         Cell of the connected-cluster grid; None: 3 voxels (set by the pipeline).
     keep_largest_cluster : bool
@@ -56,6 +63,7 @@ class ExtractionConfig:
     max_height_m: float = 1.0
     sor_neighbors: int = 20
     sor_std_ratio: float = 2.0
+    uniform_spacing_m: float | None = None
     cluster_cell_m: float | None = None
     keep_largest_cluster: bool = True
     min_points: int = 200
@@ -149,7 +157,12 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
             f"extraction: only {len(pts)} points above the table plane (more than {lo * 1e3:g} mm "
             f"above it) in the working area; nothing on the table was seen (need {cfg.min_points}; "
             f"{table.inliers} table inliers)")
-    pts = pts.subset(statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio))
+    spacing = voxel_size_m if cfg.uniform_spacing_m is None else cfg.uniform_spacing_m
+    if spacing > 0:
+        keep = statistical_inliers_uniform(pts.points_m, spacing, cfg.sor_neighbors, cfg.sor_std_ratio)
+    else:
+        keep = statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio)
+    pts = pts.subset(keep)
     counts["outliers_removed"] = len(pts)
     if cfg.keep_largest_cluster and len(pts):
         cell = cfg.cluster_cell_m or 3.0 * voxel_size_m
