@@ -434,6 +434,26 @@ def _check_joints(value: Any, name: str, allow_batch: bool) -> np.ndarray:
 
 def _wrap_into_limits(q: np.ndarray, near: np.ndarray, limits: np.ndarray, all_turns: bool) -> list[np.ndarray]:
     """2 pi shifts of each joint of ``q`` within ``limits``: nearest to ``near`` or all."""
+    if not all_turns:
+        # Closed form of the nearest shift, in plain floats: this runs for all 8 branches of
+        # every waypoint of every path, where numpy's per-call overhead dominates.
+        out = []
+        for j in range(6):
+            lo, hi = float(limits[j, 0]), float(limits[j, 1])
+            qj, nj = float(q[j]), float(near[j])
+            k_lo = math.ceil((lo - _ANGLE_EPS - qj) / _TWO_PI)
+            k_hi = math.floor((hi + _ANGLE_EPS - qj) / _TWO_PI)
+            if k_lo > k_hi:
+                return []
+            k = min(max(round((nj - qj) / _TWO_PI), k_lo), k_hi)
+            best, best_d = 0.0, math.inf
+            for kk in (k - 1, k, k + 1):  # the nearer of the neighbours (ties: lower k)
+                if k_lo <= kk <= k_hi:
+                    v = min(max(qj + kk * _TWO_PI, lo), hi)
+                    if abs(v - nj) < best_d:
+                        best, best_d = v, abs(v - nj)
+            out.append(best)
+        return [np.array(out)]
     options: list[list[float]] = []
     for j in range(6):
         lo, hi = limits[j]

@@ -413,6 +413,9 @@ class FrameLoader:
         import time
         from concurrent.futures import ThreadPoolExecutor
 
+        import cv2  # noqa: F401 - imported here, not in the threads: an import needs the GIL,
+        # which the caller's own imports hold most of the time, and decoding waits for it.
+
         self.scan = scan
         self._t0 = time.perf_counter()
         self._pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="cadless-load")
