@@ -136,23 +136,6 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     return mesh_from_o3d(m)
 
 
-def statistical_inlier_mask(points_m: np.ndarray, nb_neighbors: int, std_ratio: float) -> np.ndarray:
-    """(N,) bool: points whose mean distance to their neighbours is within ``std_ratio`` sigma."""
-    if len(points_m) <= nb_neighbors:
-        return np.ones(len(points_m), bool)
-    pc = o3d.t.geometry.PointCloud(o3c.Tensor(points_m.astype(np.float32)))
-    _, mask = pc.remove_statistical_outliers(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
-    return mask.numpy().astype(bool)
-
-
-# ------------------------------------------------------------------ RGB-D odometry (issue 4)
-#
-# Open3D's odometry returns ``source2target``: it maps points in the *source* camera frame
-# to the *target* camera frame (``p_target = T @ p_source``). With ``source = frame j`` and
-# ``target = frame i`` that is ``cam_j2cam_i = inv(cam_i2base) @ cam_j2base``. The
-# functions below keep that meaning and say so in their names; nothing else converts.
-
-
 def odometry_frame(color: np.ndarray, depth: np.ndarray, stride: int = 2) -> o3d.t.geometry.RGBDImage:
     """An Open3D tensor RGB-D image for odometry, subsampled by ``stride``.
 

@@ -15,15 +15,29 @@ def crop_mask(points_m: np.ndarray, area: AxisBox, xy_only: bool = False) -> np.
     return area.contains(points_m)
 
 
-def statistical_inliers(points_m: np.ndarray, nb_neighbors: int = 20, std_ratio: float = 2.0) -> np.ndarray:
-    """(N,) bool: statistical outlier removal (mean neighbour distance within mean + k sigma)."""
-    from cadless.o3d_adapter import statistical_inlier_mask
+def statistical_inliers(points_m: np.ndarray, nb_neighbors: int = 20, std_ratio: float = 2.0,
+                        floor_ratio: float = 2.0) -> np.ndarray:
+    """(N,) bool: statistical outlier removal (the papers' filter), with an absolute floor.
 
-    return statistical_inlier_mask(points_m, nb_neighbors, std_ratio)
+    A point is an outlier when the mean distance to its ``nb_neighbors`` nearest neighbours
+    exceeds the mean of that statistic plus ``std_ratio`` standard deviations. On a clean
+    surface the statistic is so narrow that this alone always trims the few per cent of
+    points with the fewest neighbours (face rims, edges), so a point whose statistic is
+    within ``floor_ratio`` times the median is never an outlier. 0 disables the floor.
+    """
+    from cadless.o3d_adapter import KDTree
+
+    n = len(points_m)
+    if n <= nb_neighbors:
+        return np.ones(n, bool)
+    d, _ = KDTree(points_m).query(points_m, k=nb_neighbors + 1)
+    mean_d = d[:, 1:].mean(axis=1)
+    threshold = max(mean_d.mean() + std_ratio * mean_d.std(), floor_ratio * float(np.median(mean_d)))
+    return mean_d <= threshold
 
 
 def statistical_inliers_uniform(points_m: np.ndarray, cell_m: float, nb_neighbors: int = 20,
-                                std_ratio: float = 2.0) -> np.ndarray:
+                                std_ratio: float = 2.0, floor_ratio: float = 2.0) -> np.ndarray:
     """(N,) bool: statistical outlier removal judged on a uniform thinning of the points.
 
     The points are binned on a ``cell_m`` grid; the test runs on the cells' mean points
@@ -41,7 +55,7 @@ def statistical_inliers_uniform(points_m: np.ndarray, cell_m: float, nb_neighbor
     centers = np.zeros((len(counts), 3))
     np.add.at(centers, inverse, points_m)
     centers /= counts[:, None]
-    return statistical_inliers(centers, nb_neighbors, std_ratio)[inverse]
+    return statistical_inliers(centers, nb_neighbors, std_ratio, floor_ratio)[inverse]
 
 
 # Half of the 26-neighbourhood; the other half is covered by symmetry.

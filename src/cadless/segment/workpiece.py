@@ -39,6 +39,10 @@ class ExtractionConfig:
         Statistical outlier removal: neighbours per point.
     sor_std_ratio : float
         Statistical outlier removal: keep mean neighbour distance < mean + k sigma.
+    sor_floor_ratio : float
+        Statistical outlier removal never drops a point whose mean neighbour distance is
+        within this factor of the median (0: the plain relative test, which always trims
+        the rims of a clean surface).
     uniform_spacing_m : float or None
         Statistical outlier removal is judged on the points thinned to one per cell of
         this size, and each point takes its cell's verdict (all points are kept or
@@ -63,6 +67,7 @@ class ExtractionConfig:
     max_height_m: float = 1.0
     sor_neighbors: int = 20
     sor_std_ratio: float = 2.0
+    sor_floor_ratio: float = 2.0
     uniform_spacing_m: float | None = None
     cluster_cell_m: float | None = None
     keep_largest_cluster: bool = True
@@ -159,9 +164,10 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
             f"{table.inliers} table inliers)")
     spacing = voxel_size_m if cfg.uniform_spacing_m is None else cfg.uniform_spacing_m
     if spacing > 0:
-        keep = statistical_inliers_uniform(pts.points_m, spacing, cfg.sor_neighbors, cfg.sor_std_ratio)
+        keep = statistical_inliers_uniform(pts.points_m, spacing, cfg.sor_neighbors, cfg.sor_std_ratio,
+                                           cfg.sor_floor_ratio)
     else:
-        keep = statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio)
+        keep = statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio, cfg.sor_floor_ratio)
     pts = pts.subset(keep)
     counts["outliers_removed"] = len(pts)
     if cfg.keep_largest_cluster and len(pts):
@@ -186,7 +192,7 @@ def _extract_scene(pts: PointSet, area: AxisBox, cfg: ExtractionConfig, counts: 
     if len(pts) < cfg.min_points:
         raise WorkpieceNotFoundError(f"extraction (scene mode): only {len(pts)} points in the working "
                                      f"area (need {cfg.min_points})")
-    pts = pts.subset(statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio))
+    pts = pts.subset(statistical_inliers(pts.points_m, cfg.sor_neighbors, cfg.sor_std_ratio, cfg.sor_floor_ratio))
     counts["outliers_removed"] = len(pts)
     if cfg.keep_largest_cluster and len(pts):
         # Real scenes have holes (dark, shiny, grazing surfaces): a coarser cell than the
