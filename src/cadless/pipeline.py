@@ -126,13 +126,13 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             scan = scan_path if isinstance(scan_path, Scan) else read_scan(scan_path)
             loader = FrameLoader(scan, cfg.load_threads)
         scan = loader.scan
-        colors, depths = loader.result()
-        check_depth_present(scan, depths)
-    # Decoding ran in the background from the loader's start (overlapping start-up imports
-    # when the CLI started it); report its own duration.
-    timer.timings_s["load"] = max(timer.timings_s["load"], loader.elapsed_s or 0.0)
+        # Frames keep decoding in the background: each stage waits only for the frames it
+        # asks for (odometry walks them in order while the rest decode on the other core).
+        colors, depths = loader.lazy()
     with timer.stage("poses"):
         poses = camera_poses(cfg.poses, scan, colors, depths, cfg)
+        colors, depths = loader.result()  # every frame decoded by now
+        check_depth_present(scan, depths)
         cam2base = poses.cam2base
         if len(poses.frames) != len(scan.frames):  # the source skipped frames
             colors = [colors[i] for i in poses.frames]
@@ -141,6 +141,9 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             import dataclasses
 
             scan = dataclasses.replace(scan, camera=poses.camera)
+    # Decoding ran in the background from the loader's start (overlapping start-up imports
+    # and, for odometry, the pose stage); report its own duration.
+    timer.timings_s["load"] = max(timer.timings_s["load"], loader.elapsed_s or 0.0)
     with timer.stage("working_volume"):
         if cfg.job.working_area is not None:
             area = cfg.job.working_area

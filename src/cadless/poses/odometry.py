@@ -299,8 +299,10 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
     t_start = time.perf_counter()
     anchor = first_frame_cam2base(scan)
     n = len(scan.frames)
-    empty = [not d.any() for d in depths]
-    if empty[0]:
+    def empty(i: int) -> bool:  # asked frame by frame: frames may still be decoding
+        return not depths[i].any()
+
+    if empty(0):
         raise OdometryFailedError(f"odometry: frame 0 has no depth at all; it anchors the scan, so "
                                   "odometry cannot start (drop the frame or give it depth)")
     odo = _Odometer(scan, colors, depths, cfg)
@@ -337,7 +339,7 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
             velocity = _power(velocity, (i - prev) / max(1, prev - p2))
         predicted = cam2world[prev] @ velocity
         kf = keyframes[-1]
-        if empty[i]:
+        if empty(i):
             fail(i, kf, f"frame {i} has no depth at all")
             continue
         candidates = [kf] if kf == prev else [kf, prev]

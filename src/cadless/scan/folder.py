@@ -418,10 +418,28 @@ class FrameLoader:
 
         self.scan = scan
         self._t0 = time.perf_counter()
+        self._done_s = 0.0
         self._pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="cadless-load")
         self._futures = [self._pool.submit(load_frame, scan, i) for i in range(len(scan.frames))]
+        for f in self._futures:
+            f.add_done_callback(self._finished)
         self._pool.shutdown(wait=False)
         self.elapsed_s: float | None = None
+
+    def _finished(self, _future: Any) -> None:
+        import time
+
+        self._done_s = max(self._done_s, time.perf_counter() - self._t0)
+        if all(f.done() for f in self._futures):
+            self.elapsed_s = self._done_s
+
+    def lazy(self) -> tuple[LazyFrames, LazyFrames]:
+        """Colours and depths as sequences that wait only for the frame asked for.
+
+        A stage that walks the frames in order (odometry) starts on frame 0 while the
+        rest still decode on the other core.
+        """
+        return LazyFrames(self._futures, 0), LazyFrames(self._futures, 1)
 
     def result(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Colours (H, W, 3) uint8 and depths (H, W) uint16 of every frame, in order.
@@ -444,3 +462,18 @@ class FrameLoader:
         if self.elapsed_s is None:
             self.elapsed_s = time.perf_counter() - self._t0
         return [c for c, _ in pairs], [d for _, d in pairs]
+
+
+class LazyFrames(Sequence):
+    """A read-only sequence of decoded images that blocks only on the item asked for."""
+
+    def __init__(self, futures: list, part: int):
+        self._futures, self._part = futures, part
+
+    def __len__(self) -> int:
+        return len(self._futures)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        return self._futures[i].result()[self._part]
