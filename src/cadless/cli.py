@@ -398,5 +398,22 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def entry() -> None:  # pragma: no cover - the console script
+    """``cadless`` on the command line: :func:`main`, then exit without interpreter teardown.
+
+    Every output is written and closed when :func:`main` returns. Tearing down Open3D,
+    its thread pools and the decoded frames takes another 0.1-0.3 s, which would be a
+    fifth of a whole ``cadless run``; the process exits directly instead, after flushing
+    the streams and the logging handlers.
+    """
+    import os
+
+    code = main()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()
