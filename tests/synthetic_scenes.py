@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from cadless.scan.folder import CameraIntrinsics
+from cadless.surface import PointSet
 
 
 def plane_depth(camera: CameraIntrinsics, cam2base: np.ndarray, height_m: float = 0.0) -> np.ndarray:
@@ -15,3 +18,57 @@ def plane_depth(camera: CameraIntrinsics, cam2base: np.ndarray, height_m: float 
     o = cam2base[:3, 3]
     t = (height_m - o[2]) / r[..., 2]
     return np.where(t > 0, t, 0.0)
+
+
+
+# Workpiece point sets with exact normals (selection and tool-path tests).
+
+GREY = (0.74, 0.75, 0.77)
+
+
+def box_points(size_m=(0.127, 0.099, 0.040), centre_xy=(0.0, -0.47), yaw_rad=0.0, step_m=0.001,
+               spot=None, noise_m=0.0, rng=0) -> PointSet:
+    """Top and four sides of a box on the table (no bottom), exact outward normals.
+
+    ``spot``: ``(centre_xy_offset, radius_m, rgb01)`` painted on the top.
+    """
+    sx, sy, sz = size_m
+    faces = []
+    u = np.arange(-sx / 2, sx / 2 + 1e-9, step_m)
+    v = np.arange(-sy / 2, sy / 2 + 1e-9, step_m)
+    w = np.arange(step_m, sz + 1e-9, step_m)
+    gu, gv = np.meshgrid(u, v, indexing="ij")
+    faces.append((np.column_stack([gu.ravel(), gv.ravel(), np.full(gu.size, sz)]), (0, 0, 1)))
+    for sign in (-1, 1):
+        a, b = np.meshgrid(u, w, indexing="ij")
+        faces.append((np.column_stack([a.ravel(), np.full(a.size, sign * sy / 2), b.ravel()]), (0, sign, 0)))
+        a, b = np.meshgrid(v, w, indexing="ij")
+        faces.append((np.column_stack([np.full(a.size, sign * sx / 2), a.ravel(), b.ravel()]), (sign, 0, 0)))
+    pts = np.vstack([f[0] for f in faces])
+    nrm = np.vstack([np.tile(f[1], (len(f[0]), 1)) for f in faces]).astype(float)
+    col = np.tile(GREY, (len(pts), 1))
+    if spot is not None:
+        (ox, oy), r, rgb = spot
+        painted = (nrm[:, 2] > 0.5) & ((pts[:, 0] - ox) ** 2 + (pts[:, 1] - oy) ** 2 <= r * r)
+        col[painted] = rgb
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    pts = pts @ rot.T + [centre_xy[0], centre_xy[1], 0.0]
+    nrm = nrm @ rot.T
+    if noise_m:
+        pts = pts + np.random.default_rng(rng).normal(0, noise_m, pts.shape)
+    return PointSet(pts, nrm, col)
+
+
+
+def cylinder_top_points(radius_m=0.1, length_m=0.12, width_m=0.08, height_m=0.06, centre_xy=(0.0, -0.47),
+                        step_m=0.001) -> PointSet:
+    """A cylindrical crown (axis along y): z = height - R + sqrt(R^2 - x^2), exact normals."""
+    x = np.arange(-length_m / 2, length_m / 2 + 1e-9, step_m)
+    y = np.arange(-width_m / 2, width_m / 2 + 1e-9, step_m)
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    zc = height_m - radius_m
+    gz = zc + np.sqrt(radius_m ** 2 - gx ** 2)
+    pts = np.column_stack([gx.ravel() + centre_xy[0], gy.ravel() + centre_xy[1], gz.ravel()])
+    nrm = np.column_stack([gx.ravel(), np.zeros(gx.size), gz.ravel() - zc]) / radius_m
+    return PointSet(pts, nrm, np.tile(GREY, (len(pts), 1)))

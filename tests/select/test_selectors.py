@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from synthetic_select import box_points
+from synthetic_scenes import box_points
 
 from cadless.errors import EmptyRegionError
 from cadless.select import select_regions

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from synthetic_toolpath import box_points, cylinder_top_points
+from synthetic_scenes import box_points, cylinder_top_points
 
 from cadless.robot.frames import check_reachable_path
 from cadless.robot.safety import check_trajectory

@@ -303,7 +303,7 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
         return not depths[i].any()
 
     if empty(0):
-        raise OdometryFailedError(f"odometry: frame 0 has no depth at all; it anchors the scan, so "
+        raise OdometryFailedError("odometry: frame 0 has no depth at all; it anchors the scan, so "
                                   "odometry cannot start (drop the frame or give it depth)")
     odo = _Odometer(scan, colors, depths, cfg)
     cam2world: dict[int, np.ndarray] = {0: np.eye(4)}   # world = camera 0

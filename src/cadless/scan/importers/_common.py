@@ -210,6 +210,24 @@ def check_cam2world(m: np.ndarray, where: str, tol: float = 1e-4) -> np.ndarray:
 _NUM = re.compile(r"(\d+)")
 
 
+def camera_from_first_image(colors: list[Path], k: np.ndarray, depth_scale: float, model: str) -> CameraIntrinsics:
+    """Intrinsics from a 3x3 K and the size of the first colour image (decoded once).
+
+    Raises
+    ------
+    ScanFormatError
+        If the first image cannot be decoded.
+    """
+    import cv2
+
+    first = cv2.imread(str(colors[0]), cv2.IMREAD_UNCHANGED)
+    if first is None:
+        raise ScanFormatError(f"{colors[0]}: cannot decode colour image (truncated or not an image)")
+    h, w = first.shape[:2]
+    return CameraIntrinsics(w, h, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                            depth_scale, model)
+
+
 def numbered(paths: list[Path]) -> list[Path]:
     """Sort paths by the last number in their name (frame-000010 after frame-000009)."""
     def key(p: Path) -> tuple[int, str]:

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from cadless.errors import ScanFormatError
-from cadless.scan.folder import CameraIntrinsics
 from cadless.scan.importers._common import (
     Dataset,
     DatasetFrame,
     ImportConfig,
+    camera_from_first_image,
     check_cam2world,
     check_pair,
     numbered,
@@ -51,14 +51,8 @@ def read_3dmatch(src: Path, cfg: ImportConfig) -> Dataset:
     colors = numbered(list(src.glob("frame-*.color.png")) + list(src.glob("frame-*.color.jpg")))
     if not colors:
         raise ScanFormatError(f"{src}: no frame-XXXXXX.color.png images (not a 3DMatch/7-Scenes folder?)")
-    import cv2
-
-    first = cv2.imread(str(colors[0]), cv2.IMREAD_UNCHANGED)
-    if first is None:
-        raise ScanFormatError(f"{colors[0]}: cannot decode colour image (truncated or not an image)")
-    h, w = first.shape[:2]
-    camera = CameraIntrinsics(w, h, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
-                              cfg.depth_scale or DEPTH_SCALE, cfg.camera_model or "unknown (3DMatch/7-Scenes)")
+    camera = camera_from_first_image(colors, k, cfg.depth_scale or DEPTH_SCALE,
+                                     cfg.camera_model or "unknown (3DMatch/7-Scenes)")
     frames = []
     for cpath in colors:
         name = cpath.name.split(".color.")[0]
