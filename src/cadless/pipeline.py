@@ -108,19 +108,11 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     CadlessError
         Any stage error, with a one-line message naming the file, frame or field.
     """
-    # Deferred imports: the CLI imports this module for every command.
-    from cadless import o3d_adapter
-    from cadless.fuse.tsdf import TSDFVolume
-    from cadless.fuse.volume import infer_working_volume
-    from cadless.poses.robot import acquisition_time_s
-    from cadless.poses.source import camera_poses
-    from cadless.segment.workpiece import extract_workpiece
-    from cadless.surface import PointSet
-
     cfg = cfg.check()
     plan_job = cfg.job.plan_job()  # planning sections validated before any work
     timer = StageTimer()
     rng = np.random.default_rng(cfg.seed)
+    volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
     with timer.stage("load"):
         if loader is None:
             scan = scan_path if isinstance(scan_path, Scan) else read_scan(scan_path)
@@ -129,6 +121,23 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         # Frames keep decoding in the background: each stage waits only for the frames it
         # asks for (odometry walks them in order while the rest decode on the other core).
         colors, depths = loader.lazy()
+    early_volume = None
+    if cfg.poses == "robot" and cfg.job.working_area is None and cfg.extraction.mode != "scene":
+        # Robot poses and the working volume need numpy only: infer the volume on the
+        # other core while Open3D is imported below.
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-volume")
+        early_volume = pool.submit(_robot_working_volume, loader, cfg, volume_rng)
+        pool.shutdown(wait=False)
+
+    # Deferred imports: the CLI imports this module for every command.
+    from cadless import o3d_adapter
+    from cadless.fuse.tsdf import TSDFVolume
+    from cadless.poses.robot import acquisition_time_s
+    from cadless.poses.source import camera_poses
+    from cadless.segment.workpiece import extract_workpiece
+    from cadless.surface import PointSet
     with timer.stage("poses"):
         poses = camera_poses(cfg.poses, scan, colors, depths, cfg)
         colors, depths = loader.result()  # every frame decoded by now
@@ -153,12 +162,16 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
 
             area = scene_volume(cam2base, scan.camera, depths, max_range_m=cfg.fusion.depth_max_m)
             area_source = "inferred (scene bounds)"
-        else:
-            # Where the views converge needs a few views, not all (the check is N^2).
-            sub = np.unique(np.linspace(0, len(depths) - 1, min(len(depths), VOLUME_MAX_VIEWS)).round().astype(int))
-            inferred = infer_working_volume(cam2base[sub], scan.camera, [depths[i] for i in sub], cfg.volume, rng)
+        elif early_volume is not None:  # inferred alongside the imports (wall time recorded)
+            inferred, seconds = early_volume.result()
             area = inferred.box
             area_source = f"inferred ({inferred.method})"
+        else:
+            inferred = converging_volume(cam2base, scan.camera, depths, cfg, volume_rng)
+            area = inferred.box
+            area_source = f"inferred ({inferred.method})"
+    if early_volume is not None:
+        timer.timings_s["working_volume"] = seconds
     log.info("working volume (%s): %s", area_source, area)
     with timer.stage("fusion"):
         volume = TSDFVolume(scan.camera, cfg.fusion, area)
@@ -217,6 +230,28 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
 
         write_report(tmp)
     return RunResult(Path(out), metrics)
+
+
+def converging_volume(cam2base: np.ndarray, camera: Any, depths: Any, cfg: RunConfig,
+                      rng: np.random.Generator) -> Any:
+    """The working volume from where the views converge, on at most VOLUME_MAX_VIEWS views."""
+    from cadless.fuse.volume import infer_working_volume
+
+    # Where the views converge needs a few views, not all (the check is N^2).
+    sub = np.unique(np.linspace(0, len(depths) - 1, min(len(depths), VOLUME_MAX_VIEWS)).round().astype(int))
+    return infer_working_volume(cam2base[sub], camera, [depths[i] for i in sub], cfg.volume, rng)
+
+
+def _robot_working_volume(loader: FrameLoader, cfg: RunConfig, rng: np.random.Generator) -> tuple[Any, float]:
+    """Robot camera poses and the working volume, for a background thread; (volume, seconds)."""
+    from cadless.poses.robot import robot_camera_poses
+
+    t0 = time.perf_counter()
+    cam2base = robot_camera_poses(loader.scan)
+    _, depths = loader.result()
+    if not any(d.any() for d in depths):
+        raise ScanFormatError(f"{loader.scan.root}: no frame has any depth (all {len(depths)} depth images are 0)")
+    return converging_volume(cam2base, loader.scan.camera, depths, cfg, rng), time.perf_counter() - t0
 
 
 # ------------------------------------------------------------------------------ planning
