@@ -330,7 +330,9 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
                 f"odometry frames {i} -> {target}: {why}; {run_skipped} frames in a row failed "
                 f"(frames {skipped[-run_skipped]}-{i}), more than odometry.max_skipped = {cfg.max_skipped}")
 
-    for i in range(1, n):
+    from cadless.progress import progress
+
+    for i in progress(range(1, n), "odometry", n - 1):
         prev = order[-1]
         velocity = np.eye(4)
         if len(order) >= 2:
