@@ -28,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -259,7 +260,12 @@ class BenchOptions:
     only: tuple[str, ...] = ()
 
 
-def run_bench(opts: BenchOptions = BenchOptions()) -> dict[str, Any]:
+def _to_stdout(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def run_bench(opts: BenchOptions = BenchOptions(), say: Callable[[str], None] = _to_stdout) -> dict[str, Any]:
     """Run every case (and the baselines), write ``OUT/bench.json`` and the Markdown doc.
 
     Returns
@@ -284,12 +290,12 @@ def run_bench(opts: BenchOptions = BenchOptions()) -> dict[str, Any]:
             row["baseline"] = run_baseline(case, scan_dir, out, Path(opts.baseline_python))
             row["speedup"] = row["baseline"]["process_s"] / row["process_s"]
         rows.append(row)
-        print(summary_line(row), flush=True)
+        say(summary_line(row))  # one line per case as it finishes: the command's live output
     result = {"format": "cadless-bench", "version": 1, "quick": opts.quick, "date": time.strftime("%Y-%m-%d %H:%M"),
               "machine": machine(), "rows": rows}
     result["targets"] = check_targets(rows)
     for t in result["targets"]:
-        print(f"target {'PASS' if t['ok'] else ('FAIL' if t['ok'] is False else 'n/a ')}: {t['what']}: {t['value']}")
+        say(f"target {'PASS' if t['ok'] else ('FAIL' if t['ok'] is False else 'n/a ')}: {t['what']}: {t['value']}")
     (out / "bench.json").write_text(json.dumps(result, indent=1, default=float))
     if opts.doc is not None:
         Path(opts.doc).write_text(markdown(result, opts))

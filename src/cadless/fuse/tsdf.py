@@ -2,7 +2,7 @@
 
 Only the voxel blocks that intersect the working volume are allocated and integrated, so
 time and memory scale with the part and the table around it, not with the room the
-cameras also saw. (Open3D 0.20's legacy ``ScalableTSDFVolume`` silently produces an empty
+cameras also saw. (Open3D 0.20's legacy scalable TSDF volume silently produces an empty
 volume; it is not used.)
 """
 

@@ -71,4 +71,4 @@ def trajectory_accuracy(trajectory_json: str | Path, truth_mesh: str | Path) -> 
 
 if __name__ == "__main__":  # pragma: no cover
     out, truth = sys.argv[1], sys.argv[2]
-    print(json.dumps(trajectory_accuracy(Path(out) / "trajectory.json", truth), indent=1))
+    sys.stdout.write(json.dumps(trajectory_accuracy(Path(out) / "trajectory.json", truth), indent=1) + "\n")
