@@ -197,9 +197,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"{_timing_line(t)})")
     planning = m.get("planning") or {}
     for w in m.get("warnings", []):
-        if planning.get("ok", True) or not w.startswith("no trajectory planned"):
+        if planning.get("ok", True) is not False or not w.startswith("no trajectory planned"):
             print(f"warning: {w}", file=sys.stderr)
-    if not planning.get("ok", True):
+    if planning.get("ok", True) is False:
         # The reconstruction is kept (it is the expensive part); the job is what failed.
         print(f"cadless: error: planning failed: {planning.get('error')}; the reconstruction is in "
               f"{res.out} without trajectory.json/program.script; fix the job and run "

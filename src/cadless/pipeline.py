@@ -190,7 +190,13 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     for w in warnings:
         log.info("warning: %s", w)
     with timer.stage("planning"):
-        planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False)
+        if scan.robot_model is None:
+            # An imported dataset: its poses are camera-to-world of an unknown rig, not a
+            # robot's base frame, so a robot program would be meaningless.
+            planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
+                                       "has no robot.model); no tool path planned"}, [])
+        else:
+            planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False)
     warnings.extend(planning.warnings)
     with atomic_output_dir(out) as tmp:
         with timer.stage("export"):

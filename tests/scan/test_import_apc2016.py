@@ -115,6 +115,8 @@ def test_apc_scene_end_to_end(tmp_path):
                               extraction=dataclasses.replace(cfg.extraction, mode="scene"))
     res = run(scan, tmp_path / "out", cfg)
     assert res.metrics["table_plane"] is None and res.metrics["model"]["triangles"] > 10000
+    # No robot is known for a dataset: no robot program is planned, and that is no error.
+    assert res.metrics["planning"]["ok"] is None and not (tmp_path / "out" / "program.script").exists()
     acc = evaluate_output(tmp_path / "out", cad_path=SHARED / "models" / "binB.ply",
                           cad2base=scan / "bin2world.txt")
     assert acc["from_cad"]["median"] < 0.012  # measured 9.1 mm
