@@ -30,11 +30,6 @@ def device(name: str = "auto") -> o3c.Device:
     return o3c.Device(name)
 
 
-def intrinsic_tensor(camera: CameraIntrinsics) -> o3c.Tensor:
-    """3x3 float64 intrinsic matrix as an Open3D tensor (Open3D wants it on the CPU)."""
-    return o3c.Tensor(camera.matrix(), o3c.float64)
-
-
 def integration_intrinsic_tensor(camera: CameraIntrinsics, x0: int = 0, y0: int = 0) -> o3c.Tensor:
     """Intrinsics for Open3D's TSDF integration of an image cropped at column x0, row y0.
 

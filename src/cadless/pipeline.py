@@ -254,9 +254,7 @@ def _robot_working_volume(loader: FrameLoader, cfg: RunConfig, rng: np.random.Ge
 
     t0 = time.perf_counter()
     cam2base = robot_camera_poses(loader.scan)
-    _, depths = loader.result()
-    if not any(d.any() for d in depths):
-        raise ScanFormatError(f"{loader.scan.root}: no frame has any depth (all {len(depths)} depth images are 0)")
+    _, depths = loader.result()  # all-empty depth is reported by the pose stage, which looks first
     return converging_volume(cam2base, loader.scan.camera, depths, cfg, rng), time.perf_counter() - t0
 
 

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from cadless.errors import EmptyRegionError, InputError
+from cadless.jsonio import read_json
 from cadless.geometry import (
     check_points,
     check_positive,
@@ -1074,14 +1075,7 @@ def read_truth(truth_dir: str | os.PathLike) -> Truth:
     """
     root = Path(truth_dir)
     f = root / "truth.json"
-    if not f.is_file():
-        raise InputError(f"{f}: truth file not found")
-    try:
-        data = json.loads(f.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{f}: cannot read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{f}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+    data = read_json(f, "truth file not found")
     if not isinstance(data, dict):
         raise InputError(f"{f}: expected a JSON object")
     if data.get("format", TRUTH_FORMAT) != TRUTH_FORMAT:
@@ -1154,14 +1148,7 @@ def _read_points(path: Path) -> np.ndarray:
 
 
 def _read_metrics(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise InputError(f"{path}: metrics file not found (run `cadless run` first)")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+    data = read_json(path, "metrics file not found (run `cadless run` first)")
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object")
     return data

@@ -20,6 +20,7 @@ import numpy as np
 
 from cadless import __version__
 from cadless.errors import InputError
+from cadless.jsonio import read_json
 from cadless.geometry import check_transform, rotvec_to_matrix
 from cadless.robot.frames import continuous_rotvecs
 from cadless.robot.safety import SafetyLimits
@@ -121,12 +122,9 @@ def read_trajectory(path: str | os.PathLike) -> Trajectory:
         Naming the file and the field.
     """
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: trajectory file not found") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"{p}: not a readable trajectory ({exc})") from None
+    doc = read_json(p, "trajectory file not found")
+    if not isinstance(doc, dict):
+        raise InputError(f"{p}: expected a JSON object")
     if doc.get("format") != TRAJECTORY_FORMAT or doc.get("version") != TRAJECTORY_VERSION:
         raise InputError(f"{p}: expected format {TRAJECTORY_FORMAT!r} version {TRAJECTORY_VERSION}")
     if doc.get("frame") != "base":

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from cadless.errors import InputError
+from cadless.jsonio import read_json
 from cadless.geometry import check_transform, make_transform, matrix_to_rotvec, rotvec_to_matrix
 
 TRAJECTORY_FORMAT = "cadless-trajectory"
@@ -149,15 +150,7 @@ def read_trajectory(path: str | os.PathLike) -> Trajectory:
         If the file is missing, not JSON, or breaks the format.
     """
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: trajectory file not found")
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{p}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
-    return trajectory_from_dict(doc, str(p))
+    return trajectory_from_dict(read_json(p, "trajectory file not found"), str(p))
 
 
 def trajectory_to_dict(traj: Trajectory) -> dict[str, Any]:
