@@ -48,6 +48,23 @@ def test_odometry_results_stay_rigid(sweep):
     assert np.allclose(np.linalg.det(r), 1.0)
 
 
+def test_leaves_are_tracked_coarser_and_refined_when_imprecise(sweep):
+    _, _, default = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, CFG)
+    assert default["resolution_px"] == [320, 180] and default["leaf_resolution_px"] == [160, 90]
+    # Every leaf refused (correlation can never reach 1): each is re-tracked at keyframe
+    # resolution, so the result is as precise as tracking every frame at that resolution.
+    strict = dataclasses.replace(CFG, leaf_min_correlation=1.0)
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, strict)
+    leaves = len(frames) - info["keyframes"]
+    assert leaves >= 4 and info["leaves_refined"] >= leaves
+    every = dataclasses.replace(CFG, leaf_stride_factor=1)
+    cam2base_every, _, info_every = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, every)
+    assert info_every["leaf_resolution_px"] == [320, 180] and info_every["leaves_refined"] == 0
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    err_every = _relative_errors(cam2base_every, frames, sweep.cam2base_true)
+    assert err[:, 0].max() < 3.0 and abs(err[:, 0].mean() - err_every[:, 0].mean()) < 0.5
+
+
 def test_pose_graph_option_runs(sweep):
     cfg = dataclasses.replace(CFG, loop_closure=True, loop_max_deg=30.0)
     cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, cfg)
@@ -119,6 +136,20 @@ def test_motion_size_and_config_checks():
     t = make_transform(rotvec_to_matrix([0.0, 0.0, np.radians(3.0)]), [0.003, 0.004, 0.0])
     m, d = motion_size(t)
     assert m == pytest.approx(0.005) and d == pytest.approx(3.0)
-    for bad in ({"stride_px": 3}, {"method": "icp"}, {"on_failure": "ignore"}, {"min_fitness": 1.5}):
+    for bad in ({"stride_px": 3}, {"method": "icp"}, {"on_failure": "ignore"}, {"min_fitness": 1.5},
+                {"leaf_stride_factor": 3}):
         with pytest.raises(ConfigError, match="odometry."):
             OdometryConfig(**bad).check()
+
+
+def test_highpass_gray_is_intensity_minus_its_local_mean():
+    import cv2
+
+    from cadless.poses.odometry import highpass_gray
+
+    color = np.random.default_rng(3).integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    g = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY).astype(np.float64) / 255.0
+    expected = g - cv2.blur(g, (31, 31))
+    out = highpass_gray(color)
+    assert out.dtype == np.float32 and out.shape == (40, 60)
+    assert np.abs(out - expected).max() < 1e-6

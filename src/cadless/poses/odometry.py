@@ -6,7 +6,10 @@ apart, chained to the first image; the first frame's robot pose (``flange2base @
 cam2flange``) anchors the chain in the base frame.
 
 Plain chaining of consecutive pairs drifts: every link adds its error. Here each frame is
-tracked against the current *keyframe* (so the error of a run of frames does not add up),
+tracked against the current *keyframe* (so the error of a run of frames does not add up);
+only keyframes chain, so the frames between them (leaves, whose error stays local) are
+tracked on images subsampled once more (``leaf_stride_factor``: ~4x cheaper a pair), and a
+leaf that turns into a keyframe is re-tracked at the keyframes' resolution first;
 keyframes are linked to each other by extra, longer edges where their views overlap
 (loop closures along the sweep, which sees the same table and part from all sides), and a
 pose graph over all of them is optimised (Open3D's Levenberg-Marquardt with line process).
@@ -20,6 +23,7 @@ away from the constant-velocity prediction), and a finite result. A failed pair 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -43,7 +47,15 @@ class OdometryConfig:
     ----------
     stride_px : int
         Image subsampling for odometry: 2 = half resolution (~35 ms a pair on 2 cores at
-        1280x720), 1 = full resolution (~4x slower, ~5x more precise per pair).
+        1280x720), 1 = full resolution (~4x slower, ~5x more precise per pair). The
+        resolution of keyframes, whose errors chain.
+    leaf_stride_factor : int
+        Frames between keyframes are tracked at ``stride_px * leaf_stride_factor`` (their
+        pose error does not propagate; 2 = ~10 ms instead of ~45 ms a pair at 1280x720).
+        1 tracks every frame at ``stride_px``.
+    leaf_min_correlation : float
+        A leaf whose texture correlation after alignment (see ``min_correlation``) is
+        below this is re-tracked at ``stride_px``: the coarse fit was not precise.
     iterations : tuple of int
         Gauss-Newton iterations per pyramid level, coarsest first.
     retry_iterations : tuple of int
@@ -92,6 +104,8 @@ class OdometryConfig:
     """
 
     stride_px: int = 2
+    leaf_stride_factor: int = 2
+    leaf_min_correlation: float = 0.8
     iterations: tuple[int, ...] = (10, 5, 3)
     retry_iterations: tuple[int, ...] = (20, 10, 5)
     retry_rmse_factor: float = 1.3
@@ -119,6 +133,8 @@ class OdometryConfig:
         """Validate; returns self. Raises :class:`ConfigError` naming the field."""
         if self.stride_px not in (1, 2, 4):
             raise ConfigError(f"odometry.stride_px: expected 1, 2 or 4, got {self.stride_px!r}")
+        if self.leaf_stride_factor not in (1, 2, 4):
+            raise ConfigError(f"odometry.leaf_stride_factor: expected 1, 2 or 4, got {self.leaf_stride_factor!r}")
         if not self.iterations or any(int(k) < 1 for k in self.iterations):
             raise ConfigError(f"odometry.iterations: expected positive counts, got {self.iterations!r}")
         if self.method not in ("hybrid", "intensity", "point_to_plane"):
@@ -141,6 +157,8 @@ class PairResult:
     source2target: np.ndarray
     fitness: float
     inlier_rmse: float
+    stride_px: int = 2
+    correlation: float | None = None   # texture correlation after alignment, when checked
 
 
 def motion_size(a2b: np.ndarray) -> tuple[float, float]:
@@ -172,33 +190,43 @@ class _Odometer:
         self.adapter = adapter
         self.scan, self.cfg = scan, cfg
         self.colors, self.depths = colors, depths
-        self.K = adapter.odometry_intrinsic_tensor(scan.camera, cfg.stride_px)
-        self._images: dict[int, Any] = {}
+        self._K: dict[int, Any] = {}
+        self._images: dict[tuple[int, int], Any] = {}
         self.calls = 0
         self.seconds = 0.0
         self.correlations: list[float] = []
         self._grays: dict[int, np.ndarray] = {}
 
-    def image(self, i: int) -> Any:
-        if i not in self._images:
-            self._images[i] = self.adapter.odometry_frame(self.colors[i], self.depths[i], self.cfg.stride_px)
-        return self._images[i]
+    def image(self, i: int, stride: int | None = None) -> Any:
+        stride = stride or self.cfg.stride_px
+        if (i, stride) not in self._images:
+            self._images[i, stride] = self.adapter.odometry_frame(self.colors[i], self.depths[i], stride)
+        return self._images[i, stride]
+
+    def intrinsic(self, stride: int) -> Any:
+        if stride not in self._K:
+            self._K[stride] = self.adapter.odometry_intrinsic_tensor(self.scan.camera, stride)
+        return self._K[stride]
 
     def pair(self, source: int, target: int, init_source2target: np.ndarray,
-             iterations: tuple[int, ...] | None = None) -> PairResult:
+             iterations: tuple[int, ...] | None = None, stride: int | None = None) -> PairResult:
+        """Odometry ``source -> target`` at image subsampling ``stride`` (default: keyframes')."""
+        stride = stride or self.cfg.stride_px
         t0 = time.perf_counter()
         s2t, fit, rmse = self.adapter.rgbd_odometry_source2target(
-            self.image(source), self.image(target), self.K, init_source2target, self.scan.camera.depth_scale,
-            self.cfg.depth_max_m, tuple(iterations or self.cfg.iterations), self.cfg.method)
+            self.image(source, stride), self.image(target, stride), self.intrinsic(stride), init_source2target,
+            self.scan.camera.depth_scale, self.cfg.depth_max_m, tuple(iterations or self.cfg.iterations),
+            self.cfg.method)
         self.calls += 1
         self.seconds += time.perf_counter() - t0
-        return PairResult(source, target, s2t, fit, rmse)
+        return PairResult(source, target, s2t, fit, rmse, stride)
 
     def forget(self, keep: set[int]) -> None:
         """Drop cached images of frames not in ``keep`` (they are rebuilt when needed)."""
-        for cache in (self._images, self._grays):
-            for k in [k for k in cache if k not in keep]:
-                del cache[k]
+        for k in [k for k in self._images if k[0] not in keep]:
+            del self._images[k]
+        for k in [k for k in self._grays if k not in keep]:
+            del self._grays[k]
 
     def consistency(self, p: PairResult) -> tuple[float, float]:
         """:func:`photometric_consistency` of a result, sampled every 4 odometry pixels."""
@@ -211,7 +239,8 @@ class _Odometer:
                                        grays=(self._grays[p.source], self._grays[p.target]))
 
     def information(self, p: PairResult) -> np.ndarray:
-        return self.adapter.odometry_information(self.image(p.source), self.image(p.target), self.K,
+        return self.adapter.odometry_information(self.image(p.source), self.image(p.target),
+                                                 self.intrinsic(self.cfg.stride_px),
                                                  p.source2target, self.cfg.information_distance_m,
                                                  self.scan.camera.depth_scale, self.cfg.depth_max_m)
 
@@ -314,8 +343,9 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
     skipped: list[int] = []
     fitness: list[float] = []
     run_skipped = 0
-    rmses: list[float] = []
+    rmses: dict[int, list[float]] = {}   # accepted residuals per image subsampling
     retries = 0
+    refined = 0
 
     def fail(i: int, target: int, why: str) -> None:
         nonlocal run_skipped
@@ -332,6 +362,57 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
 
     from cadless.progress import progress
 
+    leaf_stride = cfg.stride_px * cfg.leaf_stride_factor
+
+    def track(i: int, target: int, predicted: np.ndarray, prev: int, stride: int,
+              has_velocity: bool) -> tuple[PairResult | None, str | None]:
+        """The passing attempt of least residual of ``i -> target``, or (None, why).
+
+        First try: from the prediction, normal iterations. When that does not converge to
+        the usual residual (or fails a check), retry longer from the prediction, then from
+        "no motion" (the previous frame's pose).
+        """
+        nonlocal retries
+        history = rmses.setdefault(stride, [])   # residuals differ between resolutions
+        floor = float(np.median(history[-20:])) if history else None
+        attempts = [(predicted, cfg.iterations), (predicted, cfg.retry_iterations),
+                    (cam2world[prev], cfg.retry_iterations)]
+        best, best_why = None, None
+        for k, (start_pose, iters) in enumerate(attempts):
+            if k > 0:
+                if best is not None and (floor is None or best.inlier_rmse <= cfg.retry_rmse_factor * floor):
+                    break
+                retries += k == 1
+            p = odo.pair(i, target, invert_transform(cam2world[target]) @ start_pose, iters, stride)
+            checked = len(odo.correlations)
+            w = _check_motion(p, cam2world, target, prev, predicted, i, has_velocity, cfg, odo)
+            if len(odo.correlations) > checked:
+                p = dataclasses.replace(p, correlation=odo.correlations[-1])
+            if w is None and (best is None or p.inlier_rmse < best.inlier_rmse):
+                best = p
+            elif w is not None and best is None:
+                best_why = w
+        if best is not None:
+            history.append(best.inlier_rmse)
+        return best, best_why
+
+    def refine(f: int) -> None:
+        """Re-track a leaf at the keyframes' resolution (it becomes a keyframe: its error
+        will chain), from its leaf pose; keeps the leaf pose if that fails a check."""
+        nonlocal refined
+        leaf = tracked_to.get(f)
+        if leaf is None or leaf.stride_px == cfg.stride_px:
+            return
+        k = order.index(f)
+        before = order[k - 1]
+        p, _ = track(f, leaf.target, cam2world[f], before, cfg.stride_px, True)
+        if p is None:
+            log.debug("odometry %d -> %d: keyframe refinement failed a check; leaf pose kept", f, leaf.target)
+            return
+        refined += 1
+        cam2world[f] = cam2world[p.target] @ p.source2target
+        tracked_to[f] = p
+
     for i in progress(range(1, n), "odometry", n - 1):
         prev = order[-1]
         velocity = np.eye(4)
@@ -339,38 +420,22 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
             p2 = order[-2]
             velocity = invert_transform(cam2world[p2]) @ cam2world[prev]
             velocity = _power(velocity, (i - prev) / max(1, prev - p2))
-        predicted = cam2world[prev] @ velocity
         kf = keyframes[-1]
         if empty(i):
             fail(i, kf, f"frame {i} has no depth at all")
             continue
+        # A frame that will be a keyframe by the gap rule is tracked at keyframe resolution
+        # straight away; the others as leaves.
+        stride = cfg.stride_px if i - kf >= cfg.keyframe_max_gap else leaf_stride
         candidates = [kf] if kf == prev else [kf, prev]
         result, why = None, None
-        floor = float(np.median(rmses[-20:])) if rmses else None
         for target in candidates:
-            # First try: the constant-velocity prediction, normal iterations. When that does
-            # not converge to the usual residual (or fails a check), retry longer from the
-            # prediction, then from "no motion"; keep the passing attempt of least residual.
-            attempts = [(predicted, cfg.iterations), (predicted, cfg.retry_iterations),
-                        (cam2world[prev], cfg.retry_iterations)]
-            best, best_why = None, None
-            for k, (start_pose, iters) in enumerate(attempts):
-                if k > 0:
-                    converged = best is not None and (floor is None
-                                                      or best.inlier_rmse <= cfg.retry_rmse_factor * floor)
-                    if converged:
-                        break
-                    retries += k == 1
-                p = odo.pair(i, target, invert_transform(cam2world[target]) @ start_pose, iters)
-                w = _check_motion(p, cam2world, target, prev, predicted, i, len(order) >= 2, cfg, odo)
-                if w is None and (best is None or p.inlier_rmse < best.inlier_rmse):
-                    best = p
-                elif w is not None and best is None:
-                    best_why = w
-            if best is not None:
-                result = best
+            if target != kf:
+                refine(target)   # falling back to the previous frame makes it a keyframe
+            predicted = cam2world[prev] @ velocity
+            result, why = track(i, target, predicted, prev, stride, len(order) >= 2)
+            if result is not None:
                 break
-            why = best_why
         if result is None:
             fail(i, candidates[0], why or "failed")
             continue
@@ -379,12 +444,16 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
             keyframes.append(result.target)
         cam2world[i] = cam2world[result.target] @ result.source2target
         tracked_to[i] = result
-        log.debug("odometry %d -> %d: fitness %.3f rmse %.2e", i, result.target, result.fitness, result.inlier_rmse)
-        fitness.append(result.fitness)
-        rmses.append(result.inlier_rmse)
         order.append(i)
         if result.fitness < cfg.keyframe_min_fitness or i - keyframes[-1] >= cfg.keyframe_max_gap:
+            refine(i)
             keyframes.append(i)
+        elif result.correlation is not None and result.correlation < cfg.leaf_min_correlation:
+            refine(i)   # a leaf, but its coarse fit is not precise
+        result = tracked_to[i]
+        log.debug("odometry %d -> %d at 1/%d: fitness %.3f rmse %.2e", i, result.target, result.stride_px,
+                  result.fitness, result.inlier_rmse)
+        fitness.append(result.fitness)
         odo.forget({keyframes[-1], i})
 
     loops: list[PairResult] = []
@@ -403,16 +472,19 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
                                                         cfg.information_distance_m)
             cam2world = {f: optimised[index[f]] for f in nodes}
     frames = tuple(order)
+    corr = [p.correlation for p in tracked_to.values() if p.correlation is not None]
     cam2base = np.stack([anchor @ invert_transform(cam2world[0]) @ cam2world[f] for f in frames])
     info = {
         "method": f"rgbd odometry ({cfg.method}, frame-to-keyframe, "
                   f"{'pose graph with loop closures' if loops else 'chained'})",
         "resolution_px": [scan.camera.width // cfg.stride_px, scan.camera.height // cfg.stride_px],
+        "leaf_resolution_px": [scan.camera.width // leaf_stride, scan.camera.height // leaf_stride],
+        "leaves_refined": refined,
         "anchor": "frame 0 flange2base @ cam2flange",
         "keyframes": len(keyframes),
         "loop_closures": {"tried": loops_tried, "accepted": len(loops)},
         "fitness": {"min": round(min(fitness), 3), "median": round(float(np.median(fitness)), 3)} if fitness else None,
-        "texture_correlation_min": round(min(odo.correlations), 3) if odo.correlations else None,
+        "texture_correlation_min": round(min(corr), 3) if corr else None,
         "pairs_computed": odo.calls,
         "retries": retries,
         "odometry_s": round(odo.seconds, 3),
@@ -479,8 +551,9 @@ def highpass_gray(color: np.ndarray) -> np.ndarray:
     """(H, W) float32 intensity (0..1) minus its 31-pixel local mean (lighting removed)."""
     import cv2
 
-    g = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    return g - cv2.blur(g, (31, 31))
+    g = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
+    local_mean = cv2.boxFilter(g, cv2.CV_32F, (31, 31))   # float box filter of the uint8 image
+    return cv2.subtract(g, local_mean, dtype=cv2.CV_32F) * np.float32(1.0 / 255.0)
 
 
 def photometric_consistency(source_color: np.ndarray, source_depth: np.ndarray, target_color: np.ndarray,
