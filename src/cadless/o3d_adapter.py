@@ -10,6 +10,7 @@ Conventions translated here and nowhere else:
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -179,14 +180,22 @@ def rgbd_odometry_source2target(source: o3d.t.geometry.RGBDImage, target: o3d.t.
         Inlier correspondences / valid target pixels (Open3D's definition), 0..1.
     inlier_rmse : float
         Open3D's RMS of the inlier residuals (mixed units for hybrid; small is good).
+        When Open3D finds the system singular (too few valid pixels), the pair comes back
+        as failed: a NaN transform, fitness 0 and an infinite residual.
     """
     m = {"hybrid": o3d.t.pipelines.odometry.Method.Hybrid,
          "intensity": o3d.t.pipelines.odometry.Method.Intensity,
          "point_to_plane": o3d.t.pipelines.odometry.Method.PointToPlane}[method]
     crit = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(int(k)) for k in iterations]
-    res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-        source, target, intrinsic, o3c.Tensor(np.asarray(init_source2target, np.float64)),
-        float(depth_scale), float(depth_max_m), crit, m)
+    try:
+        res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
+            source, target, intrinsic, o3c.Tensor(np.asarray(init_source2target, np.float64)),
+            float(depth_scale), float(depth_max_m), crit, m)
+    except RuntimeError as e:
+        if "Singular" not in str(e):
+            raise
+        # Too few valid correspondences for a 6-DoF solve: a failed pair, not a crash.
+        return np.full((4, 4), np.nan), 0.0, math.inf
     return _rigid(res.transformation.numpy()), float(res.fitness), float(res.inlier_rmse)
 
 

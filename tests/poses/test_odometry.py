@@ -153,3 +153,19 @@ def test_highpass_gray_is_intensity_minus_its_local_mean():
     out = highpass_gray(color)
     assert out.dtype == np.float32 and out.shape == (40, 60)
     assert np.abs(out - expected).max() < 1e-6
+
+
+def test_a_singular_odometry_system_is_a_failed_pair_not_a_crash():
+    from cadless import o3d_adapter as adapter
+    from cadless.poses.odometry import PairResult, pair_problem
+    from cadless.scan.sensor import get_mode
+
+    cam = get_mode((848, 480)).scaled(0.125).intrinsics()
+    depth = np.zeros((cam.height, cam.width), np.uint16)
+    depth[:2, :2] = 5000                   # four valid pixels: nothing to solve 6 DoF with
+    color = np.full((cam.height, cam.width, 3), 128, np.uint8)
+    img = adapter.odometry_frame(color, depth, 1)
+    s2t, fit, rmse = adapter.rgbd_odometry_source2target(img, img, adapter.odometry_intrinsic_tensor(cam, 1),
+                                                         np.eye(4), cam.depth_scale, 2.0)
+    assert fit == 0.0 and not np.isfinite(s2t).all()
+    assert "no solution" in pair_problem(PairResult(1, 0, s2t, fit, rmse), OdometryConfig())

@@ -284,6 +284,10 @@ def hybrid_camera_poses(scan: Scan, colors: list, depths: list, cfg: HybridConfi
         init = invert_transform(prior[i]) @ prior[j]          # cam_j -> cam_i, robot prior
         s2t, fit, rmse = adapter.rgbd_odometry_source2target(image(j), image(i), K, init, cam.depth_scale,
                                                              cfg.depth_max_m, tuple(cfg.iterations))
+        if not np.all(np.isfinite(s2t)):
+            rejected.append({"frames": [j, i], "reason": "no solution (too few valid pixels in common)"})
+            log.info("hybrid pair %d -> %d rejected: no odometry solution", j, i)
+            continue
         dev_m, dev_deg = motion_size(invert_transform(init) @ s2t)
         why = None
         overlap, corr = photometric_consistency(colors[j], depths[j], colors[i], depths[i], cam, s2t,

@@ -252,7 +252,7 @@ def pair_problem(p: PairResult, cfg: OdometryConfig) -> str | None:
     and texture checks need the trajectory and the images (:func:`_check_motion`).
     """
     if not np.all(np.isfinite(p.source2target)):
-        return "non-finite result"
+        return "no solution (too few valid pixels in common, or a non-finite result)"
     if p.fitness < cfg.min_fitness:
         return (f"overlap (fitness) {p.fitness:.2f} < odometry.min_fitness {cfg.min_fitness:g}: the frames "
                 "do not overlap enough")

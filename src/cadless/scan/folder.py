@@ -242,7 +242,7 @@ def load_frame(scan: Scan, index: int) -> tuple[np.ndarray, np.ndarray]:
         if img.shape[:2] != (cam.height, cam.width):
             raise ScanFormatError(f"{p}: size {img.shape[1]}x{img.shape[0]} differs from camera "
                                   f"{cam.width}x{cam.height} (frame {index})")
-    color = np.ascontiguousarray(color[..., 2::-1])  # BGR(A) -> RGB
+    color = cv2.cvtColor(color, cv2.COLOR_BGR2RGB if color.shape[2] == 3 else cv2.COLOR_BGRA2RGB)
     return color, depth
 
 
