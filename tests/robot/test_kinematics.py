@@ -258,3 +258,154 @@ def test_inverse_needs_ur_geometry():
     other.forward(np.zeros(6))  # forward works for any DH table
     with pytest.raises(InputError, match="UR geometry"):
         other.inverse(np.eye(4))
+
+
+# ---------------------------------------------------------------- batched IK along a path
+
+
+def _special_joints() -> np.ndarray:
+    """Configurations at or near every decision of the closed form and of check_reachable."""
+    base = np.array([0.3, -1.2, 1.4, -1.7, -1.5, 0.2])
+    rows = []
+    for q5 in (0.0, 1e-13, 1e-11, 1e-9, 1e-6, 1e-4, 0.003, 0.05 - 1e-12, 0.05, 0.05 + 1e-12, np.pi, np.pi - 1e-12):
+        rows.append(base * [1, 1, 1, 1, 0, 1] + [0, 0, 0, 0, q5, 0])  # wrist (near) singular
+    for q3 in (0.0, 1e-12, 1e-7, 0.01, np.pi, np.pi - 1e-9):
+        rows.append(base * [1, 1, 0, 1, 1, 1] + [0, 0, q3, 0, 0, 0])  # elbow stretched / folded
+    q2 = -1.0
+    q3 = -math.acos(-A2 * math.cos(q2) / A3) - q2
+    rows.append([0.4, q2, q3, -q2 - q3, 1.0, 0.0])                   # shoulder singular
+    rows.append([0.4, q2, q3 + 0.02, -q2 - q3, 1.0, 0.0])            # ... and just off it
+    rows += [np.zeros(6), [0.0, -np.pi / 2, 0.0, -np.pi / 2, 0.0, 0.0], [np.pi, 0, 0, 0, 0, np.pi]]
+    rows.append([-1e-9, 1e-9, -0.5, 1.0, -1.0, 2 * np.pi])           # at the +-2 pi limit boundaries
+    return np.array(rows, dtype=float)
+
+
+def _pose_sequence(rng: np.random.Generator) -> np.ndarray:
+    """Flange poses: a smooth random walk, random jumps, special and unreachable poses, mixed."""
+    walk = np.cumsum(rng.normal(scale=0.02, size=(80, 6)), axis=0) + [0.3, -1.2, 1.4, -1.7, -1.5, 0.2]
+    poses = list(UR5E.forward(np.vstack([walk, _random_joints(rng, 60), _special_joints()])))
+    poses.append(make_transform(translation=(1.2, 0.0, D1)))                     # beyond reach
+    poses.append(make_transform(translation=(0.0, 0.0, 0.5 + D6)))               # inside shoulder offset
+    poses.append(make_transform(translation=(0.0, 0.0, D1 + 0.84)))              # elbow cannot reach
+    poses.append(make_transform(translation=(0.0, D4 - 1e-12, 0.3 + D6)))        # at the offset itself
+    poses = np.array(poses)
+    mixed = poses[rng.permutation(len(poses))]
+    return np.concatenate([poses, mixed, poses[:80][::-1]])
+
+
+def _reference_chain(robot, poses, start, **kw):
+    out, near = [], start
+    for pose in poses:
+        r = robot.check_reachable(pose, near, **kw)
+        out.append(r)
+        if r.ok:
+            near = r.joints_rad
+    return out
+
+
+def _assert_same_results(got, expected):
+    assert len(got) == len(expected)
+    for i, (g, e) in enumerate(zip(got, expected)):
+        assert (g.ok, g.reason) == (e.ok, e.reason), i
+        if e.ok:
+            assert np.abs(g.joints_rad - e.joints_rad).max() <= 1e-12, i
+            assert not g.joints_rad.flags.writeable
+        else:
+            assert g.joints_rad is None
+
+
+def test_principal_solutions_batch_matches_the_closed_form():
+    rng = np.random.default_rng(11)
+    joints = np.vstack([_random_joints(rng, 300), _special_joints()])
+    poses = np.concatenate([UR5E.forward(joints), _pose_sequence(rng)[-90:]])
+    q6_free = rng.uniform(-np.pi, np.pi, len(poses))
+    batch = UR5E.principal_solutions_batch(poses, q6_free)
+    assert batch.shape == (len(poses), 8, 6)
+    for pose, q6, got in zip(poses, q6_free, batch):
+        expected = UR5E._principal_solutions(pose, q6_free=float(q6))
+        present = got[~np.isnan(got[:, 0])]
+        assert np.all(np.isnan(got) == np.isnan(got[:, :1]))  # a branch is all NaN or none
+        assert present.shape == (len(expected), 6)
+        if expected:
+            assert _angle_error(present, np.array(expected)).max() <= 1e-12
+            assert np.all(present > -np.pi) and np.all(present <= np.pi)
+    # Each solution reaches its pose.
+    ok = ~np.isnan(batch[..., 0])
+    reached = UR5E.forward(batch[ok])
+    np.testing.assert_allclose(reached, np.broadcast_to(poses[:, None], batch.shape[:2] + (4, 4))[ok], atol=1e-9)
+
+
+def test_principal_solutions_batch_uses_q6_free_at_the_wrist_singularity():
+    pose = UR5E.forward(np.array([0.3, -1.2, 1.4, -1.7, 0.0, 0.2]))
+    batch = UR5E.principal_solutions_batch(np.stack([pose, pose]), [0.7, -2.0])
+    # The shoulder branch of the pose (q1 = 0.3) has sin q5 = 0 and takes the given q6; the
+    # other one is regular and does not depend on it.
+    free = np.abs(batch[0, :, 0] - 0.3) < 1e-9
+    assert free.sum() >= 2 and not free.all()
+    np.testing.assert_allclose(batch[0, free, 5], 0.7, atol=1e-15)
+    np.testing.assert_allclose(batch[1, free, 5], -2.0, atol=1e-15)
+    np.testing.assert_array_equal(batch[0, ~free], batch[1, ~free])
+    for q6, got in zip((0.7, -2.0), batch):
+        expected = np.array(UR5E._principal_solutions(pose, q6_free=q6))
+        assert _angle_error(got[~np.isnan(got[:, 0])], expected).max() <= 1e-12
+    with pytest.raises(InputError, match="flange2base"):
+        UR5E.principal_solutions_batch(np.eye(4))
+    with pytest.raises(InputError, match="q6_free"):
+        UR5E.principal_solutions_batch(np.stack([pose, pose]), [0.0, 1.0, 2.0])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reachable_chain_equals_the_per_pose_loop(seed, monkeypatch):
+    rng = np.random.default_rng(seed)
+    poses = _pose_sequence(rng)
+    for start in (np.zeros(6), np.array([np.pi / 2, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])):
+        expected = _reference_chain(UR5E, poses, start)
+        calls = []
+        original = DHRobot.check_reachable
+
+        def counted(self, *args, **kwargs):
+            calls.append(1)
+            return original(self, *args, **kwargs)
+
+        monkeypatch.setattr(DHRobot, "check_reachable", counted)
+        got = UR5E.check_reachable_chain(poses, start)
+        monkeypatch.setattr(DHRobot, "check_reachable", original)
+        _assert_same_results(got, expected)
+        # The batched choice does the work; only special and unreachable poses go one by one.
+        assert len(calls) < 0.3 * len(poses)
+        assert sum(r.ok for r in got) > 0.5 * len(poses)
+
+
+@pytest.mark.parametrize("kw", [{"min_singularity": 0.0}, {"min_shoulder_m": 0.0},
+                                {"min_singularity": 0.2, "min_shoulder_m": 0.05}])
+def test_reachable_chain_equals_the_loop_with_other_thresholds(kw):
+    poses = _pose_sequence(np.random.default_rng(5))
+    _assert_same_results(UR5E.check_reachable_chain(poses, None, **kw), _reference_chain(UR5E, poses, None, **kw))
+
+
+def test_reachable_chain_equals_the_loop_with_narrow_limits():
+    limited = dataclasses.replace(UR5E, joint_limits_rad=((-1.0, 2.0), (-np.pi, 0.0), (-np.pi, np.pi),
+                                                          (-4.0, 1.0), (-np.pi, np.pi), (-0.5, 9.0)))
+    poses = _pose_sequence(np.random.default_rng(6))
+    _assert_same_results(limited.check_reachable_chain(poses), _reference_chain(limited, poses, None))
+
+
+def test_reachable_chain_reports_bad_input_like_the_loop():
+    poses = UR5E.forward(_random_joints(np.random.default_rng(7), 5))
+    assert UR5E.check_reachable_chain(np.zeros((0, 4, 4))) == []
+    bad = poses.copy()
+    bad[3, :3, :3] *= 1.1  # not rigid: the loop fails on pose 3 with check_transform's message
+    with pytest.raises(InputError) as expected:
+        _reference_chain(UR5E, bad, None)
+    with pytest.raises(InputError) as got:
+        UR5E.check_reachable_chain(bad)
+    assert str(got.value) == str(expected.value)
+    with pytest.raises(InputError, match="joints_near_rad"):
+        UR5E.check_reachable_chain(poses, np.zeros(5))
+    with pytest.raises(InputError, match="thresholds"):
+        UR5E.check_reachable_chain(poses, min_singularity=-1.0)
+    with pytest.raises(InputError, match=r"\(N, 4, 4\)"):
+        UR5E.check_reachable_chain(np.eye(4))
+    other = DHRobot("other", UR5E.d_m, (0.1,) + UR5E.a_m[1:], UR5E.alpha_rad, UR5E.joint_limits_rad, 1.0)
+    with pytest.raises(InputError, match="UR geometry"):
+        other.check_reachable_chain(poses)

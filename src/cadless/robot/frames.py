@@ -153,21 +153,31 @@ def check_reachable_path(traj: Any, robot: DHRobot = UR5E, joints_start_rad: Any
     w = traj.stacked()
     flange2base = flange2base_from_tcp(tcp2base_matrices(w["positions_m"], w["rotations"]), traj.tcp2flange)
     near = np.asarray(joints_start_rad, dtype=np.float64)
-    joints = np.zeros((len(flange2base), 6))
+    n = len(flange2base)
+    if n == 0:
+        return np.zeros((0, 6))
+    # All waypoints' IK at once; each is chosen nearest to the last reachable one before it.
+    results = robot.check_reachable_chain(flange2base, near)
+    ok = np.array([r.ok for r in results], dtype=bool)
+    joints = np.full((n, 6), np.nan)
+    if ok.any():
+        joints[ok] = [r.joints_rad for r in results if r.ok]
+    # The configuration each waypoint was chosen nearest to (the start, before the first).
+    last_ok = np.maximum.accumulate(np.where(ok, np.arange(n), -1))
+    prev = np.concatenate([[-1], last_ok[:-1]])
+    ref = np.where((prev >= 0)[:, None], joints[np.maximum(prev, 0)], near)
+    step = np.abs(joints - ref).max(axis=1)
+    kind = np.asarray(w["kind"])
+    contact_pair = np.zeros(n, dtype=bool)
+    contact_pair[1:] = (kind[1:] == CONTACT) & (kind[:-1] == CONTACT)
+    jump = ok & contact_pair & (step > MAX_JOINT_STEP_RAD)
     bad: list[tuple[int, str]] = []
-    for i, f2b in enumerate(flange2base):
-        r = robot.check_reachable(f2b, near)
-        if not r.ok:
-            bad.append((i, r.reason))
-            joints[i] = np.nan
-            continue
-        q = np.asarray(r.joints_rad)
-        if (i > 0 and w["kind"][i] == CONTACT and w["kind"][i - 1] == CONTACT
-                and np.abs(q - near).max() > MAX_JOINT_STEP_RAD):
-            bad.append((i, f"joint jump of {math.degrees(np.abs(q - near).max()):.0f} deg from the previous "
-                           "waypoint (configuration change)"))
-        joints[i] = q
-        near = q
+    for i in np.flatnonzero(~ok | jump):
+        if not ok[i]:
+            bad.append((int(i), results[i].reason))
+        else:
+            bad.append((int(i), f"joint jump of {math.degrees(float(step[i])):.0f} deg from the previous "
+                                "waypoint (configuration change)"))
     if bad:
         reasons: dict[str, tuple[str, list[int]]] = {}
         for i, why in bad:  # group by the kind of reason; show the first one's numbers

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from cadless.errors import InputError
-from cadless.geometry import check_transform, invert_transform
+from cadless.geometry import RIGID_TOLERANCE, check_transform, invert_transform
 
 __all__ = [
     "DEFAULT_MIN_SHOULDER_M",
@@ -56,6 +56,33 @@ _WRIST_SINGULAR_EPS = 1e-10
 _SOLVE_SLACK = 1e-10
 #: Slack (radians) on joint limits and on duplicate-solution detection.
 _ANGLE_EPS = 1e-9
+#: Batched inverse kinematics (:meth:`DHRobot.check_reachable_chain`) agrees with the
+#: per-pose solver to round-off (numpy's and ``math``'s atan2/asin/hypot may differ in the
+#: last bit), amplified near singularities: about 1e-13 rad where ``|sin q3|`` and
+#: ``|sin q5|`` exceed 0.03, 3e-11 rad down to 1e-3. It leaves a pose to the per-pose
+#: solver when a decision (a singularity threshold, a tie between two 2 pi shifts or two
+#: solutions) is closer than _DECISION_MARGIN to flipping, ...
+_DECISION_MARGIN = 1e-9
+#: ... or a joint is within this many turns of the edge of its 2 pi shifts' range, ...
+_BOUNDARY_MARGIN = 1e-10
+#: ... or two branches agree to _DUPLICATE_MARGIN (radians, modulo 2 pi): the per-pose
+#: solver deduplicates them, and which copy it keeps is a tie; ...
+_DUPLICATE_MARGIN = 1e-8
+#: ... or ``|d4 / r|`` or ``|cos q3|`` is within _DEGENERATE_MARGIN of 1, or ``|sin q5|``
+#: of a branch is below _DEGENERATE_WRIST: near the shoulder offset, a stretched elbow or
+#: a singular wrist round-off grows without bound (and at an exactly singular wrist q6
+#: follows the previous pose); ...
+_DEGENERATE_MARGIN = 1e-6
+_DEGENERATE_WRIST = 1e-3
+#: ... or the chosen solution has ``|sin q3|`` or ``|sin q5|`` below _CONDITIONED_SIN, or
+#: its wrist point within _CONDITIONED_SHOULDER_M of the base-shoulder plane, so that the
+#: two agree to 1e-12 rad (the defaults reject such solutions as singular anyway).
+_CONDITIONED_SIN = 0.04
+_CONDITIONED_SHOULDER_M = 0.005
+#: Joint ranges wider than this many turns are left to the per-pose solver.
+_MAX_TURNS = 16
+#: Index grids for picking one 2 pi shift per branch and joint.
+_ROWS, _COLS = np.indices((8, 6))
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,6 +327,203 @@ class DHRobot:
             first_reason = first_reason or reason
         return Reachability(False, None, first_reason)
 
+    def principal_solutions_batch(self, flange2base: Any, q6_free: Any = 0.0) -> np.ndarray:
+        """The 8 analytic IK branches of many flange poses at once; joint limits not applied.
+
+        Vectorised twin of the per-pose closed form used by :meth:`inverse`: same branch
+        order (shoulder, then wrist, then elbow sign: index ``4 i_shoulder + 2 i_wrist +
+        i_elbow``), same slack on the reach conditions, and every angle wrapped to
+        (-pi, pi]. Results agree with the per-pose solution to round-off (numpy and
+        ``math`` trigonometry may differ in the last bit), amplified near singularities:
+        about 1e-13 rad where ``|sin q3|`` and ``|sin q5|`` exceed 0.03.
+
+        Parameters
+        ----------
+        flange2base : (N, 4, 4) float, metres, base frame
+            Wanted flange poses (rigid; only shape and finiteness are checked here).
+        q6_free : float or (N,) float, radians
+            q6 used where the wrist is exactly singular (``|sin q5| < 1e-10``), where q6
+            is free; usually the current q6.
+
+        Returns
+        -------
+        joints_rad : (N, 8, 6) float64, radians
+            Branch solutions; a branch that does not exist for a pose (wrist point inside
+            the shoulder offset, or elbow unable to reach) is all NaN.
+
+        Raises
+        ------
+        InputError
+            If ``flange2base`` is not (N, 4, 4) finite numbers, ``q6_free`` does not
+            broadcast to (N,) finite numbers, or the robot does not have the UR geometry.
+        """
+        self._check_ur_geometry()
+        target2base = _check_transform_batch(flange2base, "flange2base")
+        try:
+            q6 = np.broadcast_to(np.asarray(q6_free, dtype=np.float64), (len(target2base),))
+        except (TypeError, ValueError):
+            raise InputError(f"q6_free: expected a number or {len(target2base)} numbers, got {q6_free!r}") from None
+        if not np.all(np.isfinite(q6)):
+            raise InputError("q6_free: must be finite")
+        return self._principal_batch(target2base, q6)[0]
+
+    def check_reachable_chain(
+        self,
+        flange2base: Any,
+        joints_start_rad: Any = None,
+        min_singularity: float = DEFAULT_MIN_SINGULARITY,
+        min_shoulder_m: float = DEFAULT_MIN_SHOULDER_M,
+    ) -> list[Reachability]:
+        """:meth:`check_reachable` along a sequence of poses, each nearest to the last solution.
+
+        Gives the results of the loop ``near = joints_start_rad; for each pose:
+        r = check_reachable(pose, near); if r.ok: near = r.joints_rad`` (the same ``ok``
+        and ``reason``, joints equal to within 1e-12 rad), but solves the analytic
+        branches of all poses at once (:meth:`principal_solutions_batch`) and keeps only
+        the choice among them in the loop. A pose whose choice sits within round-off of a
+        decision (a wrist at or near its singularity, where q6 follows ``near``, a tie
+        between two 2 pi shifts or two solutions, a threshold) or that has no acceptable
+        solution (for the reason) is solved by :meth:`check_reachable` itself.
+
+        Parameters
+        ----------
+        flange2base : (N, 4, 4) float, metres, base frame
+            Wanted flange poses, in path order.
+        joints_start_rad : (6,) float, radians, optional
+            Reference configuration of the first pose; defaults to all zeros.
+        min_singularity, min_shoulder_m : float
+            As :meth:`check_reachable`.
+
+        Returns
+        -------
+        list of Reachability
+            One per pose, as :meth:`check_reachable` returns it.
+
+        Raises
+        ------
+        InputError
+            If ``flange2base`` is not (N, 4, 4) numbers, and otherwise as
+            :meth:`check_reachable` raises for the first offending pose.
+        """
+        try:
+            poses = np.array(flange2base, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError("flange2base: expected (N, 4, 4) numbers") from None
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+            raise InputError(f"flange2base: expected shape (N, 4, 4), got {poses.shape}")
+        n = len(poses)
+        if n == 0:
+            return []
+        try:  # what check_reachable rejects on its first call is reported by it, below
+            near = self._near(joints_start_rad)
+            self._check_ur_geometry()
+            fast = min_singularity >= 0 and min_shoulder_m >= 0
+        except InputError:
+            fast = False
+        if not fast:
+            return self._chain_scalar(poses, joints_start_rad, min_singularity, min_shoulder_m)
+
+        limits = np.asarray(self.joint_limits_rad, dtype=np.float64)
+        lo, hi = limits[:, 0], limits[:, 1]
+        if not (np.all(np.isfinite(limits)) and np.all(hi - lo < _MAX_TURNS * _TWO_PI)):
+            return self._chain_scalar(poses, joints_start_rad, min_singularity, min_shoulder_m)
+
+        principal, scalar = self._principal_batch(np.where(np.isfinite(poses), poses, 0.0), np.zeros(n))
+        scalar |= ~_clearly_rigid(poses)
+        # Range of 2 pi shifts that keep each joint within its limits (as _wrap_into_limits).
+        with np.errstate(invalid="ignore"):
+            x_lo = (lo - _ANGLE_EPS - principal) / _TWO_PI
+            x_hi = (hi + _ANGLE_EPS - principal) / _TWO_PI
+            k_lo, k_hi = np.ceil(x_lo), np.floor(x_hi)
+            exists = ~np.isnan(principal[..., 0])
+            usable = exists & np.all(k_lo <= k_hi, axis=2)
+            boundary = ((np.abs(x_lo - np.rint(x_lo)) < _BOUNDARY_MARGIN)
+                        | (np.abs(x_hi - np.rint(x_hi)) < _BOUNDARY_MARGIN))
+        scalar |= np.any(exists[:, :, None] & boundary, axis=(1, 2))
+        scalar |= ~np.any(usable, axis=1)
+        # Two branches equal modulo 2 pi would be deduplicated; which copy survives is a tie.
+        first, second = np.triu_indices(8, 1)
+        gap = np.abs(principal[:, first] - principal[:, second])  # angles in (-pi, pi]: gap <= 2 pi
+        circular = np.minimum(gap, _TWO_PI - gap).max(axis=2)
+        scalar |= np.any(usable[:, first] & usable[:, second] & (circular < _DUPLICATE_MARGIN), axis=1)
+        # Every 2 pi shift of every joint of every branch, clamped to the limits as
+        # _wrap_into_limits does, and inf where a shift leaves them; near only picks among them.
+        good = ~scalar
+        k_lo, k_hi, principal, usable = k_lo[good], k_hi[good], principal[good], usable[good]
+        turns = np.arange(k_lo[usable].min(), k_hi[usable].max() + 1.0) if usable.any() else np.zeros(1)
+        turns = turns[:, None, None, None]  # (S, 1, 1, 1)
+        shifted = np.minimum(np.maximum(principal[None] + turns * _TWO_PI, lo), hi)  # (S, M, 8, 6)
+        off = np.where((turns >= k_lo) & (turns <= k_hi), 0.0, np.inf)
+        shifted, off = np.moveaxis(shifted, 0, 1), np.moveaxis(off, 0, 1)  # (M, S, 8, 6)
+        unusable = np.where(usable, 0.0, np.inf)
+        slot = np.cumsum(good) - 1
+
+        results: list[Reachability] = []
+        for i in range(n):
+            joints = None
+            if good[i]:
+                m = slot[i]
+                joints = self._choose(shifted[m], off[m], unusable[m], near, min_singularity, min_shoulder_m)
+            if joints is None:
+                r = self.check_reachable(poses[i], near, min_singularity, min_shoulder_m)
+            else:
+                joints.setflags(write=False)
+                r = Reachability(True, joints, "")
+            results.append(r)
+            if r.ok:
+                near = np.asarray(r.joints_rad)
+        return results
+
+    def _choose(self, shifted: np.ndarray, off: np.ndarray, unusable: np.ndarray, near: np.ndarray,
+                min_singularity: float, min_shoulder_m: float) -> np.ndarray | None:
+        """The :meth:`check_reachable` choice among one pose's branches, or None.
+
+        ``shifted`` (S, 8, 6) holds every 2 pi shift of every joint of every branch,
+        clamped to the limits, ``off`` (S, 8, 6) is 0 where the shift is within the
+        limits and inf where not, and ``unusable`` (8,) is inf for branches with a joint
+        no shift brings into the limits. Mirrors :meth:`check_reachable`: per joint the
+        shift nearest to ``near`` (ties: the lower shift, as ``_wrap_into_limits``), the
+        stable sort by distance to ``near`` and the first non-singular solution. None
+        when no branch qualifies or a decision is within round-off; the caller then asks
+        :meth:`check_reachable`.
+        """
+        d = np.abs(shifted - near) + off
+        wrapped = shifted[d.argmin(axis=0), _ROWS, _COLS]  # first minimum: ties go to the lower shift
+        delta = wrapped - near
+        dist = np.sqrt(np.einsum("ij,ij->i", delta, delta)) + unusable
+        order = np.argsort(dist, kind="stable")
+        for pos, b in enumerate(order):
+            if not dist[b] < math.inf:
+                return None
+            sol = wrapped[b]
+            s5, s3, shoulder = self._singularity_measures(sol)
+            if (abs(s5 - min_singularity) < _DECISION_MARGIN or abs(s3 - min_singularity) < _DECISION_MARGIN
+                    or abs(shoulder - min_shoulder_m) < _DECISION_MARGIN):
+                return None
+            if s5 < min_singularity or s3 < min_singularity or shoulder < min_shoulder_m:
+                continue
+            if min(s5, s3) < _CONDITIONED_SIN or shoulder < _CONDITIONED_SHOULDER_M:
+                return None
+            if pos + 1 < len(order) and not dist[order[pos + 1]] - dist[b] >= _DECISION_MARGIN:
+                return None
+            if len(d) > 1:  # a tie between the two nearest shifts of a joint
+                nearest = np.partition(d[:, b], 1, axis=0)
+                if np.any(nearest[1] - nearest[0] < _DECISION_MARGIN):
+                    return None
+            return sol.copy()
+        return None
+
+    def _chain_scalar(self, poses: np.ndarray, near: Any, min_singularity: float,
+                      min_shoulder_m: float) -> list[Reachability]:
+        """Reference loop of :meth:`check_reachable_chain` (also its path for invalid input)."""
+        results = []
+        for pose in poses:
+            r = self.check_reachable(pose, near, min_singularity, min_shoulder_m)
+            results.append(r)
+            if r.ok:
+                near = r.joints_rad
+        return results
+
     # ------------------------------------------------------------------ internals
 
     def _near(self, joints_near_rad: Any) -> np.ndarray:
@@ -385,19 +609,85 @@ class DHRobot:
                     solutions.append(_wrap_pi(np.array([q1, q2, q3, q4, q5, q6])))
         return solutions
 
-    def _singularity(self, q: np.ndarray, min_singularity: float, min_shoulder_m: float) -> str:
-        """Reason string if ``q`` is near a singularity, else ``""``."""
-        s5 = abs(math.sin(q[4]))
-        if s5 < min_singularity:
-            return f"wrist singularity (|sin q5| = {s5:.3f})"
-        s3 = abs(math.sin(q[2]))
-        if s3 < min_singularity:
-            kind = "stretched" if math.cos(q[2]) > 0 else "folded"
-            return f"elbow fully {kind} (|sin q3| = {s3:.3f})"
+    def _principal_batch(self, target2base: np.ndarray, q6_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 4, 4) poses -> (N, 8, 6) branches as :meth:`_principal_solutions` (NaN: none).
+
+        Also returns an (N,) mask of poses near a degenerate case (wrist point at the
+        shoulder offset, wrist or elbow nearly singular), where round-off is amplified or
+        a branch may exist on one side of the slack and not the other.
+        """
+        _, _, _, d4, d5, d6 = (float(v) for v in self.d_m)
+        a2, a3 = float(self.a_m[1]), float(self.a_m[2])
+        n = len(target2base)
+        rot = target2base[:, :3, :3]
+        p05 = target2base[:, :3, 3] - d6 * rot[:, :, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.hypot(p05[:, 0], p05[:, 1])
+            reach = ~((r < abs(d4) * (1.0 - _SOLVE_SLACK)) | (r == 0.0))
+            ratio = d4 / r
+            degenerate = ~(np.abs(ratio) < 1.0 - _DEGENERATE_MARGIN)
+            phi = np.arctan2(p05[:, 1], p05[:, 0])
+            offset = np.arcsin(np.clip(ratio, -1.0, 1.0))
+            q1 = np.stack([phi + offset, phi + math.pi - offset], axis=1)  # (N, 2)
+            q_link = np.zeros((2 * n, 6))
+            q_link[:, 0] = q1.reshape(-1)
+            frame12base = self._link_transforms(q_link)[:, 0].reshape(n, 2, 4, 4)
+            base2frame1 = np.zeros_like(frame12base)
+            r1t = np.swapaxes(frame12base[..., :3, :3], -1, -2)
+            base2frame1[..., :3, :3] = r1t
+            base2frame1[..., :3, 3] = -(r1t @ frame12base[..., :3, 3:4])[..., 0]
+            base2frame1[..., 3, 3] = 1.0
+            flange2frame1 = base2frame1 @ target2base[:, None]  # (N, 2, 4, 4)
+            r16 = flange2frame1[..., :3, :3]
+            s5_abs = np.hypot(r16[..., 2, 0], r16[..., 2, 1])  # (N, 2)
+            degenerate |= reach & np.any(s5_abs < _DEGENERATE_WRIST, axis=1)
+            wrist = np.array([1.0, -1.0])  # (N, 2 shoulder, 2 wrist) from here on
+            q5 = np.arctan2(wrist * s5_abs[..., None], r16[..., 2, 2, None])
+            q6 = np.where(s5_abs[..., None] < _WRIST_SINGULAR_EPS, q6_free[:, None, None],
+                          np.arctan2(-wrist * r16[..., 2, 1, None], wrist * r16[..., 2, 0, None]))
+            # Column 0 of R16 @ Rz(-q6) @ Ry(q5), whose rows 0 and 1 give q2 + q3 + q4.
+            c6, s6 = np.cos(q6), np.sin(q6)
+            c5, s5 = np.cos(q5), np.sin(q5)
+            col = r16[..., :, 0, None] * c6[..., None, :] - r16[..., :, 1, None] * s6[..., None, :]
+            rz234 = col * c5[..., None, :] - r16[..., :, 2, None] * s5[..., None, :]  # (N, 2, 3, 2)
+            q234 = np.arctan2(rz234[..., 1, :], rz234[..., 0, :])
+            p15 = flange2frame1[..., :3, 3] - d6 * r16[..., :, 2]
+            x = p15[..., 0, None] - d5 * np.sin(q234)
+            y = p15[..., 1, None] + d5 * np.cos(q234)
+            c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+            elbow_ok = reach[:, None, None] & (np.abs(c3) <= 1.0 + _SOLVE_SLACK)
+            degenerate |= np.any(np.abs(np.abs(c3) - 1.0) < _DEGENERATE_MARGIN, axis=(1, 2))
+            c3 = np.clip(c3, -1.0, 1.0)[..., None]  # (N, 2, 2, 1 elbow)
+            s3 = np.array([1.0, -1.0]) * np.sqrt(1.0 - c3 * c3)
+            q3 = np.arctan2(s3, c3)
+            q2 = np.arctan2(y, x)[..., None] - np.arctan2(a3 * s3, a2 + a3 * c3)
+            q4 = q234[..., None] - q2 - q3
+            shape = q2.shape  # (N, 2, 2, 2)
+            q = np.stack([np.broadcast_to(q1[:, :, None, None], shape), q2, q3, q4,
+                          np.broadcast_to(q5[..., None], shape), np.broadcast_to(q6[..., None], shape)], axis=-1)
+            q = _wrap_pi(q)
+        q[~np.broadcast_to(elbow_ok[..., None], shape)] = np.nan
+        return q.reshape(n, 8, 6), degenerate
+
+    def _singularity_measures(self, q: np.ndarray) -> tuple[float, float, float]:
+        """``|sin q5|``, ``|sin q3|`` and the wrist point's distance (metres) from the
+        base-shoulder plane: the factors of the Jacobian determinant that can vanish."""
         a2, a3, d5 = float(self.a_m[1]), float(self.a_m[2]), float(self.d_m[4])
+        s5 = abs(math.sin(q[4]))
+        s3 = abs(math.sin(q[2]))
         # Jacobian determinant is a2 a3 s3 s5 (a2 c2 + a3 c23 + d5 s234): the last factor is
         # the wrist point's distance from the plane of the base and shoulder axes.
         shoulder = abs(a2 * math.cos(q[1]) + a3 * math.cos(q[1] + q[2]) + d5 * math.sin(q[1] + q[2] + q[3]))
+        return s5, s3, shoulder
+
+    def _singularity(self, q: np.ndarray, min_singularity: float, min_shoulder_m: float) -> str:
+        """Reason string if ``q`` is near a singularity, else ``""``."""
+        s5, s3, shoulder = self._singularity_measures(q)
+        if s5 < min_singularity:
+            return f"wrist singularity (|sin q5| = {s5:.3f})"
+        if s3 < min_singularity:
+            kind = "stretched" if math.cos(q[2]) > 0 else "folded"
+            return f"elbow fully {kind} (|sin q3| = {s3:.3f})"
         if shoulder < min_shoulder_m:
             return f"shoulder singularity (wrist point {shoulder:.3f} m from the base-shoulder plane)"
         return ""
@@ -430,6 +720,34 @@ def _check_joints(value: Any, name: str, allow_batch: bool) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise InputError(f"{name}: joint angles must be finite")
     return q
+
+
+def _check_transform_batch(value: Any, name: str) -> np.ndarray:
+    """``value`` as (N, 4, 4) finite float64 (a copy), or InputError; rigidity is not checked."""
+    try:
+        m = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected (N, 4, 4) numbers") from None
+    if m.ndim != 3 or m.shape[1:] != (4, 4):
+        raise InputError(f"{name}: expected shape (N, 4, 4), got {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise InputError(f"{name}: matrices have non-finite entries")
+    return m
+
+
+def _clearly_rigid(m: np.ndarray) -> np.ndarray:
+    """(N,) mask of (N, 4, 4) matrices that ``check_transform`` accepts with room to spare.
+
+    The others may still pass; :meth:`DHRobot.check_reachable` decides (and words the error).
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.all(np.isfinite(m), axis=(1, 2))
+        last_row = np.abs(m[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1) <= 1e-10
+        r = m[:, :3, :3]
+        ortho_err = np.abs(np.swapaxes(r, 1, 2) @ r - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(np.where(np.isfinite(r), r, 0.0))
+        tol = 0.5 * RIGID_TOLERANCE
+        return finite & last_row & (ortho_err <= tol) & (np.abs(det - 1.0) <= tol)
 
 
 def _wrap_into_limits(q: np.ndarray, near: np.ndarray, limits: np.ndarray, all_turns: bool) -> list[np.ndarray]:
