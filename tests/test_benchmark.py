@@ -14,6 +14,11 @@ def test_quick_bench_runs_and_writes_its_tables(tmp_path, capsys):
     result = json.loads((out / "bench.json").read_text())
     assert result["quick"] is True and [r["case"] for r in result["rows"]] == ["robot-8", "odometry-100"]
     odo = result["rows"][1]
+    # load + fusion + extraction measured warm (a second run in one process), for robot
+    # poses; the cold run's own span to the workpiece is kept beside it.
+    r8 = result["rows"][0]
+    assert 0 < r8["load_fusion_extraction_s"] < r8["process_s"] and 0 < r8["to_extraction_cold_s"] < r8["process_s"]
+    assert odo["load_fusion_extraction_s"] is None
     assert odo["poses"] == "odometry" and odo["frames"] == 100 and odo["poses_info"]["skipped_frames"] == []
     for r in result["rows"]:
         assert r["process_s"] > 0 and r["peak_mb"] > 0 and r["acquisition_s"] > 0

@@ -157,6 +157,27 @@ def _cadless_cmd() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-c", "import sys; from cadless.cli import main; sys.exit(main())"]
 
 
+#: Runs ``cadless run ARGS`` twice in one process: the second run finds Python, numpy and
+#: Open3D imported, so its ``to_extraction`` is load + fusion + extraction themselves.
+_WARM_RUN = "import sys; from cadless.cli import main; a = sys.argv[1:]; main(a); sys.exit(main(a))"
+
+
+def warm_to_extraction_s(run_args: list[str], run_dir: Path) -> float:
+    """Load + poses + working volume + fusion + extraction of a run with the imports done.
+
+    The cold process of :func:`run_case` overlaps frame decoding with the imports, so its
+    stage timings overlap and cannot be summed; this runs the same command twice in one
+    child process and reads the second run's ``timings_s.to_extraction`` (wall time from
+    the start of the stages to the extracted workpiece).
+    """
+    timed([sys.executable, "-c", _WARM_RUN, *run_args])
+    return float(json.loads((run_dir / "metrics.json").read_text())["timings_s"]["to_extraction"])
+
+
+def _s(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds:.2f}"
+
+
 def _config_file(case: BenchCase, out: Path) -> Path | None:
     if not case.config:
         return None
@@ -195,9 +216,13 @@ def run_case(case: BenchCase, scan_dir: Path, out: Path, repeats: int) -> dict[s
     """Run one case ``repeats`` times as a child process; median wall time, evaluated."""
     run_dir = out / f"run-{_slug(case.name)}"
     cfg_file = _config_file(case, out)
-    cmd = _cadless_cmd() + ["run", str(scan_dir), "--out", str(run_dir), "--poses", case.poses]
+    run_args = ["run", str(scan_dir), "--out", str(run_dir), "--poses", case.poses]
     if cfg_file is not None:
-        cmd += ["--config", str(cfg_file)]
+        run_args += ["--config", str(cfg_file)]
+    cmd = _cadless_cmd() + run_args
+    # The foundation's load + fusion + extraction figure: robot-pose stop-and-go cases.
+    frames = len(json.loads((scan_dir / "scan.json").read_text())["frames"])
+    warm_s = warm_to_extraction_s(run_args, run_dir) if case.poses == "robot" and frames <= 20 else None
     walls, peaks, stages = [], [], []
     for _ in range(repeats):
         wall, peak = timed(cmd)
@@ -213,8 +238,8 @@ def run_case(case: BenchCase, scan_dir: Path, out: Path, repeats: int) -> dict[s
         "case": case.name, "table": case.table, "scan": scan_dir.name, "poses": case.poses,
         "frames": m["frames"], "frames_used": m.get("poses", {}).get("frames_used", m["frames"]),
         "acquisition_s": m["acquisition_time_s"], "process_s": med, "process_all_s": walls,
-        "load_fusion_extraction_s": sum(t.get(k, 0.0) for k in ("load", "poses", "working_volume", "fusion",
-                                                                  "extraction")),
+        "load_fusion_extraction_s": warm_s,
+        "to_extraction_cold_s": t.get("to_extraction"),
         "timings_s": t, "peak_mb": max(peaks), "accuracy": acc, "poses_info": m.get("poses", {}),
     }
     truth = json.loads((scan_dir / "truth" / "truth.json").read_text())
@@ -334,8 +359,8 @@ def check_targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     if "robot-8" in by:
         r = by["robot-8"]
         add("robot-8: whole process <= 1.5 s", r["process_s"] <= 1.5, f"{r['process_s']:.2f} s")
-        add("robot-8: load+fusion+extraction <= 1.0 s", r["load_fusion_extraction_s"] <= 1.0,
-            f"{r['load_fusion_extraction_s']:.2f} s")
+        lfe = r["load_fusion_extraction_s"]
+        add("robot-8: load+fusion+extraction <= 1.0 s", None if lfe is None else lfe <= 1.0, _s(lfe) + " s")
         add("robot-8: peak memory < 1.5 GB", r["peak_mb"] < 1500, f"{r['peak_mb']:.0f} MB")
         if "speedup" in r:
             add("robot-8: >= 2x the tutorial baseline", r["speedup"] >= 2, f"{r['speedup']:.1f}x")
@@ -438,17 +463,24 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
             a, b = r["accuracy"], r.get("baseline")
             scan = r["scan"].removeprefix("scan-")
             lines.append(f"| {r['case']}{'' if scan == r['case'] else f' ({scan})'} | {r['process_s']:.2f} | "
-                         f"{r['load_fusion_extraction_s']:.2f} | {r['peak_mb']:.0f} | {_mm(a['to_cad']['mean'])} | "
+                         f"{_s(r['load_fusion_extraction_s'])} | {r['peak_mb']:.0f} | {_mm(a['to_cad']['mean'])} | "
                          f"{a['to_cad']['max'] * 1e3:.2f} | {100 * a['from_cad']['coverage_within_2mm']:.1f} % | "
                          + (f"{b['process_s']:.2f} | {_mm(b['accuracy']['to_cad']['mean'])} | {r['speedup']:.1f}x |"
                             if b else "- | - | - |"))
-    lines += ["", "Stage timings of `cadless run` (seconds, from metrics.json):", "",
-              "| case | load | poses | working volume | fusion | extraction | total in-process |",
-              "|---|---|---|---|---|---|---|"]
+        lines += ["", "load+fusion+extraction: wall time from the start of the stages to the extracted workpiece "
+                  "(load, poses, working volume, fusion, extraction), measured warm: the same `cadless run` "
+                  "a second time in one process, with Python, numpy and Open3D already imported. In the cold "
+                  "process of the first column the frames decode while Open3D is imported, so those stages "
+                  "overlap the start-up and the stage timings below overlap each other."]
+    lines += ["", "Stage timings of the cold `cadless run` (seconds, from metrics.json; `load` and the robot "
+              "working volume run in the background from the process start):", "",
+              "| case | start-up | load | poses | working volume | fusion | extraction | to workpiece | total in-process |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         t = r["timings_s"]
-        lines.append(f"| {r['case']} | {t.get('load', 0):.3f} | {t.get('poses', 0):.3f} | {t.get('working_volume', 0):.3f} | "
-                     f"{t.get('fusion', 0):.3f} | {t.get('extraction', 0):.3f} | {t.get('total', 0):.3f} |")
+        lines.append(f"| {r['case']} | {t.get('startup', 0):.3f} | {t.get('load', 0):.3f} | {t.get('poses', 0):.3f} | "
+                     f"{t.get('working_volume', 0):.3f} | {t.get('fusion', 0):.3f} | {t.get('extraction', 0):.3f} | "
+                     f"{t.get('to_extraction', 0):.3f} | {t.get('total', 0):.3f} |")
     lines += ["", "## Targets", ""]
     for t in result["targets"]:
         mark = "pass" if t["ok"] else ("**FAIL**" if t["ok"] is False else "n/a")

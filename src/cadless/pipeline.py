@@ -182,6 +182,10 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         scene = PointSet(model.vertices_m, model.normals, model.colors)
         extraction = extract_workpiece(scene, area, cfg.extraction, rng, cam2base[:, :3, 3],
                                        cfg.fusion.voxel_size_m)
+    # Wall time of the stages up to the workpiece (load, poses, working volume, fusion,
+    # extraction) as they overlap; frames that decoded during the start-up imports are
+    # not in it (`cadless bench` also measures it warm, with nothing to hide behind).
+    to_extraction_s = time.perf_counter() - timer._t0
     warnings = []
     if extraction.touches:
         warnings.append(f"the workpiece reaches the working area's {', '.join(extraction.touches)} side(s); "
@@ -224,6 +228,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         timings["total"] = time.perf_counter() - timer._t0
         order = ["load", "poses", "working_volume", "fusion", "extraction", "planning", "export", "total"]
         metrics["timings_s"] = {k: round(timings.get(k, 0.0), 4) for k in order}
+        metrics["timings_s"]["to_extraction"] = round(to_extraction_s, 4)
         # The whole process so far: interpreter start-up and imports (frames decode meanwhile,
         # so `load` overlaps it), then the stages. Interpreter exit is not included.
         age = process_age_s()
@@ -252,9 +257,9 @@ def _robot_working_volume(loader: FrameLoader, cfg: RunConfig, rng: np.random.Ge
     """Robot camera poses and the working volume, for a background thread; (volume, seconds)."""
     from cadless.poses.robot import robot_camera_poses
 
-    t0 = time.perf_counter()
     cam2base = robot_camera_poses(loader.scan)
     _, depths = loader.result()  # all-empty depth is reported by the pose stage, which looks first
+    t0 = time.perf_counter()    # its own time, not the wait for the frames (that is `load`)
     return converging_volume(cam2base, loader.scan.camera, depths, cfg, rng), time.perf_counter() - t0
 
 
