@@ -15,7 +15,6 @@ calls it. Nothing else of Open3D is touched. ``CADLESS_EAGER_OPEN3D=1`` turns it
 
 from __future__ import annotations
 
-import importlib.abc
 import importlib.machinery
 import importlib.util
 import os
@@ -66,7 +65,7 @@ def _forwarder(name: str) -> Any:
     return call
 
 
-class _Loader(importlib.abc.Loader):
+class _Loader:  # the loader protocol (importlib.abc costs 20 ms to import)
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType:
         return _DeferredModule(spec.name)
 
@@ -75,7 +74,7 @@ class _Loader(importlib.abc.Loader):
             setattr(module, name, _forwarder(name))
 
 
-class _Finder(importlib.abc.MetaPathFinder):
+class _Finder:  # the meta-path finder protocol
     def find_spec(self, fullname: str, path: Any = None, target: Any = None
                   ) -> importlib.machinery.ModuleSpec | None:
         if fullname != TARGET:
