@@ -187,7 +187,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     cfg = _run_config(args)
     # Start decoding the frames now: it overlaps importing Open3D with the pipeline.
-    loader = FrameLoader(read_scan(args.scan), cfg.load_threads)
+    loader = FrameLoader(read_scan(args.scan), cfg.load_threads, depth_first=cfg.decode_depth_first)
     from cadless.pipeline import run
 
     res = run(args.scan, args.out, cfg, loader)

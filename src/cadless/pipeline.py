@@ -116,13 +116,13 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     with timer.stage("load"):
         if loader is None:
             scan = scan_path if isinstance(scan_path, Scan) else read_scan(scan_path)
-            loader = FrameLoader(scan, cfg.load_threads)
+            loader = FrameLoader(scan, cfg.load_threads, depth_first=cfg.decode_depth_first)
         scan = loader.scan
         # Frames keep decoding in the background: each stage waits only for the frames it
         # asks for (odometry walks them in order while the rest decode on the other core).
         colors, depths = loader.lazy()
     early_volume = None
-    if cfg.poses == "robot" and cfg.job.working_area is None and cfg.extraction.mode != "scene":
+    if cfg.early_working_volume:
         # Robot poses and the working volume need numpy only: infer the volume on the
         # other core while Open3D is imported below.
         from concurrent.futures import ThreadPoolExecutor
@@ -258,7 +258,7 @@ def _robot_working_volume(loader: FrameLoader, cfg: RunConfig, rng: np.random.Ge
     from cadless.poses.robot import robot_camera_poses
 
     cam2base = robot_camera_poses(loader.scan)
-    _, depths = loader.result()  # all-empty depth is reported by the pose stage, which looks first
+    depths = loader.depths()    # colours keep decoding; all-empty depth is reported by the pose stage
     t0 = time.perf_counter()    # its own time, not the wait for the frames (that is `load`)
     return converging_volume(cam2base, loader.scan.camera, depths, cfg, rng), time.perf_counter() - t0
 

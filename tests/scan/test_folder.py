@@ -104,3 +104,34 @@ def test_joints_give_flange_pose_by_forward_kinematics(plane_scan):
     _edit(out, lambda d: (d["frames"][1].pop("flange2base"), d["frames"][1].update(joints_rad=q)))
     scan = read_scan(out)
     np.testing.assert_allclose(scan.frames[1].flange2base, UR5E.forward(np.array(q)), atol=1e-12)
+
+
+@pytest.mark.parametrize("depth_first", [False, True])
+def test_frame_loader_gives_the_frames_in_order(plane_scan, depth_first):
+    from cadless.scan.folder import FrameLoader
+
+    out, _ = plane_scan
+    scan = read_scan(out)
+    loader = FrameLoader(scan, threads=2, depth_first=depth_first)
+    depths = loader.depths()
+    colors_lazy, depths_lazy = loader.lazy()
+    colors, depths_all = loader.result()
+    for i in range(len(scan)):
+        c, d = load_frame(scan, i)
+        assert np.array_equal(depths[i], d) and np.array_equal(depths_all[i], d) and np.array_equal(depths_lazy[i], d)
+        assert np.array_equal(colors[i], c) and np.array_equal(colors_lazy[i], c)
+    assert loader.elapsed_s is not None and loader.elapsed_s > 0
+
+
+def test_frame_loader_names_the_first_broken_frame(plane_scan):
+    from cadless.scan.folder import FrameLoader
+
+    out, _ = plane_scan
+    for name in ("color/000001.png", "depth/000002.png"):
+        p = out / name
+        p.write_bytes(p.read_bytes()[:40])
+    loader = FrameLoader(read_scan(out), threads=2, depth_first=True)
+    with pytest.raises(ScanFormatError, match=r"depth/000002\.png: cannot decode image \(frame 2\)"):
+        loader.depths()             # only depth asked for: the colour of frame 1 is not its concern
+    with pytest.raises(ScanFormatError, match=r"color/000001\.png: cannot decode image \(frame 1\)"):
+        FrameLoader(read_scan(out), threads=2, depth_first=True).result()

@@ -223,27 +223,45 @@ def load_frame(scan: Scan, index: int) -> tuple[np.ndarray, np.ndarray]:
     ScanFormatError
         If an image cannot be decoded or its size/type is not what the scan declares.
     """
+    return load_color(scan, index), load_depth(scan, index)
+
+
+def load_color(scan: Scan, index: int) -> np.ndarray:
+    """Decode frame ``index``'s colour image: (H, W, 3) uint8, RGB. Raises as :func:`load_frame`."""
     import cv2  # deferred: keeps `import cadless.scan` light
 
-    f = scan.frames[index]
-    color = cv2.imread(str(f.color_path), cv2.IMREAD_UNCHANGED)
-    if color is None:
-        raise ScanFormatError(f"{f.color_path}: cannot decode image (frame {index})")
-    depth = cv2.imread(str(f.depth_path), cv2.IMREAD_UNCHANGED)
-    if depth is None:
-        raise ScanFormatError(f"{f.depth_path}: cannot decode image (frame {index})")
-    cam = scan.camera
+    path = scan.frames[index].color_path
+    color = _decode(path, index)
     if color.ndim != 3 or color.shape[2] not in (3, 4) or color.dtype != np.uint8:
-        raise ScanFormatError(f"{f.color_path}: expected 8-bit RGB, got shape {color.shape} {color.dtype}")
+        raise ScanFormatError(f"{path}: expected 8-bit RGB, got shape {color.shape} {color.dtype}")
+    _check_size(path, color, scan.camera, index)
+    return cv2.cvtColor(color, cv2.COLOR_BGR2RGB if color.shape[2] == 3 else cv2.COLOR_BGRA2RGB)
+
+
+def load_depth(scan: Scan, index: int) -> np.ndarray:
+    """Decode frame ``index``'s depth image: (H, W) uint16, scan units. Raises as :func:`load_frame`."""
+    path = scan.frames[index].depth_path
+    depth = _decode(path, index)
     if depth.ndim != 2 or depth.dtype != np.uint16:
-        raise ScanFormatError(f"{f.depth_path}: expected 16-bit single-channel depth, got "
+        raise ScanFormatError(f"{path}: expected 16-bit single-channel depth, got "
                               f"shape {depth.shape} {depth.dtype}")
-    for p, img in ((f.color_path, color), (f.depth_path, depth)):
-        if img.shape[:2] != (cam.height, cam.width):
-            raise ScanFormatError(f"{p}: size {img.shape[1]}x{img.shape[0]} differs from camera "
-                                  f"{cam.width}x{cam.height} (frame {index})")
-    color = cv2.cvtColor(color, cv2.COLOR_BGR2RGB if color.shape[2] == 3 else cv2.COLOR_BGRA2RGB)
-    return color, depth
+    _check_size(path, depth, scan.camera, index)
+    return depth
+
+
+def _decode(path: Path, index: int) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ScanFormatError(f"{path}: cannot decode image (frame {index})")
+    return img
+
+
+def _check_size(path: Path, img: np.ndarray, cam: CameraIntrinsics, index: int) -> None:
+    if img.shape[:2] != (cam.height, cam.width):
+        raise ScanFormatError(f"{path}: size {img.shape[1]}x{img.shape[0]} differs from camera "
+                              f"{cam.width}x{cam.height} (frame {index})")
 
 
 class ScanWriter:
@@ -407,9 +425,14 @@ class FrameLoader:
     scan : Scan
     threads : int
         Decoding threads.
+    depth_first : bool
+        Decode every depth image before the colour images (for a stage that needs depth
+        only, such as inferring the working volume from robot poses, :meth:`depths`);
+        otherwise frame by frame, depth then colour (for odometry, which walks the frames
+        in order).
     """
 
-    def __init__(self, scan: Scan, threads: int = 2):
+    def __init__(self, scan: Scan, threads: int = 2, depth_first: bool = False):
         import time
         from concurrent.futures import ThreadPoolExecutor
 
@@ -419,18 +442,25 @@ class FrameLoader:
         self.scan = scan
         self._t0 = time.perf_counter()
         self._done_s = 0.0
-        self._pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="cadless-load")
-        self._futures = [self._pool.submit(load_frame, scan, i) for i in range(len(scan.frames))]
-        for f in self._futures:
-            f.add_done_callback(self._finished)
-        self._pool.shutdown(wait=False)
         self.elapsed_s: float | None = None
+        n = len(scan.frames)
+        pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="cadless-load")
+        self._colors: list[Any] = [None] * n
+        self._depths: list[Any] = [None] * n
+        order = ([(load_depth, i) for i in range(n)] + [(load_color, i) for i in range(n)] if depth_first
+                 else [job for i in range(n) for job in ((load_depth, i), (load_color, i))])
+        for fn, i in order:
+            (self._depths if fn is load_depth else self._colors)[i] = pool.submit(fn, scan, i)
+        self._all = [f for pair in zip(self._colors, self._depths) for f in pair]  # frame order
+        for f in self._all:
+            f.add_done_callback(self._finished)
+        pool.shutdown(wait=False)
 
     def _finished(self, _future: Any) -> None:
         import time
 
         self._done_s = max(self._done_s, time.perf_counter() - self._t0)
-        if all(f.done() for f in self._futures):
+        if all(f.done() for f in self._all):
             self.elapsed_s = self._done_s
 
     def lazy(self) -> tuple[LazyFrames, LazyFrames]:
@@ -439,7 +469,17 @@ class FrameLoader:
         A stage that walks the frames in order (odometry) starts on frame 0 while the
         rest still decode on the other core.
         """
-        return LazyFrames(self._futures, 0), LazyFrames(self._futures, 1)
+        return LazyFrames(self._colors), LazyFrames(self._depths)
+
+    def depths(self) -> list[np.ndarray]:
+        """Depths (H, W) uint16 of every frame, in order; colours may still be decoding.
+
+        Raises
+        ------
+        ScanFormatError
+            The first depth image (in frame order) that failed to decode.
+        """
+        return self._wait(self._depths)
 
     def result(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Colours (H, W, 3) uint8 and depths (H, W) uint16 of every frame, in order.
@@ -447,28 +487,30 @@ class FrameLoader:
         Raises
         ------
         ScanFormatError
-            The first frame (in order) that failed to decode; the others are cancelled.
+            The first image (in frame order, colour before depth) that failed to decode;
+            the other decodes are cancelled.
         """
         import time
 
-        pairs = []
-        try:
-            for f in self._futures:
-                pairs.append(f.result())
-        except BaseException:
-            for f in self._futures:
-                f.cancel()
-            raise
+        images = self._wait(self._all)
         if self.elapsed_s is None:
             self.elapsed_s = time.perf_counter() - self._t0
-        return [c for c, _ in pairs], [d for _, d in pairs]
+        return images[0::2], images[1::2]
+
+    def _wait(self, futures: list[Any]) -> list[np.ndarray]:
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            for f in self._all:
+                f.cancel()
+            raise
 
 
 class LazyFrames(Sequence):
     """A read-only sequence of decoded images that blocks only on the item asked for."""
 
-    def __init__(self, futures: list, part: int):
-        self._futures, self._part = futures, part
+    def __init__(self, futures: list):
+        self._futures = futures
 
     def __len__(self) -> int:
         return len(self._futures)
@@ -476,4 +518,4 @@ class LazyFrames(Sequence):
     def __getitem__(self, i):  # type: ignore[override]
         if isinstance(i, slice):
             return [self[k] for k in range(*i.indices(len(self)))]
-        return self._futures[i].result()[self._part]
+        return self._futures[i].result()
