@@ -65,8 +65,12 @@ def trajectory_to_json(traj: Trajectory, ctx: ExportContext | None = None) -> st
            "segments": [{"segment": i, "label": s.label, "waypoints": len(s),
                          "contact_waypoints": int(s.contact.sum()), "length_m": _r(s.length_m(), 6)}
                         for i, s in enumerate(traj.segments)],
-           "waypoints": wps}
-    return json.dumps(doc, indent=1) + "\n"
+           }
+    # One waypoint per line: readable and diffable, and written by json's C encoder (an
+    # indented dump goes through the pure-Python one, ~4x slower on a few hundred points).
+    head = json.dumps(doc, indent=1)[:-2]   # without the closing "\n}"
+    body = ",\n".join("  " + json.dumps(w) for w in wps)
+    return head + ',\n "waypoints": [' + (f"\n{body}\n ]" if wps else "]") + "\n}\n"
 
 
 def trajectory_to_csv(traj: Trajectory, ctx: ExportContext | None = None) -> str:
