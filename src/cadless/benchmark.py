@@ -174,6 +174,13 @@ def warm_to_extraction_s(run_args: list[str], run_dir: Path) -> float:
     return float(json.loads((run_dir / "metrics.json").read_text())["timings_s"]["to_extraction"])
 
 
+def _spread(row: dict[str, Any]) -> str:
+    """Median process time, with the range of the timed runs when there were several."""
+    runs = row.get("process_all_s") or []
+    med = f"{row['process_s']:.2f}"
+    return med if len(runs) < 2 else f"{med} ({min(runs):.2f}-{max(runs):.2f})"
+
+
 def _s(seconds: float | None) -> str:
     return "-" if seconds is None else f"{seconds:.2f}"
 
@@ -457,12 +464,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
     found = [r for r in rows if r["poses"] == "robot" and (r["table"] == "foundation" or "baseline" in r)]
     if found:
         lines += ["", "## Robot-pose cases (the foundation's)", "",
-                  "| case | process [s] | load+fusion+extraction [s] | peak [MB] | mean [mm] | max [mm] | coverage 2 mm | baseline [s] | baseline mean [mm] | speed-up |",
+                  "| case | process [s] (range of runs) | load+fusion+extraction [s] | peak [MB] | mean [mm] | max [mm] | coverage 2 mm | baseline [s] | baseline mean [mm] | speed-up |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for r in found:
             a, b = r["accuracy"], r.get("baseline")
             scan = r["scan"].removeprefix("scan-")
-            lines.append(f"| {r['case']}{'' if scan == r['case'] else f' ({scan})'} | {r['process_s']:.2f} | "
+            lines.append(f"| {r['case']}{'' if scan == r['case'] else f' ({scan})'} | {_spread(r)} | "
                          f"{_s(r['load_fusion_extraction_s'])} | {r['peak_mb']:.0f} | {_mm(a['to_cad']['mean'])} | "
                          f"{a['to_cad']['max'] * 1e3:.2f} | {100 * a['from_cad']['coverage_within_2mm']:.1f} % | "
                          + (f"{b['process_s']:.2f} | {_mm(b['accuracy']['to_cad']['mean'])} | {r['speedup']:.1f}x |"
@@ -490,8 +497,10 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
               "- **odometry** (`src/cadless/poses/odometry.py`): Open3D tensor multi-scale RGB-D odometry "
               "(hybrid photometric + geometric, the papers' Eq. 2) at half resolution; every frame is tracked "
               "against the current keyframe from a constant-velocity prediction (a new keyframe every 4 frames "
-              "or when the overlap drops), so errors do not add up frame by frame; anchored by frame 0's robot "
-              "pose. Each pair is checked (overlap, residual, implausible motion vs the previous frame and the "
+              "or when the overlap drops), so errors do not add up frame by frame; the frames between keyframes "
+              "(whose errors do not chain) at half that resolution, re-tracked at keyframe resolution when they "
+              "become keyframes or their texture correlation after alignment is below 0.8; anchored by frame 0's "
+              "robot pose. Each pair is checked (overlap, residual, implausible motion vs the previous frame and the "
               "prediction); a pair that does not converge to the usual residual is retried longer from two "
               "starts. Loop closures with pose-graph optimisation are available (`odometry.loop_closure`) but "
               "off by default: on this sweep they cost ~2 s and changed the mean pose error by < 0.05 mm.",
