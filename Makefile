@@ -17,6 +17,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	bash bench/setup_baseline_env.sh
+	$(VENV)/bin/python -m compileall -q src/cadless >/dev/null  # start-up time is measured: no stale bytecode
 	$(VENV)/bin/cadless bench
 
 clean:
