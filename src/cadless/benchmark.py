@@ -219,17 +219,19 @@ def _pose_error(a2b: Any, b2b: Any) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), math.degrees(rotation_angle_rad(np.eye(3), d[:3, :3]))
 
 
-def run_case(case: BenchCase, scan_dir: Path, out: Path, repeats: int) -> dict[str, Any]:
-    """Run one case ``repeats`` times as a child process; median wall time, evaluated."""
+def run_case(case: BenchCase, scan_dir: Path, out: Path, repeats: int, warm: bool = False) -> dict[str, Any]:
+    """Run one case ``repeats`` times as a child process; median wall time, evaluated.
+
+    With ``warm``, also load + fusion + extraction with the imports done
+    (:func:`warm_to_extraction_s`).
+    """
     run_dir = out / f"run-{_slug(case.name)}"
     cfg_file = _config_file(case, out)
     run_args = ["run", str(scan_dir), "--out", str(run_dir), "--poses", case.poses]
     if cfg_file is not None:
         run_args += ["--config", str(cfg_file)]
     cmd = _cadless_cmd() + run_args
-    # The foundation's load + fusion + extraction figure: robot-pose stop-and-go cases.
-    frames = len(json.loads((scan_dir / "scan.json").read_text())["frames"])
-    warm_s = warm_to_extraction_s(run_args, run_dir) if case.poses == "robot" and frames <= 20 else None
+    warm_s = warm_to_extraction_s(run_args, run_dir) if warm else None
     walls, peaks, stages = [], [], []
     for _ in range(repeats):
         wall, peak = timed(cmd)
@@ -317,7 +319,8 @@ def run_bench(opts: BenchOptions = BenchOptions(), say: Callable[[str], None] = 
         scan_dir = ensure_scan(scans[case.scan], out)
         many = len(json.loads((scan_dir / "scan.json").read_text())["frames"]) > 20
         reps = 1 if (opts.quick or many) else opts.repeats
-        row = run_case(case, scan_dir, out, reps)
+        # The foundation's load + fusion + extraction figure: robot-pose stop-and-go cases.
+        row = run_case(case, scan_dir, out, reps, warm=case.poses == "robot" and not many)
         if baseline_ok and case.baseline:
             row["baseline"] = run_baseline(case, scan_dir, out, Path(opts.baseline_python))
             row["speedup"] = row["baseline"]["process_s"] / row["process_s"]

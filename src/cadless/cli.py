@@ -186,8 +186,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from cadless.scan.folder import FrameLoader, read_scan
 
     cfg = _run_config(args)
-    # Start decoding the frames now: it overlaps importing Open3D with the pipeline.
-    loader = FrameLoader(read_scan(args.scan), cfg.load_threads, depth_first=cfg.decode_depth_first)
+    # Start decoding the frames now: it overlaps importing Open3D with the pipeline (depth
+    # first when the working volume is inferred from it alongside the imports).
+    loader = FrameLoader(read_scan(args.scan), cfg.load_threads, depth_first=cfg.early_working_volume)
     from cadless.pipeline import run
 
     res = run(args.scan, args.out, cfg, loader)

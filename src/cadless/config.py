@@ -147,11 +147,6 @@ class RunConfig:
         """Whether the working volume is inferred from robot poses alongside the imports."""
         return self.poses == "robot" and self.job.working_area is None and self.extraction.mode != "scene"
 
-    @property
-    def decode_depth_first(self) -> bool:
-        """Decode all depth images before the colours: the early working volume needs depth only."""
-        return self.early_working_volume
-
     def check(self) -> RunConfig:
         from cadless.poses.source import POSE_SOURCES
 

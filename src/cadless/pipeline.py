@@ -116,7 +116,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     with timer.stage("load"):
         if loader is None:
             scan = scan_path if isinstance(scan_path, Scan) else read_scan(scan_path)
-            loader = FrameLoader(scan, cfg.load_threads, depth_first=cfg.decode_depth_first)
+            loader = FrameLoader(scan, cfg.load_threads, depth_first=cfg.early_working_volume)
         scan = loader.scan
         # Frames keep decoding in the background: each stage waits only for the frames it
         # asks for (odometry walks them in order while the rest decode on the other core).

@@ -194,7 +194,6 @@ class _Odometer:
         self._images: dict[tuple[int, int], Any] = {}
         self.calls = 0
         self.seconds = 0.0
-        self.correlations: list[float] = []
         self._grays: dict[int, np.ndarray] = {}
 
     def image(self, i: int, stride: int | None = None) -> Any:
@@ -263,12 +262,16 @@ def pair_problem(p: PairResult, cfg: OdometryConfig) -> str | None:
 
 def _check_motion(p: PairResult, cam2world: dict[int, np.ndarray], target: int, prev: int,
                   predicted: np.ndarray, i: int, has_velocity: bool, cfg: OdometryConfig,
-                  odo: _Odometer | None = None) -> str | None:
+                  odo: _Odometer | None = None) -> tuple[str | None, PairResult]:
     """:func:`pair_problem`, the motion checks against the previous frame and the
-    prediction, and (with ``odo``) the photometric overlap check."""
+    prediction, and (with ``odo``) the photometric overlap check.
+
+    Returns why the pair fails (None when it passes) and the pair, with its
+    ``correlation`` filled in when the photometric check ran.
+    """
     why = pair_problem(p, cfg)
     if why is not None:
-        return why
+        return why, p
     est = cam2world[target] @ p.source2target
     step_m, step_deg = motion_size(invert_transform(cam2world[prev]) @ est)
     jump_m, jump_deg = motion_size(invert_transform(predicted) @ est)
@@ -276,22 +279,22 @@ def _check_motion(p: PairResult, cam2world: dict[int, np.ndarray], target: int, 
     if step_m > cfg.max_step_m * gap or step_deg > cfg.max_step_deg * gap:
         return (f"implausible motion {step_m * 1e3:.1f} mm / {step_deg:.1f} deg in {gap} frame(s) "
                 f"(limit odometry.max_step_m {cfg.max_step_m * 1e3:g} mm, max_step_deg "
-                f"{cfg.max_step_deg:g} deg per frame)")
+                f"{cfg.max_step_deg:g} deg per frame)"), p
     if has_velocity and (jump_m > cfg.max_jump_m or jump_deg > cfg.max_jump_deg):
         return (f"implausible motion: {jump_m * 1e3:.1f} mm / {jump_deg:.1f} deg away from the "
                 f"constant-velocity prediction (limit {cfg.max_jump_m * 1e3:g} mm / "
-                f"{cfg.max_jump_deg:g} deg)")
+                f"{cfg.max_jump_deg:g} deg)"), p
     if odo is not None:
         overlap, corr = odo.consistency(p)
-        odo.correlations.append(corr)
+        p = dataclasses.replace(p, correlation=corr)
         if overlap < cfg.min_fitness:
             return (f"overlap {overlap:.2f} < odometry.min_fitness {cfg.min_fitness:g} (source pixels landing on "
-                    "the target's surface): the frames do not overlap enough")
+                    "the target's surface): the frames do not overlap enough"), p
         if corr < cfg.min_correlation:
             return (f"the frames do not show the same scene: texture correlation {corr:.2f} < "
                     f"odometry.min_correlation {cfg.min_correlation:g} after alignment (the library's fit "
-                    f"{p.fitness:.2f} is geometric only)")
-    return None
+                    f"{p.fitness:.2f} is geometric only)"), p
+    return None, p
 
 
 def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryConfig = OdometryConfig(),
@@ -384,10 +387,7 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
                     break
                 retries += k == 1
             p = odo.pair(i, target, invert_transform(cam2world[target]) @ start_pose, iters, stride)
-            checked = len(odo.correlations)
-            w = _check_motion(p, cam2world, target, prev, predicted, i, has_velocity, cfg, odo)
-            if len(odo.correlations) > checked:
-                p = dataclasses.replace(p, correlation=odo.correlations[-1])
+            w, p = _check_motion(p, cam2world, target, prev, predicted, i, has_velocity, cfg, odo)
             if w is None and (best is None or p.inlier_rmse < best.inlier_rmse):
                 best = p
             elif w is not None and best is None:
