@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from cadless import __version__
+from cadless.cli_rescan import add_parsers as _rescan_parsers
 from cadless.errors import CadlessError, InputError
 from cadless.plausibility import CHECKS
 from cadless.poses.source import POSE_SOURCES
@@ -144,6 +145,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="camera pose source (default: auto: hybrid where every frame has a robot pose and the "
                         "images pin the calibration down, else robot; odometry when only frame 0 has a pose)")
     r.add_argument("--config", metavar="CONFIG.yaml", help="a saved config.yaml to reproduce a run")
+    r.add_argument("--add", action="append", default=[], metavar="SCAN2",
+                   help="fuse this scan's frames too (repeatable; a rescan of the same part, same camera and "
+                        "hand-eye: cadless rescan + simulate/capture --plan); the report shows coverage before "
+                        "and after")
     r.add_argument("--voxel-mm", type=float, help="TSDF voxel size in mm (default: derived from the scan's range, "
                                                    "noise and sample spacing; 1.3 for the D415 in the papers' cell)")
     r.add_argument("--seed", type=int, help="random seed (RANSAC)")
@@ -178,6 +183,7 @@ def _parser() -> argparse.ArgumentParser:
     bn.set_defaults(func=_cmd_bench)
     _plan_parser(sub)
     _device_parsers(sub)
+    _rescan_parsers(sub)  # rescan, plan-scan, scan-until (issue 15)
     return p
 
 
@@ -303,7 +309,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = _run_config(args)
     # Start decoding the frames now: it overlaps importing Open3D with the pipeline (depth
     # first when the working volume is inferred from it alongside the imports).
-    loader = FrameLoader(read_scan(args.scan), cfg.load_threads, depth_first=cfg.early_working_volume)
+    scan = read_scan(args.scan)
+    if args.add:
+        from cadless.scan.merge import merge_scans
+
+        scan = merge_scans([scan] + [read_scan(a) for a in args.add])
+    loader = FrameLoader(scan, cfg.load_threads, depth_first=cfg.early_working_volume)
     from cadless.pipeline import run
 
     res = run(args.scan, args.out, cfg, loader, overwrite=args.overwrite, allow=tuple(args.allow_implausible))
@@ -315,6 +326,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if ex:
         print(f"extraction: {ex.get('mode')} mode ({ex.get('reason')}); voxel "
               f"{m['model']['voxel_size_m'] * 1e3:.2f} mm")
+    if m.get("gaps"):
+        print(_gaps_line(m["gaps"]))
     planning = m.get("planning") or {}
     for w in m.get("warnings", []):
         if planning.get("ok", True) is not False or not w.startswith("no trajectory planned"):
@@ -326,6 +339,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"`cadless plan {res.out} --job JOB.yaml`", file=sys.stderr)
         return EXIT_STAGE
     return 0
+
+
+def _gaps_line(g: dict[str, Any]) -> str:
+    """One line of what the scan missed (``metrics.json`` ``gaps``)."""
+    line = (f"gaps: coverage estimate {100 * g['coverage_estimate']:.1f} % of the workpiece; unseen "
+            f"{g['unseen_workpiece_m2'] * 1e6:.0f} mm^2 in {g['patches']['unseen']} patch(es), seen by one view "
+            f"{g['single_view_m2'] * 1e6:.0f} mm^2, grazing {g['grazing_m2'] * 1e6:.0f} mm^2 (gaps.json)")
+    for grp in g.get("coverage_by_group") or []:
+        line += f"; {grp['scans']} scan(s): {100 * grp['coverage_estimate']:.1f} %"
+    return line
 
 
 def _timing_line(t: dict[str, float]) -> str:

@@ -19,6 +19,7 @@ import yaml
 from cadless.errors import ConfigError, InputError
 from cadless.fuse.config import FusionConfig
 from cadless.fuse.volume import VolumeConfig
+from cadless.gaps.config import GapConfig
 from cadless.geometry import AxisBox
 from cadless.plausibility import PlausibilityConfig
 from cadless.safeio import load_yaml, short
@@ -142,6 +143,7 @@ class RunConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
+    gaps: GapConfig = field(default_factory=GapConfig)
     job: Job = field(default_factory=Job)
     seed: int = 0
     load_threads: int = 2
@@ -163,12 +165,13 @@ class RunConfig:
         self.odometry.check()
         self.hybrid.check()
         self.plausibility.check()
+        self.gaps.check()
         return self
 
     def to_yaml(self, notes: list[str] | tuple[str, ...] = ()) -> str:
         """The configuration as YAML; ``notes`` become comment lines at the top (why values were chosen)."""
         d = {k: _plain(getattr(self, k)) for k in ("poses", "seed", "load_threads")}
-        for k in ("fusion", "volume", "extraction", "odometry", "hybrid", "plausibility"):
+        for k in ("fusion", "volume", "extraction", "odometry", "hybrid", "plausibility", "gaps"):
             d[k] = _plain(getattr(self, k))
         d["job"] = self.job.to_yaml_dict()
         head = "# cadless run configuration (SI units; job section in millimetres as in job files)\n"

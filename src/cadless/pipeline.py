@@ -219,6 +219,12 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         warnings.append(f"the workpiece reaches the working area's {', '.join(extraction.touches)} side(s); "
                         "it may extend beyond the area and be cut there (give a larger "
                         "cell.working_area in the job)")
+    with timer.stage("gaps"):  # issue 15: what the scan missed, the job's work area first
+        from cadless.rescan import gap_stage, gap_warnings
+
+        gaps = gap_stage(extraction.workpiece, model, depths, cam2base, scan, area, extraction.table, plan_job, cfg,
+                         poses.frames)
+        warnings.extend(gap_warnings(gaps))
     for w in warnings:
         log.info("warning: %s", w)
     with timer.stage("planning"):
@@ -242,6 +248,11 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
                                             poses.used, poses.per_frame, len(scan.frames)))
             (tmp / "config.yaml").write_text(cfg.to_yaml(_config_notes(choice, derived)))
             export_planning(tmp, planning, plan_job)
+            if gaps is not None:
+                from cadless.gaps.store import write_gaps
+                from cadless.rescan import scan_context
+
+                write_gaps(tmp, gaps, {"scan": scan_context(scan, cam2base)})
         wp = extraction.workpiece.points_m
         metrics = {
             "format": "cadless-metrics", "version": 1, "cadless": __version__,
@@ -264,11 +275,12 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             "warnings": warnings,
             "planning": planning.info,
             "plausibility": plaus.to_json(),
+            "gaps": None if gaps is None else {"file": "gaps.json", **gaps.totals},
         }
         timings = dict(timer.timings_s)
         timings["total"] = time.perf_counter() - timer._t0
-        order = ["load", "poses", "plausibility", "working_volume", "fusion", "extraction", "planning", "export",
-                 "total"]
+        order = ["load", "poses", "plausibility", "working_volume", "fusion", "extraction", "gaps", "planning",
+                 "export", "total"]
         metrics["timings_s"] = {k: round(timings.get(k, 0.0), 4) for k in order}
         metrics["timings_s"]["to_extraction"] = round(to_extraction_s, 4)
         # The whole process so far: interpreter start-up and imports (frames decode meanwhile,

@@ -19,67 +19,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from cadless.errors import InputError
+from cadless.gaps.config import GapConfig
 from cadless.gaps.frontier import Frontier, find_frontier
 from cadless.gaps.job_area import JobArea, no_job_area
-from cadless.gaps.observed import GRAZING_DEG, MAX_INCIDENCE_DEG, SurfaceViews, observe_surface, vertex_areas_m2
+from cadless.gaps.observed import SurfaceViews, observe_surface, vertex_areas_m2
 from cadless.gaps.patches import GapPatch, frontier_patches, surface_patches
-from cadless.gaps.space import SpaceConfig, SpaceGrid, carve_space
+from cadless.gaps.space import SpaceGrid, carve_space
 from cadless.geometry import AxisBox
 from cadless.surface import Mesh, PointSet
 
 GAPS_FORMAT = "cadless-gaps"
 GAPS_VERSION = 1
-
-
-@dataclass(frozen=True)
-class GapConfig:
-    """What counts as a gap (``gaps`` section of ``config.yaml``).
-
-    Attributes
-    ----------
-    enabled : bool
-        ``cadless run`` analyses the gaps and writes ``gaps.json`` (0.2-0.5 s).
-    space : SpaceConfig
-        The seen/unseen voxel grid.
-    min_patch_area_m2 : float
-        Smaller connected pieces are not reported (25 mm^2: four voxels of the grid; a
-        single unknown voxel between seen ones is a sampling miss, not a hole).
-    grazing_deg : float
-        Surface seen only beyond this incidence is weak (see :mod:`cadless.gaps.observed`).
-    max_incidence_deg : float
-        Steepest incidence at which a view sees a surface.
-    surface_cell_m : float
-        Cell of the clustering of weak-surface points into patches.
-    vicinity_margin_m : float
-        The workpiece's bounds, widened by this, are where an unseen patch is a hole in
-        the workpiece (``on: workpiece``) rather than unseen surroundings.
-    """
-
-    enabled: bool = True
-    space: SpaceConfig = field(default_factory=SpaceConfig)
-    min_patch_area_m2: float = 25e-6
-    grazing_deg: float = GRAZING_DEG
-    max_incidence_deg: float = MAX_INCIDENCE_DEG
-    surface_cell_m: float = 0.004
-    vicinity_margin_m: float = 0.01
-
-    def check(self) -> GapConfig:
-        self.space.check()
-        if not (0.0 <= self.min_patch_area_m2 < 1.0):
-            raise InputError(f"gaps.min_patch_area_m2: expected 0-1 m^2, got {self.min_patch_area_m2!r}")
-        if not (0.0 < self.grazing_deg < self.max_incidence_deg <= 90.0):
-            raise InputError(f"gaps.grazing_deg / max_incidence_deg: expected 0 < grazing < max <= 90 deg, got "
-                             f"{self.grazing_deg!r} / {self.max_incidence_deg!r}")
-        if not (0.0005 <= self.surface_cell_m <= 0.05) or not (0.0 <= self.vicinity_margin_m <= 0.2):
-            raise InputError(f"gaps.surface_cell_m (0.5-50 mm) / vicinity_margin_m (0-200 mm) out of range: "
-                             f"{self.surface_cell_m!r} / {self.vicinity_margin_m!r}")
-        return self
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,6 +56,7 @@ class GapAnalysis:
     job : JobArea
     totals : dict
         JSON-ready (see the module docstring).
+    table : cadless.segment.table.Plane or None
     """
 
     grid: SpaceGrid
@@ -111,6 +67,7 @@ class GapAnalysis:
     vicinity: AxisBox
     job: JobArea
     totals: dict[str, Any]
+    table: Any = None
 
     def job_holes(self) -> list[GapPatch]:
         """Unseen patches in the job's work area."""
@@ -161,8 +118,7 @@ def point_areas_m2(workpiece: PointSet, model: Mesh | None) -> np.ndarray:
 
 def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.ndarray], cam2base: np.ndarray,
                  camera: Any, table: Any, volume: AxisBox, cfg: GapConfig = GapConfig(),
-                 job: JobArea | None = None, groups: Sequence[int] | None = None,
-                 grid: SpaceGrid | None = None, rng: Any = None) -> GapAnalysis:
+                 job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None) -> GapAnalysis:
     """What the scan missed (see the module docstring).
 
     Parameters
@@ -183,29 +139,38 @@ def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.nd
     job : JobArea, optional
     groups : sequence of int, optional
         Frames per scan, in order (a merged run); ``coverage_by_group`` is added.
-    grid : SpaceGrid, optional
-        A grid already carved from these frames (else carved here).
     rng : numpy.random.Generator or int or None
         Chooses the points kept per patch.
     """
     cfg = cfg.check()
+    grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
+    area = point_areas_m2(workpiece, model)
+    views = observe_surface(workpiece.points_m, workpiece.normals, area, depths, cam2base, camera,
+                            camera.depth_scale, surface_tolerance_m(grid, cfg), cfg.max_incidence_deg)
+    return assemble_gaps(grid, workpiece, views, table, cfg, job, groups, rng)
+
+
+def surface_tolerance_m(grid: SpaceGrid, cfg: GapConfig, depth_m: float = 0.6) -> float:
+    """How far a workpiece point may lie from a view's depth and still be what it saw: the
+    grid's free-space margin at ``depth_m`` (half a voxel diagonal, pose error, 3 sigma)."""
+    sp = cfg.space
+    return 0.5 * math.sqrt(3.0) * grid.voxel_m + sp.pose_error_m + 3.0 * sp.noise_m_per_m2 * depth_m ** 2
+
+
+def assemble_gaps(grid: SpaceGrid, workpiece: PointSet, views: SurfaceViews, table: Any, cfg: GapConfig,
+                  job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None) -> GapAnalysis:
+    """Frontier, patches and totals from a carved grid and the workpiece's views (fast: no images)."""
     gen = np.random.default_rng(rng)
     job = job or no_job_area()
-    if grid is None:
-        grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
     frontier = find_frontier(grid, solid_below=solid_below_table(grid, table))
     vicinity = workpiece_vicinity(workpiece, cfg.vicinity_margin_m, table)
-    area = point_areas_m2(workpiece, model)
-    tol = 0.5 * math.sqrt(3.0) * grid.voxel_m + cfg.space.pose_error_m + 3.0 * cfg.space.noise_m_per_m2 * 0.6 ** 2
-    views = observe_surface(workpiece.points_m, workpiece.normals, area, depths, cam2base, camera,
-                            camera.depth_scale, tol, cfg.max_incidence_deg)
     unseen = frontier_patches(frontier, vicinity.contains, job.contains, cfg.min_patch_area_m2, gen)
     weak = surface_patches(workpiece.points_m, workpiece.normals, views, cfg.grazing_deg, cfg.surface_cell_m,
                            job.contains, cfg.min_patch_area_m2, gen)
     patches = tuple(sorted(unseen, key=lambda p: (p.on != "workpiece", -p.area_m2))
                     + sorted(weak, key=lambda p: (p.kind, -p.area_m2)))
     totals = gap_totals(patches, views, job, groups)
-    return GapAnalysis(grid, frontier, workpiece, views, patches, vicinity, job, totals)
+    return GapAnalysis(grid, frontier, workpiece, views, patches, vicinity, job, totals, table)
 
 
 def gap_totals(patches: Sequence[GapPatch], views: SurfaceViews, job: JobArea,
@@ -229,6 +194,7 @@ def gap_totals(patches: Sequence[GapPatch], views: SurfaceViews, job: JobArea,
             "weak_m2": round(area("single_view", job_only=True) + area("grazing", job_only=True), 8)},
     }
     if groups is not None and len(groups) > 1:
+        out["groups"] = [int(g) for g in groups]
         bounds = np.cumsum([0, *groups])
         total = seen + unseen
         out["coverage_by_group"] = [

@@ -125,6 +125,30 @@ def _continuous(o: SimOptions) -> ContinuousConfig | None:
     return ContinuousConfig(**given)
 
 
+#: A plan's ``cam2flange`` this close to a preset mount is a calibration of that mount
+#: (metres, radians): hand-eye errors are millimetres, different mounts centimetres.
+CALIBRATION_OF_MOUNT_M = 0.01
+CALIBRATION_OF_MOUNT_RAD = math.radians(3.0)
+
+
+def _true_mount(plan_cam2flange: np.ndarray) -> np.ndarray:
+    """The simulated camera mount behind a plan's ``cam2flange``.
+
+    A plan carries the hand-eye *calibration* the robot is commanded with (a rescan plan:
+    the scan's reported ``cam2flange``). Near a preset mount it is a calibration of that
+    mount, which stays the true one (the seed's hand-eye error applies again, so a rescan
+    of a simulated scan has the same calibration); otherwise it is taken as the mount.
+    """
+    from cadless.geometry import rotation_angle_rad
+
+    c = np.asarray(plan_cam2flange, dtype=np.float64)
+    for mount in MOUNT_PRESETS.values():
+        if (np.linalg.norm(mount[:3, 3] - c[:3, 3]) <= CALIBRATION_OF_MOUNT_M
+                and rotation_angle_rad(mount[:3, :3], c[:3, :3]) <= CALIBRATION_OF_MOUNT_RAD):
+            return mount
+    return c
+
+
 def _exact(o: SimOptions) -> dict[str, Any]:
     """Fields set exactly by the options, random or not."""
     scales = {"m": 1.0, "mm": 0.001, "cm": 0.01, "in": 0.0254}
@@ -146,7 +170,7 @@ def _exact(o: SimOptions) -> dict[str, Any]:
         kw["path"] = "plan"
         kw["plan_views"] = tuple(tuple(tuple(float(x) for x in row) for row in v.flange2base) for v in plan.views)
         if plan.cam2flange is not None and o.mount is None:
-            kw["cam2flange"] = tuple(tuple(float(x) for x in row) for row in plan.cam2flange)
+            kw["cam2flange"] = tuple(tuple(float(x) for x in row) for row in _true_mount(plan.cam2flange))
     cont = _continuous(o)
     if cont is not None:
         kw["mode"], kw["continuous"] = "continuous", cont

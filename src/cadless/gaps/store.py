@@ -1,0 +1,85 @@
+"""The gap analysis in a run folder: ``gaps.json`` for people and tools, ``gaps-state.npz`` for
+``cadless rescan`` and ``cadless plan`` (so neither needs the scan's images again).
+
+``gaps-state.npz`` holds the space grid (:class:`~cadless.gaps.space.SpaceGrid`) and, per
+workpiece point of ``workpiece.ply`` in its order, which fused frames saw it, its best
+incidence and its area. Both files are written into the run's temporary folder with
+the rest of the run, and replaced together by ``cadless plan``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadless.errors import InputError
+from cadless.gaps.analyse import GapAnalysis
+from cadless.gaps.observed import SurfaceViews
+from cadless.gaps.space import SpaceGrid
+
+GAPS_FILE = "gaps.json"
+STATE_FILE = "gaps-state.npz"
+STATE_FORMAT = "cadless-gaps-state"
+STATE_VERSION = 1
+
+
+def write_gaps(folder: str | os.PathLike, analysis: GapAnalysis, extra: dict[str, Any] | None = None) -> list[Path]:
+    """Write ``gaps.json`` (with ``extra`` top-level fields) and ``gaps-state.npz`` into ``folder``."""
+    folder = Path(folder)
+    (folder / GAPS_FILE).write_text(json.dumps({**analysis.to_json(), **(extra or {})}, indent=1))
+    g, v = analysis.grid, analysis.views
+    tmp = folder / f".{STATE_FILE}.tmp.npz"
+    np.savez_compressed(tmp, format=np.array(STATE_FORMAT), version=np.array(STATE_VERSION),
+                        origin_m=g.origin_m, voxel_m=np.array(g.voxel_m), free_views=g.free_views,
+                        hit_views=g.hit_views, seen_by=np.packbits(v.seen_by, axis=1),
+                        frames=np.array(v.seen_by.shape[1]), best_incidence_rad=v.best_incidence_rad.astype(np.float32),
+                        area_m2=v.area_m2.astype(np.float32))
+    os.replace(tmp, folder / STATE_FILE)
+    return [folder / GAPS_FILE, folder / STATE_FILE]
+
+
+def read_gap_state(folder: str | os.PathLike, points: int) -> tuple[SpaceGrid, SurfaceViews]:
+    """The grid and the workpiece's views from ``gaps-state.npz``.
+
+    Raises
+    ------
+    InputError
+        Missing, damaged or another version, or made for another ``workpiece.ply``
+        (``points`` differs).
+    """
+    path = Path(folder) / STATE_FILE
+    if not path.is_file():
+        raise InputError(f"{path}: missing (written by `cadless run` with gaps.enabled)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["format"]) != STATE_FORMAT or int(z["version"]) != STATE_VERSION:
+                raise InputError(f"{path}: not a {STATE_FORMAT} v{STATE_VERSION} file")
+            grid = SpaceGrid(np.asarray(z["origin_m"], np.float64).reshape(3), float(z["voxel_m"]),
+                             np.asarray(z["free_views"], np.uint8), np.asarray(z["hit_views"], np.uint8))
+            frames = int(z["frames"])
+            seen = np.unpackbits(np.asarray(z["seen_by"], np.uint8), axis=1, count=frames).astype(bool)
+            views = SurfaceViews(seen, np.asarray(z["best_incidence_rad"], np.float64),
+                                 np.asarray(z["area_m2"], np.float64))
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read ({' '.join(str(exc).split())})") from None
+    if grid.free_views.ndim != 3 or grid.free_views.shape != grid.hit_views.shape:
+        raise InputError(f"{path}: inconsistent space grid arrays")
+    if len(views.area_m2) != points or views.seen_by.shape[0] != points:
+        raise InputError(f"{path}: made for a workpiece of {len(views.area_m2)} points, workpiece.ply has {points} "
+                         "(run `cadless run` again)")
+    return grid, views
+
+
+def read_gaps_json(folder: str | os.PathLike) -> dict[str, Any]:
+    """``gaps.json`` of a run folder, checked for its format."""
+    from cadless.jsonio import read_json
+
+    path = Path(folder) / GAPS_FILE
+    doc = read_json(path, "missing (written by `cadless run`)")
+    if not isinstance(doc, dict) or doc.get("format") != "cadless-gaps":
+        raise InputError(f"{path}: not a cadless-gaps file")
+    return doc
