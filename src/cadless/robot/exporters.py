@@ -117,6 +117,8 @@ EXPORTERS: dict[str, Exporter] = {
 }
 #: What ``cadless run`` and ``cadless plan`` write into the run folder.
 RUN_EXPORTS = ("trajectory.json", "program.script")
+#: ``cadless export --format`` -> the exporter (file name) that writes it.
+EXPORT_FORMATS = {"csv": "trajectory.csv", "urscript": "program.script", "json": "trajectory.json"}
 
 
 def export(traj: Trajectory, folder: str | os.PathLike, names: tuple[str, ...] = RUN_EXPORTS,
@@ -148,6 +150,46 @@ def export(traj: Trajectory, folder: str | os.PathLike, names: tuple[str, ...] =
 MAX_READ_WAYPOINTS = 1_000_000
 
 
+def export_run(out: str | os.PathLike, fmt: str, to: str | os.PathLike | None = None) -> Path | None:
+    """``cadless export OUT --format F [--to FILE]``: a run's trajectory in another format.
+
+    Reads ``OUT/trajectory.json`` (and the safety limits of the job in ``OUT/config.yaml``
+    for URScript) and writes ``to``: by default ``OUT/trajectory.csv`` or
+    ``OUT/program.script``, and stdout for json; ``-`` is stdout.
+
+    Returns
+    -------
+    Path or None
+        The file written (None for stdout).
+
+    Raises
+    ------
+    InputError
+        An unknown format, or no readable ``trajectory.json``.
+    """
+    import sys
+
+    if fmt not in EXPORT_FORMATS:
+        raise InputError(f"--format: expected one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
+    folder = Path(out)
+    traj = read_trajectory(folder / "trajectory.json")
+    ctx = ExportContext()
+    if (folder / "config.yaml").is_file():
+        from cadless.config import load_run_config  # deferred: the config pulls in every stage's options
+
+        ctx = ExportContext(limits=load_run_config(folder / "config.yaml").job.plan_job().limits)
+    # json: the run's own file, byte for byte (it already is the contract's format)
+    text = (folder / "trajectory.json").read_text() if fmt == "json" else EXPORTERS[EXPORT_FORMATS[fmt]](traj, ctx)
+    if to is None and fmt == "json" or to == "-":
+        sys.stdout.write(text)
+        return None
+    target = Path(to) if to is not None else folder / EXPORT_FORMATS[fmt]
+    tmp = target.with_name(f".{target.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, target)
+    return target
+
+
 def read_trajectory(path: str | os.PathLike) -> Trajectory:
     """Read a ``trajectory.json`` back (one :class:`ToolPath` per segment).
 
@@ -172,11 +214,15 @@ def read_trajectory(path: str | os.PathLike) -> Trajectory:
     for i, w in enumerate(waypoints):
         seg, row = _waypoint(w, f"{p} waypoints[{i}]")
         segs.setdefault(seg, []).append(row)
+    # cadless's own "segments" summary names each pass (other writers may omit it)
+    summary = doc.get("segments") if isinstance(doc.get("segments"), list) else []
+    labels = {s.get("segment"): s["label"][:80] for s in summary if isinstance(s, dict) and isinstance(s.get("label"), str)}
     paths = []
     for k in sorted(segs):
         pos, rv, speed, force, kind = (np.array(col) for col in zip(*segs[k]))
         rot = np.array([rotvec_to_matrix(r) for r in rv]).reshape(-1, 3, 3)
-        paths.append(ToolPath(pos.reshape(-1, 3), -rot[:, :, 2], speed, force, kind.astype(np.int8), rot))
+        paths.append(ToolPath(pos.reshape(-1, 3), -rot[:, :, 2], speed, force, kind.astype(np.int8), rot,
+                              labels.get(k, "")))
     payload = doc.get("payload_kg", 0.0)
     if isinstance(payload, bool) or not isinstance(payload, (int, float)) or not 0 <= payload < 1e3:
         raise InputError(f"{p} payload_kg: expected a number >= 0, got {short(payload)}")

@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 #: Largest turn of the surface normal between two consecutive contact waypoints; a larger
 #: one splits the pass (see :func:`split_at_turns`).
 MAX_TURN_RAD = np.radians(10.0)
+#: Area modes whose regions carry a line to follow (the ``edge`` planner, whatever the pattern).
+LINE_MODES = ("edges", "polyline")
 
 
 def modifier_chain(aj: AreaJob, surface: SurfaceIndex) -> list[Modifier]:
@@ -60,7 +62,7 @@ def plan_area(workpiece: PointSet, aj: AreaJob, surface: SurfaceIndex | None = N
         If the selector finds nothing or no pass keeps a waypoint on the surface.
     """
     surface = surface or SurfaceIndex(workpiece)
-    planner = PLANNERS["edge" if aj.area.mode == "edges" else aj.path.pattern]
+    planner = PLANNERS["edge" if aj.area.mode in LINE_MODES else aj.path.pattern]
     chain = modifier_chain(aj, surface)
     paths = []
     pre, post = chain[:4], chain[4:]
@@ -90,7 +92,7 @@ def _check_budget(region: Any, aj: AreaJob) -> int:
     from cadless.toolpath.planners import make_chart
 
     where = f"area {aj.area.describe()}"
-    if region.polyline_m is not None and aj.area.mode == "edges":
+    if region.polyline_m is not None and aj.area.mode in LINE_MODES:
         length = float(np.linalg.norm(np.diff(region.polyline_m, axis=0), axis=1).sum())
         return check_waypoint_budget(length / 2, 0.0, aj.path.with_pattern("edge"), where)
     uvw = make_chart(region, aj.path.angle_rad).to_uvw(region.points.points_m)
