@@ -175,7 +175,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--add", action="append", default=[], metavar="SCAN2",
                    help="fuse this scan's frames too (repeatable; a rescan of the same part, same camera and "
                         "hand-eye: cadless rescan + simulate/capture --plan); the report shows coverage before "
-                        "and after")
+                        "and after (default: none)")
     r.add_argument("--voxel-mm", type=float, help="TSDF voxel size in mm (default: derived from the scan's range, "
                                                    "noise and sample spacing; 1.3 for the D415 in the papers' cell)")
     r.add_argument("--seed", type=int, help="seed of RANSAC and the subsampling (default: 0, or the --config's)")
@@ -580,6 +580,12 @@ def _device_parsers(sub: Any) -> None:
     c.add_argument("--cam2flange", metavar="FILE",
                    help="hand-eye result (JSON/text 4x4, metres) to record (default: none; `cadless run` refuses "
                         "a robot scan without it: calibrate first)")
+    c.add_argument("--plan", metavar="PLAN.json",
+                   help="drive the robot through this scan plan (cadless plan-scan / rescan) and take a view at "
+                        "each stop; refused before anything moves if a view is unreachable or not clear (default: none; "
+                        "--mode and --views do not apply)")
+    c.add_argument("--table-z-mm", type=float, default=0.0,
+                   help="--plan: the table top's height in the base frame, mm (the clearance check; default 0)")
     _overwrite_arg(c, "replace an existing OUT_SCAN")
     c.set_defaults(func=_cmd_capture)
 

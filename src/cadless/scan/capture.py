@@ -451,12 +451,16 @@ def capture_from_options(args: Any, rs: Any = None, rtde_receive: Any = None, rt
         from cadless.evaluate.distance import read_matrix_file
 
         cam2flange = read_matrix_file(args.cam2flange)
-    if cfg.mode != "free" and not args.robot:
+    if (cfg.mode != "free" or getattr(args, "plan", None)) and not args.robot:
         raise InputError(f"capture --mode {cfg.mode}: needs --robot HOST (or use --mode free)")
     robot = None
     if cfg.mode != "free":  # connect the robot first: it is quick to fail, the camera is slow to start
         robot = UrFlangeReader(UrClientConfig(args.robot, tcp_offset=parse_tcp_offset(args.tcp_offset)),
                                rtde_receive, rtde_control)
+    if getattr(args, "plan", None):  # issue 15: drive the robot through a scan plan
+        from cadless.scan.capture_plan import capture_plan_from_options
+
+        return capture_plan_from_options(args, cfg, rs, rtde_receive, rtde_control)
     try:
         cam = open_realsense(cfg, rs)
         try:

@@ -64,6 +64,10 @@ class ViewPlanConfig:
         Patch-aimed candidates for at most this many of the largest (weighted) patches.
     sphere_elevations_deg, sphere_azimuths : tuple of float, int
         View-sphere candidates around the workpiece.
+    min_elevation_deg : float
+        No candidate looks at its aim from lower than this above the horizontal: the
+        table around the part would be seen beyond 75 deg of incidence, where the D415's
+        depth is lost or biased (and a camera that low is a few cm above the table).
     rolls_deg : tuple of float
         Rolls of every candidate about its optical axis.
     max_incidence_deg : float
@@ -88,7 +92,8 @@ class ViewPlanConfig:
     tilts_deg: tuple[float, ...] = (0.0, 20.0, 40.0)
     tilt_azimuths: int = 6
     patches: int = 6
-    sphere_elevations_deg: tuple[float, ...] = (5.0, 15.0, 30.0, 45.0, 60.0, 75.0, 88.0)
+    sphere_elevations_deg: tuple[float, ...] = (15.0, 25.0, 35.0, 45.0, 60.0, 75.0, 88.0)
+    min_elevation_deg: float = 15.0
     sphere_azimuths: int = 12
     rolls_deg: tuple[float, ...] = (0.0, 90.0, -90.0, 180.0)
     max_incidence_deg: float = 70.0
@@ -106,6 +111,8 @@ class ViewPlanConfig:
             raise InputError(f"views: expected an integer 1-50, got {self.max_views!r}")
         if not self.standoff_margins_m or any(not 0.0 <= m <= 1.0 for m in self.standoff_margins_m):
             raise InputError(f"rescan standoff_margins_m: expected 0-1 m each, got {self.standoff_margins_m!r}")
+        if not (0.0 <= self.min_elevation_deg <= 80.0):
+            raise InputError(f"rescan min_elevation_deg: expected 0-80, got {self.min_elevation_deg!r}")
         if not (10.0 <= self.max_incidence_deg <= 85.0):
             raise InputError(f"rescan max_incidence_deg: expected 10-85, got {self.max_incidence_deg!r}")
         if not (0.0 <= self.image_margin < 0.4) or self.min_gain_m2 < 0 or not 0.001 <= self.target_cell_m <= 0.05:
@@ -258,7 +265,7 @@ def candidate_views(analysis: GapAnalysis, targets: Targets, min_range_m: float,
             labels.append(f"view sphere, elevation {el:.0f} deg, azimuth {math.degrees(az):.0f} deg")
     cams, out_labels = [], []
     for d, aim, label in zip(dirs, aims, labels):
-        if d[2] < -0.2:  # from under the table
+        if d[2] < math.sin(math.radians(cfg.min_elevation_deg)):  # too low over the table
             continue
         for s in standoffs:
             eye = aim + distance_along(aim, d, lo, hi, s) * d
