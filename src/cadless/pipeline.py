@@ -585,9 +585,17 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     planning = plan_workpiece(workpiece, plan_job, raise_errors=True)
     plaus.enforce(_below_table(planning.trajectory, _table_from_metrics(metrics, folder), cfg))
+    from cadless.rescan import gap_warnings, replan_gaps  # issue 15: holes in the new job's work area
+
+    gaps = replan_gaps(folder, cfg)
+    gap_warn = gap_warnings(gaps)
     with atomic_output_dir(folder, overwrite=True) as tmp:
-        link_tree(folder, tmp, skip=set(PLAN_FILES))
+        link_tree(folder, tmp, skip=set(PLAN_FILES) | ({"gaps.json", "gaps-state.npz"} if gaps else set()))
         export_planning(tmp, planning, plan_job)
+        if gaps is not None:
+            from cadless.gaps.store import read_gaps_json, write_gaps
+
+            write_gaps(tmp, gaps, {"scan": read_gaps_json(folder).get("scan")})
         (tmp / "config.yaml").write_text(cfg.to_yaml())
         if metrics is not None:
             m = dict(metrics)
@@ -597,13 +605,17 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
             m["plausibility"] = {**(m.get("plausibility") if isinstance(m.get("plausibility"), dict) else {}),
                                  **plaus.to_json()}
             warnings = m.get("warnings") if isinstance(m.get("warnings"), list) else []
-            m["warnings"] = [w for w in warnings if not str(w).startswith("no trajectory planned")] + plaus.warnings
+            m["warnings"] = [w for w in warnings if not str(w).startswith(("no trajectory planned",
+                                                                            "the job's work area"))] \
+                + gap_warn + plaus.warnings
+            if gaps is not None:
+                m["gaps"] = {"file": "gaps.json", **gaps.totals}
             _set_aside_evaluation(m)
             (tmp / "metrics.json").write_text(json.dumps(m, indent=1))
         from cadless.report import refresh_report  # the report shows the new path (issue 16)
 
         refresh_report(tmp)
-    return Planning(planning.trajectory, planning.info, planning.warnings + plaus.warnings)
+    return Planning(planning.trajectory, planning.info, planning.warnings + gap_warn + plaus.warnings)
 
 
 def _check_workpiece(workpiece: Any, path: Path) -> Any:

@@ -154,6 +154,30 @@ def load_run_gaps(out: str | os.PathLike, job: Any = None) -> RunGaps:
                    Path(ctx["root"]) if ctx.get("root") else None)
 
 
+def replan_gaps(folder: str | os.PathLike, cfg: Any) -> Any:
+    """The stored gap analysis of a run folder for ``cfg``'s job (``cadless plan``), or None
+    when the folder has no usable ``gaps-state.npz`` (nothing is analysed again)."""
+    from cadless import o3d_adapter
+    from cadless.gaps.analyse import assemble_gaps
+    from cadless.gaps.job_area import job_area
+    from cadless.gaps.store import read_gap_state
+    from cadless.jsonio import read_json
+
+    folder = Path(folder)
+    if not cfg.gaps.enabled or not (folder / "metrics.json").is_file():
+        return None
+    try:
+        metrics = read_json(folder / "metrics.json")
+        workpiece = o3d_adapter.read_points(folder / "workpiece.ply")
+        grid, views = read_gap_state(folder, len(workpiece))
+    except InputError as exc:
+        log.info("plan: the job's work area is not checked for holes (%s)", exc)
+        return None
+    g = metrics.get("gaps") if isinstance(metrics.get("gaps"), dict) else {}
+    return assemble_gaps(grid, workpiece, views, _table(metrics, folder), cfg.gaps,
+                         job_area(workpiece, cfg.job.plan_job()), g.get("groups"), rng=cfg.seed)
+
+
 def _table(metrics: dict[str, Any], folder: Path) -> Any:
     from cadless.pipeline import _table_from_metrics
 

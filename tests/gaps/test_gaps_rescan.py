@@ -151,3 +151,45 @@ def test_cli_rescan_and_run_add(rounds, tmp_path, capsys):
     assert main(["run", str(d / "scan1"), "--add", str(d / "scan2"), "--out", str(tmp_path / "run")]) == 0
     out = capsys.readouterr().out
     assert "2 scan(s):" in out
+
+
+def test_job_area_hole_is_warned_and_closed_by_one_rescan(rounds, tmp_path):
+    """The right face (as seen from the robot) has small unseen pockets near the table after the
+    poor scan; with it as the work area they are warnings, the rescan aims at them first, and
+    after one round the work area has no hole (the unseen back face, out of the area and out of
+    reach, stays)."""
+    import dataclasses
+
+    from cadless.config import job_from_dict
+
+    d, _, _, _ = rounds
+    job = job_from_dict({"area": {"mode": "face", "face": "right"}})
+    cfg = dataclasses.replace(RunConfig(seed=0), job=job)
+    m1 = run(d / "scan1", tmp_path / "run1", cfg).metrics
+    holes = [w for w in m1["warnings"] if "work area has a hole" in w]
+    assert holes and m1["gaps"]["job_area"]["holes"] == len(holes)
+    assert all("right face" in w or "back face" in w for w in holes)
+    res = rescan(tmp_path / "run1", 3)
+    assert "in the job's work area" in res.proposal.views[0].reason
+    opts = dict(workpiece="box", image_scale=0.5, seed=0, preset="d415", plan=str(res.path))
+    simulate(tmp_path / "scan2", sim_config_from_options(SimOptions(**opts)), progress=False)
+    m2 = run(merge_scans([read_scan(d / "scan1"), read_scan(tmp_path / "scan2")]), tmp_path / "run2", cfg).metrics
+    assert m2["gaps"]["job_area"]["holes"] == 0, m2["warnings"]
+    assert m2["gaps"]["unseen_workpiece_m2"] > 0.001  # the back face: a hole, but not the job's
+
+
+def test_cadless_plan_warns_of_holes_in_the_new_jobs_area(rounds, tmp_path):
+    import shutil
+
+    from cadless.config import job_from_dict
+    from cadless.pipeline import replan
+
+    d, m1, _, _ = rounds
+    assert m1["gaps"]["job_area"]["holes"] == 0  # the default job: the top face's centre, fully seen
+    shutil.copytree(d / "run1", tmp_path / "run")
+    res = replan(tmp_path / "run", job_from_dict({"area": {"mode": "face", "face": "right"}}), overwrite=True)
+    holes = [w for w in res.warnings if "work area has a hole" in w]
+    assert holes
+    doc = json.loads((tmp_path / "run" / "gaps.json").read_text())
+    assert doc["job_area"]["labels"] == ["face"] and doc["totals"]["job_area"]["holes"] == len(holes)
+    assert "What the scan missed" in (tmp_path / "run" / "report.html").read_text()

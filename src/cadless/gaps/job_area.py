@@ -9,6 +9,11 @@ selected points, or inside its box:
   place;
 - ``center``, ``edges``, ``color``: the points the selector finds (nothing when it finds
   none: the area cannot be placed on this reconstruction, and the run says so).
+
+Where the gap's normals are given, an element near a selected point (or in a face's slab)
+must also face the same way, within ``max_normal_angle_deg`` (60 deg) of that point's
+normal (of the face's direction): a hole on the back face next to a corner of the right
+face is not in a right-face work area, though it lies within the radius.
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ log = logging.getLogger(__name__)
 DEFAULT_RADIUS_M = 0.01
 #: Depth of a face's slab inside the workpiece bounds, metres.
 DEFAULT_SLAB_M = 0.01
+#: Largest angle between a gap element's normal and the work area's there, degrees: the
+#: faces of a prismatic part meet at 90 deg, a curved area turns less within the radius.
+MAX_NORMAL_ANGLE_DEG = 60.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,28 +51,45 @@ class JobArea:
     points_m : (K, 3) float64
         Selected workpiece points.
     radius_m : float
+    point_normals : (K, 3) float64 or None
+        Normals of ``points_m`` (None: not compared).
+    box_dirs : tuple of (3,) float64 or None
+        Per box, the outward direction of its face (None: any direction, a ``box`` area).
+    max_normal_angle_deg : float
     """
 
     labels: tuple[str, ...]
     boxes: tuple[AxisBox, ...]
     points_m: np.ndarray
     radius_m: float = DEFAULT_RADIUS_M
+    point_normals: np.ndarray | None = None
+    box_dirs: tuple[np.ndarray | None, ...] = ()
+    max_normal_angle_deg: float = MAX_NORMAL_ANGLE_DEG
 
     @property
     def empty(self) -> bool:
         return not self.boxes and len(self.points_m) == 0
 
-    def contains(self, points_m: np.ndarray) -> np.ndarray:
-        """(N,) bool: which points lie in the work area."""
+    def contains(self, points_m: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+        """(N,) bool: which points lie in the work area (and face its way, when ``normals`` (N, 3) are given)."""
+        import math
+
         p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+        n = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        cos_max = math.cos(math.radians(self.max_normal_angle_deg))
         inside = np.zeros(len(p), dtype=bool)
-        for b in self.boxes:
-            inside |= b.contains(p)
+        for k, b in enumerate(self.boxes):
+            d = self.box_dirs[k] if k < len(self.box_dirs) else None
+            inside |= b.contains(p) & (True if n is None or d is None else n @ d >= cos_max)
         if len(self.points_m) and len(p):
             from cadless.o3d_adapter import KDTree
 
-            d, _ = KDTree(self.points_m).query(p)
-            inside |= d <= self.radius_m
+            dist, idx = KDTree(self.points_m).query(p)
+            near = dist <= self.radius_m
+            if n is not None and self.point_normals is not None:
+                pn = self.point_normals[np.minimum(idx, len(self.point_normals) - 1)]
+                near &= np.einsum("ij,ij->i", n, pn) >= cos_max
+            inside |= near
         return inside
 
     def to_json(self) -> dict:
@@ -80,22 +105,29 @@ def job_area(workpiece: PointSet, plan_job: object, slab_m: float = DEFAULT_SLAB
     """The work area of every area of a :class:`~cadless.toolpath.job.PlanJob` on a workpiece."""
     from cadless.select.regions import face_directions, select_regions, top_mask
 
-    labels, boxes, points = [], [], []
+    labels, boxes, dirs, points, normals = [], [], [], [], []
     for aj in plan_job.areas:  # type: ignore[attr-defined]
         spec = aj.area
         labels.append(spec.label or spec.mode)
         if spec.mode == "box":
             boxes.append(AxisBox(spec.min_m, spec.max_m))
+            dirs.append(None)
             continue
         try:
-            points += [r.points.points_m for r in select_regions(workpiece, spec)]
+            regions = select_regions(workpiece, spec)
+            points += [r.points.points_m for r in regions]
+            normals += [r.points.normals for r in regions]
         except EmptyRegionError as exc:
             log.info("job area %s: not on the reconstruction (%s)", labels[-1], exc)
         if spec.mode == "face" and len(workpiece):
             side = ~top_mask(workpiece.normals, spec.top_tolerance_rad) & (workpiece.normals[:, 2] > -0.5)
-            boxes.append(_face_slab(workpiece, spec.face, face_directions(workpiece, side), slab_m))
+            face_dirs = face_directions(workpiece, side)
+            boxes.append(_face_slab(workpiece, spec.face, face_dirs, slab_m))
+            dirs.append(np.array([0.0, 0.0, 1.0]) if spec.face == "top" else
+                        np.append(np.asarray(face_dirs[spec.face], float)[:2], 0.0))  # horizontal, unit
     pts = np.concatenate(points) if points else np.zeros((0, 3))
-    return JobArea(tuple(labels), tuple(boxes), pts)
+    nrm = np.concatenate(normals) if normals and all(x is not None for x in normals) else None
+    return JobArea(tuple(labels), tuple(boxes), pts, point_normals=nrm, box_dirs=tuple(dirs))
 
 
 def _face_slab(workpiece: PointSet, face: str, dirs: dict[str, np.ndarray], slab_m: float) -> AxisBox:

@@ -134,8 +134,9 @@ def frontier_patches(frontier: Frontier, vicinity: Any, in_job: Any, min_area_m2
     frontier : Frontier
     vicinity : callable (N, 3) -> (N,) bool
         Where the workpiece is (elements there make ``on: workpiece`` patches).
-    in_job : callable (N, 3) -> (N,) bool
-        The job's work area.
+    in_job : callable ((N, 3) points, (N, 3) normals) -> (N,) bool
+        The job's work area (:meth:`cadless.gaps.job_area.JobArea.contains`); a patch is
+        split where it ends.
     min_area_m2 : float
     rng : numpy.random.Generator
     """
@@ -147,13 +148,18 @@ def frontier_patches(frontier: Frontier, vicinity: Any, in_job: Any, min_area_m2
         ids = np.flatnonzero(mask)
         if len(ids) == 0:
             continue
-        labels = label_voxels(frontier.index[ids])
-        for lab in range(int(labels.max()) + 1):
-            el = ids[labels == lab]
-            area = frontier.area_m2[el]
-            if area.sum() < min_area_m2:
+        job = in_job(frontier.points_m[ids], frontier.normals[ids])
+        for in_area in (True, False):  # a patch is split where the job's work area ends
+            sub = ids[job == in_area]
+            if len(sub) == 0:
                 continue
-            out.append(_patch("unseen", on, el, frontier.points_m[el], frontier.normals[el], area, in_job, rng))
+            labels = label_voxels(frontier.index[sub])
+            for lab in range(int(labels.max()) + 1):
+                el = sub[labels == lab]
+                area = frontier.area_m2[el]
+                if area.sum() < min_area_m2:
+                    continue
+                out.append(_patch("unseen", on, el, frontier.points_m[el], frontier.normals[el], area, in_area, rng))
     return out
 
 
@@ -168,20 +174,24 @@ def surface_patches(points_m: np.ndarray, normals: np.ndarray, views: SurfaceVie
         ids = np.flatnonzero(mask)
         if len(ids) == 0:
             continue
-        labels = label_points(points_m[ids], cell_m)
-        for lab in range(int(labels.max()) + 1):
-            el = ids[labels == lab]
-            area = views.area_m2[el]
-            if area.sum() < min_area_m2:
+        job = in_job(points_m[ids], normals[ids])
+        for in_area in (True, False):  # a patch is split where the job's work area ends
+            sub = ids[job == in_area]
+            if len(sub) == 0:
                 continue
-            out.append(_patch(kind, "workpiece", el, points_m[el], normals[el], area, in_job, rng))
+            labels = label_points(points_m[sub], cell_m)
+            for lab in range(int(labels.max()) + 1):
+                el = sub[labels == lab]
+                area = views.area_m2[el]
+                if area.sum() < min_area_m2:
+                    continue
+                out.append(_patch(kind, "workpiece", el, points_m[el], normals[el], area, in_area, rng))
     return out
 
 
 def _patch(kind: str, on: str, ids: np.ndarray, points: np.ndarray, normals: np.ndarray, area: np.ndarray,
-           in_job: Any, rng: np.random.Generator) -> GapPatch:
+           job: bool, rng: np.random.Generator) -> GapPatch:
     centre, n, keep = _summary(points, normals, area, rng)
     face = face_name(n, centre)
-    job = bool(np.any(in_job(points)))
     return GapPatch(kind, on, float(area.sum()), centre, n, face, keep, points.min(axis=0), points.max(axis=0),
                     job, _why(kind, on, face, job), ids)

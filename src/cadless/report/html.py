@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from cadless.report.figures import colour_bar, error_colors, hex_colors, histogram_plot, line_plot
+from cadless.report.gaps import gap_point_sets, gaps_section
 from cadless.report.poses import poses_section
 from cadless.report.viewer import VIEWER_JS
 
@@ -151,7 +152,8 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
                  trajectory_points: np.ndarray | None = None, trajectory: Any = None,
                  cad_samples: np.ndarray | None = None,
                  cad_sample_error_m: np.ndarray | None = None, evaluation: dict[str, Any] | None = None,
-                 config_text: str = "", cfg: ReportConfig = ReportConfig(), rng: Any = 0) -> str:
+                 config_text: str = "", cfg: ReportConfig = ReportConfig(), rng: Any = 0,
+                 gaps: dict[str, Any] | None = None) -> str:
     """The report page as a string.
 
     Parameters
@@ -177,6 +179,8 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
     cfg : ReportConfig
     rng : numpy.random.Generator, int or None
         For the downsampling.
+    gaps : dict, optional
+        ``gaps.json``: its patches are layers of the 3D view, with a section of totals.
 
     Returns
     -------
@@ -223,12 +227,15 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
         layers += _path_layers(trajectory)
     elif trajectory_points is not None and len(trajectory_points):
         layers.append(_layer("trajectory", trajectory_points, color="#e02020", kind="line", size=2))
+    layers += [_layer(name, pts, color=c, size=3, visible=False) for name, pts, c in gap_point_sets(gaps)]
     if layers:
         parts += ["<h2>Model, workpiece and trajectory</h2>", _view("view3d", layers)]
         if trajectory is not None:
             parts.append("<p class='note'>Red: the tool in contact (one polyline per segment, labelled "
                          "<i>segment: area</i>); grey dashed: free travel, approach and retract moves. Axes: the "
                          "robot base frame's directions at the corner of the data.</p>")
+
+    parts += gaps_section(metrics, gaps)
 
     # ---- Model accuracy
     if acc:
@@ -446,9 +453,15 @@ def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = 
     if truth_dir is not None and wp is not None and metrics.get("accuracy"):
         cad_s, cad_e = _cad_colour_map(wp, Path(truth_dir), metrics["accuracy"])
     cfg_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else ""
+    gaps = None
+    if (out / "gaps.json").is_file():
+        try:
+            gaps = json.loads((out / "gaps.json").read_text())
+        except ValueError as exc:  # a damaged gaps.json must not stop the report
+            log.warning("report: gaps not shown (%s)", exc)
     page = build_report(metrics, model_points=model_p, model_colors=model_c, workpiece_points=wp,
                         trajectory=traj, cad_samples=cad_s, cad_sample_error_m=cad_e,
-                        evaluation=evaluation, config_text=cfg_text, cfg=cfg)
+                        evaluation=evaluation, config_text=cfg_text, cfg=cfg, gaps=gaps)
     path = Path(target) if target is not None else out / "report.html"
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(page, encoding="utf-8")

@@ -203,7 +203,7 @@ def gap_targets(analysis: GapAnalysis, cfg: ViewPlanConfig) -> Targets:
         n = np.zeros((len(first), 3))
         np.add.at(n, inv.ravel(), e_n * e_a[:, None])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        job = analysis.job.contains(e_p[first]) if not analysis.job.empty else np.zeros(len(first), bool)
+        job = analysis.job.contains(e_p[first], n) if not analysis.job.empty else np.zeros(len(first), bool)
         pts.append(e_p[first])
         nrm.append(n)
         area.append(a)
