@@ -414,44 +414,43 @@ def _solve_sequence(seq: list[int], feas: _Feasibility) -> np.ndarray | str:
 
 
 def _sequence(chosen: list[int], feas: _Feasibility, start_joints: np.ndarray | None,
-              max_orders: int = 720) -> tuple[list[int], list[np.ndarray], list[str]]:
-    """The capture order: of the orders whose sequence solves (:func:`_solve_sequence`), the one
-    keeping most views with the least joint travel (from ``start_joints`` when known).
-    Orders are tried exhaustively up to 6 views, then views are added greedily."""
+              max_solves: int = 8) -> tuple[list[int], list[np.ndarray], list[str]]:
+    """The capture order: orders ranked by joint travel between the views' own best IK
+    branches (cheap: no IK), exhaustively up to 7 views (else nearest neighbour), and the
+    first of them whose sequence solves (:func:`_solve_sequence`) kept; when none of the
+    ``max_solves`` best does, the view whose removal solves is dropped, and so on."""
     import itertools
 
-    def travel(seq: list[int], q: np.ndarray) -> float:
-        steps = np.abs(np.diff(q, axis=0)).max(axis=1).sum() if len(q) > 1 else 0.0
-        return float(steps + (np.abs(q[0] - start_joints).max() if start_joints is not None else 0.0))
+    q_of = {k: np.asarray(feas.joints(k)) for k in chosen}
 
-    best: tuple[int, float, list[int], np.ndarray] | None = None
-    why_last = ""
-    if len(chosen) <= 6:
-        for n in range(len(chosen), 0, -1):
-            for seq in itertools.islice(itertools.permutations(chosen, n), max_orders):
-                q = _solve_sequence(list(seq), feas)
-                if isinstance(q, str):
-                    why_last = q
-                    continue
-                key = (n, -travel(list(seq), q))
-                if best is None or key > (best[0], best[1]):
-                    best = (n, key[1], list(seq), q)
-            if best is not None:
-                break
-    else:
-        seq: list[int] = []
-        for k in chosen:
-            q = _solve_sequence(seq + [k], feas)
+    def travel(seq: tuple[int, ...]) -> float:
+        q = [q_of[k] for k in seq]
+        steps = sum(float(np.abs(b - a).max()) for a, b in zip(q, q[1:]))
+        return steps + (float(np.abs(q[0] - start_joints).max()) if start_joints is not None else 0.0)
+
+    def orders(views: list[int]) -> list[tuple[int, ...]]:
+        if len(views) <= 7:
+            return sorted(itertools.permutations(views), key=travel)[:max_solves]
+        seq, rest = [], list(views)
+        cur = start_joints if start_joints is not None else q_of[rest[0]]
+        while rest:
+            k = min(rest, key=lambda j: float(np.abs(q_of[j] - cur).max()))
+            seq.append(k)
+            rest.remove(k)
+            cur = q_of[k]
+        return [tuple(seq)]
+
+    views, why_last = list(chosen), ""
+    while views:
+        for seq in orders(views):
+            q = _solve_sequence(list(seq), feas)
             if not isinstance(q, str):
-                seq.append(k)
-        q = _solve_sequence(seq, feas) if seq else "no view"
-        if not isinstance(q, str):
-            best = (len(seq), 0.0, seq, q)
-    if best is None:
-        return [], [], [f"no order of the chosen views solves as one move sequence ({why_last})"]
-    kept = best[2]
-    dropped = [f"candidate {k}: not reachable or clear within a move sequence" for k in chosen if k not in kept]
-    return kept, list(best[3]), dropped
+                dropped = [f"candidate {k}: not reachable or clear within a move sequence" for k in chosen
+                           if k not in seq]
+                return list(seq), list(q), dropped
+            why_last = q
+        views = views[:-1]  # the view chosen last adds the least: drop it first
+    return [], [], [f"no order of the chosen views solves as one move sequence ({why_last})"]
 
 
 def _reason(analysis: GapAnalysis, targets: Targets, new: np.ndarray, cfg: ViewPlanConfig) -> tuple[float, str]:
