@@ -68,6 +68,13 @@ class ViewPlanConfig:
         No candidate looks at its aim from lower than this above the horizontal: the
         table around the part would be seen beyond 75 deg of incidence, where the D415's
         depth is lost or biased (and a camera that low is a few cm above the table).
+    undercut_elevation_deg, undercut_normal_deg : float
+    undercut_azimuths_deg : tuple of float
+        The exception: a patch facing down (its normal more than ``undercut_normal_deg``
+        below the horizontal: the underside of a lying cylinder, an overhang) is seen only
+        from below ``min_elevation_deg``; it gets candidates from this elevation, in
+        its normal's azimuth and ``undercut_azimuths_deg`` around it. Vertical faces do not (from 15 deg their incidence is 15 deg
+        more, and the views that low mostly see grazing table).
     rolls_deg : tuple of float
         Rolls of every candidate about its optical axis.
     max_incidence_deg : float
@@ -94,6 +101,9 @@ class ViewPlanConfig:
     patches: int = 6
     sphere_elevations_deg: tuple[float, ...] = (15.0, 25.0, 35.0, 45.0, 60.0, 75.0, 88.0)
     min_elevation_deg: float = 15.0
+    undercut_elevation_deg: float = 5.0
+    undercut_normal_deg: float = 10.0
+    undercut_azimuths_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     sphere_azimuths: int = 12
     rolls_deg: tuple[float, ...] = (0.0, 90.0, -90.0, 180.0)
     max_incidence_deg: float = 70.0
@@ -111,8 +121,9 @@ class ViewPlanConfig:
             raise InputError(f"views: expected an integer 1-50, got {self.max_views!r}")
         if not self.standoff_margins_m or any(not 0.0 <= m <= 1.0 for m in self.standoff_margins_m):
             raise InputError(f"rescan standoff_margins_m: expected 0-1 m each, got {self.standoff_margins_m!r}")
-        if not (0.0 <= self.min_elevation_deg <= 80.0):
-            raise InputError(f"rescan min_elevation_deg: expected 0-80, got {self.min_elevation_deg!r}")
+        if not (0.0 <= self.min_elevation_deg <= 80.0) or not (0.0 <= self.undercut_elevation_deg <= 80.0):
+            raise InputError(f"rescan min_elevation_deg / undercut_elevation_deg: expected 0-80, got "
+                             f"{self.min_elevation_deg!r} / {self.undercut_elevation_deg!r}")
         if not (10.0 <= self.max_incidence_deg <= 85.0):
             raise InputError(f"rescan max_incidence_deg: expected 10-85, got {self.max_incidence_deg!r}")
         if not (0.0 <= self.image_margin < 0.4) or self.min_gain_m2 < 0 or not 0.001 <= self.target_cell_m <= 0.05:
@@ -254,6 +265,15 @@ def candidate_views(analysis: GapAnalysis, targets: Targets, min_range_m: float,
                 dirs.append(_tilted(p.normal, math.radians(tilt), 2 * math.pi * j / cfg.tilt_azimuths))
                 aims.append(p.centre_m)
                 labels.append(f"patch {int(k)} ({p.face}), tilt {tilt:.0f} deg")
+        h = float(np.hypot(p.normal[0], p.normal[1]))
+        if p.normal[2] < -math.sin(math.radians(cfg.undercut_normal_deg)) and h > 1e-6:  # facing down
+            e, az0 = math.radians(cfg.undercut_elevation_deg), math.atan2(p.normal[1], p.normal[0])
+            for daz in cfg.undercut_azimuths_deg:  # the arm or its base may be in the way of some
+                az = az0 + math.radians(daz)
+                dirs.append(np.array([math.cos(e) * math.cos(az), math.cos(e) * math.sin(az), math.sin(e)]))
+                aims.append(p.centre_m)
+                labels.append(f"patch {int(k)} ({p.face}), from {cfg.undercut_elevation_deg:.0f} deg over the "
+                              f"table, {daz:+.0f} deg of azimuth")
     centre = 0.5 * (lo + hi)
     centre[2] = lo[2] + 0.5 * (hi[2] - lo[2])
     for el in cfg.sphere_elevations_deg:
@@ -265,8 +285,9 @@ def candidate_views(analysis: GapAnalysis, targets: Targets, min_range_m: float,
             labels.append(f"view sphere, elevation {el:.0f} deg, azimuth {math.degrees(az):.0f} deg")
     cams, out_labels = [], []
     for d, aim, label in zip(dirs, aims, labels):
-        if d[2] < math.sin(math.radians(cfg.min_elevation_deg)):  # too low over the table
-            continue
+        low = math.sin(math.radians(min(cfg.min_elevation_deg, cfg.undercut_elevation_deg))) - 1e-9
+        if d[2] < low or (d[2] < math.sin(math.radians(cfg.min_elevation_deg)) and "over the table" not in label):
+            continue  # too low over the table (an undercut's own view excepted)
         for s in standoffs:
             eye = aim + distance_along(aim, d, lo, hi, s) * d
             base = _look(eye, aim)
