@@ -90,9 +90,9 @@ def gap_warnings(analysis: Any) -> list[str]:
         out.append(f"the job's work area has a hole the scan did not see: {p.why} ({p.area_m2 * 1e6:.0f} mm^2 "
                    f"around {[round(float(c) * 1e3) for c in p.centre_m]} mm); `cadless rescan` proposes views "
                    "that see it")
-    if analysis.job.empty and analysis.job.labels:
-        out.append(f"the job's work area ({', '.join(analysis.job.labels)}) is not on the reconstruction; "
-                   "its gaps were not checked")
+    if analysis.job.empty and analysis.job.labels:  # planning says so (it cannot plan an empty area)
+        log.info("the job's work area (%s) is not on the reconstruction; its gaps were not checked",
+                 ", ".join(analysis.job.labels))
     return out
 
 
