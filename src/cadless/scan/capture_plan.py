@@ -88,7 +88,8 @@ def plan_hand_eye(plan: Any, cam2flange: np.ndarray | None, cfg: PlanMoveConfig,
     return np.asarray(cam2flange, dtype=np.float64)
 
 
-def check_plan(plan: Any, start_joints: np.ndarray | None, cfg: PlanMoveConfig, where: str = "plan") -> np.ndarray:
+def check_plan(plan: Any, start_joints: np.ndarray | None, cfg: PlanMoveConfig, where: str = "plan",
+               cam2flange: np.ndarray | None = None) -> np.ndarray:
     """(N, 6) joints to move to, one IK branch from ``start_joints``; UnreachableError naming the view."""
     from cadless.robot.clearance import ClearanceSpheres
     from cadless.scan.scanpath import plan_robot_poses
@@ -102,7 +103,8 @@ def check_plan(plan: Any, start_joints: np.ndarray | None, cfg: PlanMoveConfig, 
     for k, v in enumerate(plan.views):  # a plan's own joints are the branch it was checked on
         if v.joints_rad is not None and float(np.abs(v.joints_rad - q[k]).max()) < math.radians(1.0):
             q[k] = v.joints_rad
-    checker = ClearanceSpheres(np.zeros((0, 3)), (0.0, 0.0, 1.0), -cfg.table_z_m, np.asarray(plan.cam2flange))
+    c2f = plan.cam2flange if cam2flange is None else cam2flange
+    checker = ClearanceSpheres(np.zeros((0, 3)), (0.0, 0.0, 1.0), -cfg.table_z_m, np.asarray(c2f, dtype=np.float64))
     prev = None if start_joints is None else np.asarray(start_joints, dtype=np.float64)
     for k, qk in enumerate(q):
         why = checker.pose_reason(qk) or (None if prev is None else checker.motion_reason(prev, qk))
@@ -161,7 +163,7 @@ def capture_plan(out: str | os.PathLike, cam: Any, robot: Any, mover: Any, plan:
     hand_eye = plan_hand_eye(plan, cam2flange, move, plan_name)
     first = robot.read()
     start = None if getattr(first, "joints_rad", None) is None else np.asarray(first.joints_rad, dtype=np.float64)
-    joints = check_plan(plan, start, move, plan_name)
+    joints = check_plan(plan, start, move, plan_name, hand_eye)
     times: list[float] = []
     with _writer(out, cam, hand_eye, "UR5e") as w:
         t_first = None
@@ -240,8 +242,8 @@ def capture_plan_from_options(args: Any, cfg: Any, rs: Any = None, rtde_receive:
         from cadless.evaluate.distance import read_matrix_file
 
         given = read_matrix_file(args.cam2flange)
-    plan_hand_eye(plan, given, move, str(args.plan))
-    check_plan(plan, None, move, str(args.plan))  # refuse a bad plan before connecting anything
+    hand_eye = plan_hand_eye(plan, given, move, str(args.plan))
+    check_plan(plan, None, move, str(args.plan), hand_eye)  # refuse a bad plan before connecting anything
     robot = UrFlangeReader(UrClientConfig(args.robot, tcp_offset=parse_tcp_offset(args.tcp_offset)),
                            rtde_receive, rtde_control)
     try:
