@@ -402,12 +402,13 @@ def run_scene(scene: Scene, opts: Options, sources: Sequence[str]) -> list[dict[
             path.parent.mkdir(parents=True, exist_ok=True)
             _write_json(path, row)
             rows.append(row)
-        if sweep and opts.baseline and not opts.quick and Path(opts.baseline_python).exists():
+        if sweep and opts.baseline and not opts.quick:
             path = work / "results" / f"{scene.key}--baseline.json"
+            # a stored result of the same scene is reused even where the legacy env is absent
             if path.is_file() and not opts.force and \
                     json.loads(path.read_text()).get("scene_info", {}).get("config_digest") == info["config_digest"]:
                 rows.append(json.loads(path.read_text()))
-            else:
+            elif Path(opts.baseline_python).exists():
                 log.info("%s: legacy odometry chain", scene.key)
                 row = {**run_baseline(scene, scan, work, truth, Path(opts.baseline_python)), "source": "baseline",
                        "scene_info": info}
@@ -435,7 +436,8 @@ def run_matrix(opts: Options = Options(), say: Callable[[str], None] | None = No
     scenes = [s for s in (QUICK if opts.quick else MATRIX) if not opts.only or s.key in opts.only]
     sources = tuple(opts.sources) if opts.sources else pose_sources(_cadless_cmd())
     if opts.baseline and not opts.quick and not Path(opts.baseline_python).exists():
-        log.warning("legacy baseline skipped: %s not found (run bash bench/setup_baseline_env.sh)", opts.baseline_python)
+        log.warning("legacy baseline: %s not found, only stored results are used (run bash bench/setup_baseline_env.sh)",
+                    opts.baseline_python)
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     jobs = [(s, opts, sources) for s in scenes]
