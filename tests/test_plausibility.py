@@ -140,3 +140,19 @@ def test_findings_refuse_unless_allowed():
     assert Plausibility(["all"]).allowed == set(CHECKS)
     with pytest.raises(ValueError, match="unknown check"):
         Plausibility(["tilt"])
+
+
+def test_robot_reach_bound_covers_the_whole_joint_space():
+    """A pose the UR5e can reach is never refused as out of reach (the flange gets 1.125 m far).
+
+    The bound must also stay tight enough to catch millimetres written as metres and
+    another robot's base frame (a metre off).
+    """
+    from cadless.plausibility import ROBOT_REACH_M
+    from cadless.robot.kinematics import UR5E
+
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-np.pi, np.pi, (4000, 6))
+    q[:, 2] = rng.uniform(-0.3, 0.3, 4000)           # the arm stretched: the far end of the workspace
+    far = max(float(np.linalg.norm(UR5E.forward(j)[:3, 3])) for j in q)
+    assert 1.08 < far <= ROBOT_REACH_M["UR5e"] < 1.2

@@ -65,8 +65,11 @@ log = logging.getLogger(__name__)
 
 CHECKS = ("hand-eye", "robot-poses", "intrinsics", "static-poses", "view-agreement", "table-tilt",
           "below-table")
-#: Reach of the robot models' flange from the base, metres, with a margin (UR5e: 0.85 m).
-ROBOT_REACH_M = {"UR5e": 1.0}
+#: Largest distance of the robot models' flange from the base origin, metres, with a margin.
+#: The UR5e's "850 mm reach" is measured from the shoulder to the wrist; the flange itself
+#: gets 1.125 m from the base origin (the DH forward kinematics sampled over the joint
+#: space: tests/test_plausibility.py), so 1.15 m.
+ROBOT_REACH_M = {"UR5e": 1.15}
 #: D415 depth noise: sigma_z = z^2 * subpixel / (focal_px * baseline) (Intel's tuning guide).
 D415_SUBPIXEL, D415_BASELINE_M, D415_DEPTH_HFOV_DEG = 0.08, 0.055, 65.0
 #: Other structured-light / time-of-flight RGB-D cameras: sigma_z = k z^2 (Khoshelham and
