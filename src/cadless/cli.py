@@ -1,7 +1,13 @@
 """Command-line interface: argument parsing only; the work happens in the stages.
 
-Commands (contracts section 4): ``demo``, ``simulate``, ``run``, ``evaluate``.
-Every command prints a one-line error and exits non-zero on bad input.
+Commands (contracts section 4): ``demo``, ``simulate``, ``run``, ``evaluate``, ``plan``,
+``bench``, ``import``, ``capture``, ``calibrate``. Every command prints a one-line error and
+exits non-zero on bad input (2 bad input, 1 a stage failed, 3 a bug).
+
+The choices of ``--poses``, ``--format``, ``--extract``, ``--align``, ``--cad-unit``,
+``--sensor``, the textures, ``--mount``, ``--mode`` and ``--depth-encoding`` come from the
+registries (:class:`_Choices`). A command's modules are imported when it runs (start-up:
+``cadless run`` starts decoding frames before it imports Open3D).
 """
 
 from __future__ import annotations
@@ -11,15 +17,17 @@ import dataclasses
 import json
 import logging
 import sys
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cadless import __version__
 from cadless.errors import CadlessError, InputError
-from cadless.plausibility import CHECKS
-from cadless.poses.source import POSE_SOURCES
-from cadless.safeio import bound_message
 from cadless.liberrors import clean_library_message, library_errors
+from cadless.plausibility import CHECKS
+from cadless.safeio import bound_message
 
 log = logging.getLogger("cadless")
 
@@ -114,6 +122,92 @@ def _one_line(exc: BaseException) -> str:
     return bound_message(text)
 
 
+class _Choices(Sequence[str]):
+    """``choices`` of an option read from a registry when first needed (argparse checks a value
+    or prints the usage), so that a command imports only the registries it uses."""
+
+    def __init__(self, names: Callable[[], Iterable[str]]):
+        self._names, self._list = names, None
+
+    def _get(self) -> list[str]:
+        if self._list is None:
+            self._list = list(self._names())
+        return self._list
+
+    def __getitem__(self, i):  # noqa: ANN001, ANN204 - Sequence protocol
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._get())
+
+    def __contains__(self, value: object) -> bool:
+        return value in self._get()
+
+
+# The registries behind the choices (start-up: each is imported when its option is used).
+def _pose_sources() -> Iterable[str]:
+    from cadless.poses.source import POSE_SOURCES
+
+    return POSE_SOURCES
+
+
+def _formats() -> Iterable[str]:
+    from cadless.scan.importers import READERS
+
+    return READERS
+
+
+def _extraction_modes() -> Iterable[str]:
+    from cadless.segment.workpiece import EXTRACTION_MODES
+
+    return EXTRACTION_MODES
+
+
+def _alignments() -> Iterable[str]:
+    from cadless.evaluate.distance import ALIGN_METHODS
+
+    return ("auto", *ALIGN_METHODS)
+
+
+def _cad_units() -> Iterable[str]:
+    from cadless.evaluate.units import CAD_UNIT_CHOICES
+
+    return CAD_UNIT_CHOICES
+
+
+def _sensors() -> Iterable[str]:
+    from cadless.scan.sensor import SENSORS
+
+    return SENSORS
+
+
+def _textures() -> Iterable[str]:
+    from cadless.scan.textures import TEXTURE_KINDS
+
+    return TEXTURE_KINDS
+
+
+def _mounts() -> Iterable[str]:
+    from cadless.scan.randomize import MOUNTS
+
+    return MOUNTS
+
+
+def _capture_modes() -> Iterable[str]:
+    from cadless.scan.capture import MODES
+
+    return MODES
+
+
+def _depth_encodings() -> Iterable[str]:
+    from cadless.scan.importers.frame_folder import DEPTH_ENCODINGS
+
+    return DEPTH_ENCODINGS
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cadless", description=(
         "Scan a part with an RGB-D camera on a robot, reconstruct it, and measure the result."))
@@ -140,14 +234,14 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("scan", metavar="SCAN")
     r.add_argument("--out", required=True, metavar="OUT")
     r.add_argument("--job", metavar="JOB.yaml", help="job file (contracts section 5)")
-    r.add_argument("--poses", default=None, choices=list(POSE_SOURCES),
+    r.add_argument("--poses", default=None, choices=_Choices(_pose_sources),
                    help="camera pose source (default: auto: hybrid where every frame has a robot pose and the "
                         "images pin the calibration down, else robot; odometry when only frame 0 has a pose)")
     r.add_argument("--config", metavar="CONFIG.yaml", help="a saved config.yaml to reproduce a run")
     r.add_argument("--voxel-mm", type=float, help="TSDF voxel size in mm (default: derived from the scan's range, "
                                                    "noise and sample spacing; 1.3 for the D415 in the papers' cell)")
     r.add_argument("--seed", type=int, help="random seed (RANSAC)")
-    r.add_argument("--extract", choices=["auto", "table", "scene"],
+    r.add_argument("--extract", choices=_Choices(_extraction_modes),
                    help="auto (default): table mode when the views show a table, else scene mode; table: a "
                         "part on a table; scene: no table (shelf bin, room), keep the largest cluster in the "
                         "working area")
@@ -161,11 +255,11 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--truth", metavar="SCAN/truth", help="the simulator's truth folder")
     g.add_argument("--cad", metavar="FILE", help="CAD mesh or point cloud (STL/PLY/OBJ)")
     e.add_argument("--cad2base", metavar="FILE", help="4x4 matrix (text or JSON) placing the CAD in the base frame")
-    e.add_argument("--align", default="auto", choices=["auto", "none", "bbox", "icp", "global"],
+    e.add_argument("--align", default="auto", choices=_Choices(_alignments),
                    help="alignment before measuring (default auto: none when the CAD is in the base frame or placed "
                         "by --cad2base, else global registration + ICP; an ICP/global alignment that is not "
                         "credible is an error)")
-    e.add_argument("--cad-unit", default="auto", choices=["auto", "m", "mm"],
+    e.add_argument("--cad-unit", default="auto", choices=_Choices(_cad_units),
                    help="length unit of the --cad file (default auto: from its size against the reconstruction)")
     e.add_argument("--no-execution", action="store_true",
                    help="skip the force-controlled execution in MuJoCo (touch-stop only)")
@@ -196,15 +290,15 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--preset", default=None, help="ideal | d415 | harsh (default: d415)")
     s.add_argument("--errors", choices=["none", "mild", "moderate", "harsh"],
                    help="hand-eye, depth-scale and robot errors (mild = the d415 preset's, harsh = harsh's)")
-    s.add_argument("--sensor", choices=["d415", "d435", "kinect"], help="depth camera (default: d415)")
+    s.add_argument("--sensor", choices=_Choices(_sensors), help="depth camera (default: d415)")
     s.add_argument("--resolution", default=None,
                    help="WxH mode of the sensor (d415: 1280x720 (default) or 848x480; d435: 848x480 or "
                         "1280x720; kinect: 640x480)")
     s.add_argument("--depth-unit-mm", type=float, choices=[0.1, 1.0],
                    help="depth image unit: 0.1 (default, close-range D415 set-up) or 1 (the SDK default)")
-    s.add_argument("--texture", choices=["none", "low_contrast", "checker", "stripes", "wood", "speckle"],
+    s.add_argument("--texture", choices=_Choices(_textures),
                    help="table texture (default: wood)")
-    s.add_argument("--part-texture", choices=["none", "low_contrast", "checker", "stripes", "wood", "speckle"],
+    s.add_argument("--part-texture", choices=_Choices(_textures),
                    help="workpiece texture (default: none, uniform metal grey)")
     s.add_argument("--texture-period-mm", type=float, help="period of a checker/stripes texture (default 30)")
     s.add_argument("--lighting", choices=["lens", "lens+room"], help="light by the lens only (default) or a room lamp too")
@@ -213,7 +307,7 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--plan", metavar="PLAN.json", help="take the views of a scan plan (contracts section 6)")
     s.add_argument("--calibration-views", action="store_true",
                    help="add views that make the hand-eye and depth scale observable (stop-and-go)")
-    s.add_argument("--mount", choices=["along", "tilted", "sideways"], help="camera mount on the flange")
+    s.add_argument("--mount", choices=_Choices(_mounts), help="camera mount on the flange")
     s.add_argument("--standoff-mm", type=float, help="camera to the nearest point of the part (default: min range + 70)")
     s.add_argument("--image-scale", type=float, help="render at this fraction of the mode's size (tests, previews)")
     s.add_argument("--views", type=int, default=None, help="stop-and-go views (default 8)")
@@ -462,9 +556,9 @@ def _device_parsers(sub: Any) -> None:
     i = sub.add_parser("import", help="convert a dataset or recording to a scan folder")
     i.add_argument("src", metavar="SRC")
     i.add_argument("out", metavar="OUT_SCAN")
-    i.add_argument("--format", required=True, choices=["3dmatch", "apc2016", "open3d", "bag", "tum"])
+    i.add_argument("--format", required=True, choices=_Choices(_formats))
     i.add_argument("--depth-scale", type=float, help="depth units per metre (default: the format's)")
-    i.add_argument("--depth-encoding", default="auto", choices=["auto", "plain", "apc"],
+    i.add_argument("--depth-encoding", default="auto", choices=_Choices(_depth_encodings),
                    help="frame-XXXXXX folders (3dmatch, apc2016): how depth is stored (default auto: detected; "
                         "apc: 0.1 mm circularly shifted by 3 bits)")
     i.add_argument("--stride", type=int, default=1, help="keep every N-th frame")
@@ -474,7 +568,7 @@ def _device_parsers(sub: Any) -> None:
 
     c = sub.add_parser("capture", help="capture a scan with a RealSense (and a UR robot's flange poses)")
     c.add_argument("out", metavar="OUT_SCAN")
-    c.add_argument("--mode", default="stop-and-go", choices=["stop-and-go", "continuous", "free"],
+    c.add_argument("--mode", default="stop-and-go", choices=_Choices(_capture_modes),
                    help="stop-and-go: a frame at each robot stop; continuous: poses matched by timestamp; "
                         "free: no robot")
     c.add_argument("--robot", metavar="HOST", help="UR controller address (RTDE)")
@@ -520,23 +614,32 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def _cmd_capture(args: argparse.Namespace) -> int:
+    from cadless.jsonio import read_matrix_file
     from cadless.outdir import check_overwrite
-    from cadless.scan.capture import capture_from_options
+    from cadless.scan.capture import CaptureConfig, CaptureOptions, capture, parse_resolution, parse_tcp_offset
 
     check_overwrite(args.out, args.overwrite, "scan folder")
-    out = capture_from_options(args)
+    w, h = parse_resolution(args.resolution)
+    cfg = CaptureConfig(mode=args.mode, width=w, height=h, fps=args.fps, preset=args.preset, serial=args.serial,
+                        views=args.views, frames=args.frames).check()
+    cam2flange = read_matrix_file(args.cam2flange) if args.cam2flange else np.eye(4)
+    out = capture(CaptureOptions(args.out, cfg, args.robot, parse_tcp_offset(args.tcp_offset), cam2flange))
     print(f"scan written: {out}")
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from cadless.poses.calibrate import calibrate_from_options
+    from cadless.poses.calibrate import TargetConfig, calibrate_scan_folder
 
     out = Path(args.out) if args.out else Path(args.folder) / "cam2flange.json"
     if out.exists() and not args.overwrite:
         raise InputError(f"{out}: exists; pass --overwrite to replace it")
     with library_errors("calibrate", "OpenCV", "check the target images, --target, --squares and --square-mm"):
-        report = calibrate_from_options(args)
+        target = TargetConfig(kind=args.target, squares_x=args.squares[0], squares_y=args.squares[1],
+                              square_m=args.square_mm * 1e-3,
+                              marker_m=None if args.marker_mm is None else args.marker_mm * 1e-3,
+                              dictionary=args.dictionary)
+        report = calibrate_scan_folder(args.folder, target, args.method.lower(), args.out, args.apply_to).summary()
     print(report)
     return 0
 

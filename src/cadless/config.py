@@ -24,6 +24,7 @@ from cadless.plausibility import PlausibilityConfig
 from cadless.safeio import load_yaml, short
 from cadless.poses.hybrid import HybridConfig
 from cadless.poses.odometry import OdometryConfig
+from cadless.poses.source import POSE_SOURCES, PoseOptions
 from cadless.segment.workpiece import ExtractionConfig
 
 MM = 1e-3
@@ -150,12 +151,15 @@ class RunConfig:
     def early_working_volume(self) -> bool:
         """Whether the working volume is inferred from robot poses alongside the imports (the
         hybrid correction is sub-millimetre against the volume's 30 mm margin)."""
-        return (self.poses in ("robot", "hybrid", "auto") and self.job.working_area is None
+        source = POSE_SOURCES.get(self.poses)
+        return (source is not None and source.robot_poses and self.job.working_area is None
                 and self.extraction.mode != "scene")
 
-    def check(self) -> RunConfig:
-        from cadless.poses.source import POSE_SOURCES
+    def pose_options(self) -> PoseOptions:
+        """What the pose source reads of this configuration."""
+        return PoseOptions(self.odometry, self.hybrid, self.seed)
 
+    def check(self) -> RunConfig:
         if self.poses not in POSE_SOURCES:
             raise ConfigError(f"poses: expected one of {', '.join(POSE_SOURCES)}, got {self.poses!r}")
         self.fusion.check()

@@ -157,7 +157,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
 
     with timer.stage("poses"), library_errors("poses", f"the {cfg.poses} pose source",
                                               "try another --poses source or check the frames"):
-        poses = camera_poses(cfg.poses, scan, colors, depths, cfg)
+        poses = camera_poses(cfg.poses, scan, colors, depths, cfg.pose_options())
         colors, depths = loader.result()  # every frame decoded by now
         check_depth_present(scan, depths)
         cam2base = poses.cam2base

@@ -159,13 +159,13 @@ def test_auto_and_hybrid_are_registered_pose_sources(harsh_views):
     assert {"auto", "robot", "odometry", "hybrid"} <= set(POSE_SOURCES)
     scan = read_scan(harsh_views)
     colors, depths = FrameLoader(scan).result()
-    res = camera_poses("auto", scan, colors, depths, RunConfig(poses="auto"))
+    res = camera_poses("auto", scan, colors, depths, RunConfig(poses="auto").pose_options())
     assert res.info["used"] == "hybrid" and "observable" in res.info["why"]
     assert res.frames == tuple(range(8)) and res.camera is not None
     broken = [np.zeros_like(d) if i % 2 else d for i, d in enumerate(depths)]
     cfg = dataclasses.replace(RunConfig(poses="auto"),
                               hybrid=HybridConfig(calibration=CalibrationConfig(min_overlap=0.9)))
-    res = camera_poses("auto", scan, colors, broken, cfg)
+    res = camera_poses("auto", scan, colors, broken, cfg.pose_options())
     assert res.info["used"] == "robot" and res.camera is None
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import enum
 import time
 from types import SimpleNamespace
@@ -12,13 +12,15 @@ import pytest
 
 from cadless.errors import InputError
 from cadless.geometry import look_at, make_transform, matrix_to_rotvec, rotation_angle_rad, rotvec_to_matrix
-from cadless.robot.ur_client import RobotConnectionError, UrClientConfig, UrFlangeReader, flange_from_tcp, ur_pose_to_matrix
+from cadless.robot.frames import flange2base_from_tcp as flange_from_tcp, ur_to_matrix as ur_pose_to_matrix
+from cadless.robot.ur_client import RobotConnectionError, UrClientConfig, UrFlangeReader
 from cadless.scan.capture import (
     CameraError,
     CaptureConfig,
     CaptureTimeoutError,
     capture_continuous,
-    capture_from_options,
+    CaptureOptions,
+    capture,
     capture_stop_and_go,
     interpolate_pose,
     open_realsense,
@@ -288,11 +290,10 @@ def test_continuous(tmp_path):
 
 
 def test_cli_backend_missing_robot_and_extras(tmp_path, monkeypatch):
-    args = argparse.Namespace(out=str(tmp_path / "scan"), mode="stop-and-go", robot=None, tcp_offset=None,
-                              views=2, frames=2, resolution=f"{W}x{H}", fps=30, preset="high-accuracy",
-                              serial=None, cam2flange=None)
+    cfg = CaptureConfig(mode="stop-and-go", views=2, frames=2, width=W, height=H)
+    opts = CaptureOptions(tmp_path / "scan", cfg)
     with pytest.raises(InputError, match="needs --robot HOST"):
-        capture_from_options(args)
+        capture(opts)
     import builtins
 
     real_import = builtins.__import__
@@ -303,9 +304,7 @@ def test_cli_backend_missing_robot_and_extras(tmp_path, monkeypatch):
         return real_import(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_extras)
-    args.robot = "ur"
     with pytest.raises(InputError, match=r"ur_rtde\) is not installed; install the robot extra"):
-        capture_from_options(args)
-    args.mode = "free"
+        capture(dataclasses.replace(opts, robot="ur"))
     with pytest.raises(InputError, match="pyrealsense2 is not installed"):
-        capture_from_options(args)
+        capture(dataclasses.replace(opts, cfg=dataclasses.replace(cfg, mode="free")))

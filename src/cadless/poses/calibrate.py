@@ -349,16 +349,6 @@ def _write_atomic(path: Path, text: str) -> None:
     write_atomic(path, text)
 
 
-def calibrate_from_options(args: Any) -> str:
-    """Backend of ``cadless calibrate`` (millimetres at the CLI converted here)."""
-    target = TargetConfig(kind=args.target, squares_x=args.squares[0], squares_y=args.squares[1],
-                          square_m=args.square_mm * 1e-3,
-                          marker_m=None if args.marker_mm is None else args.marker_mm * 1e-3,
-                          dictionary=args.dictionary)
-    res = calibrate_scan_folder(args.folder, target, args.method.lower(), args.out, args.apply_to)
-    return res.summary()
-
-
 def random_rotation(rng: np.random.Generator, angle_rad: float) -> np.ndarray:
     """A rotation of exactly ``angle_rad`` about a random axis (for noise in tests and benchmarks)."""
     axis = rng.normal(size=3)

@@ -33,6 +33,7 @@ from cadless.geometry import invert_transform, matrix_to_rotvec
 from cadless.poses.calibration import CalibrationConfig, CalibrationResult, advice, select_frames, self_calibrate
 from cadless.poses.consistency import default_stride, depth_view
 from cadless.camera import CameraIntrinsics
+from cadless.poses.robot import robot_camera_poses
 from cadless.scan.folder import Scan
 
 log = logging.getLogger(__name__)
@@ -109,8 +110,6 @@ class HybridResult:
 
 
 def _flange_poses(scan: Scan) -> np.ndarray:
-    from cadless.poses.robot import robot_camera_poses
-
     robot_camera_poses(scan)   # raises, naming the first frame without a robot pose
     return np.stack([f.flange2base for f in scan.frames])
 

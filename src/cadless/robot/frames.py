@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -51,11 +51,11 @@ def poses_to_ur(positions_m: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     return np.hstack([np.asarray(positions_m).reshape(-1, 3), rv])
 
 
-def ur_to_matrix(pose: Any) -> np.ndarray:
-    """4x4 transform of a UR pose ``[x, y, z, rx, ry, rz]``."""
-    p = np.asarray(pose, dtype=np.float64)
+def ur_to_matrix(pose: Sequence[float] | np.ndarray) -> np.ndarray:
+    """UR pose ``[x, y, z, rx, ry, rz]`` (m, rotation vector rad) -> 4x4 ``a2b``."""
+    p = np.asarray(pose, dtype=np.float64).reshape(6)
     m = np.eye(4)
-    m[:3, :3] = rotvec_to_matrix(p[3:6])
+    m[:3, :3] = rotvec_to_matrix(p[3:])
     m[:3, 3] = p[:3]
     return m
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from cadless.errors import InputError, StageError
-from cadless.geometry import invert_transform, rotvec_to_matrix
+from cadless.robot.frames import flange2base_from_tcp, ur_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -94,20 +94,6 @@ class FlangeSample:
     joints_rad: tuple[float, ...]
 
 
-def ur_pose_to_matrix(pose: Sequence[float]) -> np.ndarray:
-    """UR pose ``[x, y, z, rx, ry, rz]`` (m, rotation vector rad) -> 4x4 ``a2b``."""
-    p = np.asarray(pose, dtype=np.float64).reshape(6)
-    m = np.eye(4)
-    m[:3, :3] = rotvec_to_matrix(p[3:])
-    m[:3, 3] = p[:3]
-    return m
-
-
-def flange_from_tcp(tcp2base: np.ndarray, tcp2flange: np.ndarray) -> np.ndarray:
-    """``flange2base = tcp2base @ inv(tcp2flange)``."""
-    return tcp2base @ invert_transform(tcp2flange)
-
-
 def _import(name: str) -> Any:
     try:
         return __import__(name)
@@ -153,7 +139,7 @@ class UrFlangeReader:
                 raise RobotConnectionError(f"robot {cfg.host}: cannot read the TCP offset through RTDE control "
                                            f"({' '.join(str(exc).split())}); pass it with --tcp-offset") from None
             self.tcp_offset_source = "controller (RTDEControlInterface.getTCPOffset)"
-        self.tcp2flange = ur_pose_to_matrix(offset)
+        self.tcp2flange = ur_to_matrix(offset)
         self.tcp_offset = tuple(float(v) for v in offset)
         log.info("robot %s: TCP offset %s (%s)", cfg.host, self.tcp_offset, self.tcp_offset_source)
 
@@ -169,9 +155,9 @@ class UrFlangeReader:
         if not r.isConnected():
             raise RobotConnectionError(f"robot {self.cfg.host}: RTDE connection lost")
         t = time.time()
-        tcp2base = ur_pose_to_matrix(r.getActualTCPPose())
+        tcp2base = ur_to_matrix(r.getActualTCPPose())
         speed = np.asarray(r.getActualTCPSpeed(), dtype=np.float64)
-        return FlangeSample(t, float(r.getTimestamp()), flange_from_tcp(tcp2base, self.tcp2flange),
+        return FlangeSample(t, float(r.getTimestamp()), flange2base_from_tcp(tcp2base, self.tcp2flange),
                             float(np.linalg.norm(speed[:3])), float(np.linalg.norm(speed[3:])),
                             tuple(float(q) for q in r.getActualQ()))
 

@@ -32,7 +32,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,6 @@ import numpy as np
 from cadless.errors import InputError, StageError
 from cadless.geometry import matrix_to_rotvec, rotation_angle_rad, rotvec_to_matrix
 from cadless.camera import CameraIntrinsics
-from cadless.jsonio import read_matrix_file
 from cadless.scan.folder import ScanWriter
 
 log = logging.getLogger(__name__)
@@ -438,33 +437,61 @@ def parse_tcp_offset(text: str | None) -> tuple[float, ...] | None:
     return vals
 
 
-def capture_from_options(args: Any, rs: Any = None, rtde_receive: Any = None, rtde_control: Any = None) -> Path:
-    """Backend of ``cadless capture`` (devices opened here, closed on every path)."""
-    from cadless.robot.ur_client import UrClientConfig, UrFlangeReader
-
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``"WxH"`` -> (width, height) in pixels."""
     try:
-        w, h = (int(v) for v in args.resolution.lower().split("x"))
+        w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise InputError(f"--resolution: expected WxH such as 1280x720, got {args.resolution!r}") from None
-    cfg = CaptureConfig(mode=args.mode, width=w, height=h, fps=args.fps, preset=args.preset, serial=args.serial,
-                        views=args.views, frames=args.frames).check()
-    cam2flange = np.eye(4)
-    if args.cam2flange:
-        cam2flange = read_matrix_file(args.cam2flange)
-    if cfg.mode != "free" and not args.robot:
+        raise InputError(f"--resolution: expected WxH such as 1280x720, got {text!r}") from None
+    return w, h
+
+
+@dataclass(frozen=True, eq=False)
+class CaptureOptions:
+    """What ``cadless capture`` asks for.
+
+    Attributes
+    ----------
+    out : path
+        The scan folder to write.
+    cfg : CaptureConfig
+    robot : str or None
+        UR controller address (RTDE); needed unless ``cfg.mode`` is ``free``.
+    tcp_offset : (6,) float or None
+        The controller's TCP offset (m, rad) to undo; None: read it from the controller.
+    cam2flange : (4, 4) float64
+        The hand-eye calibration to record.
+    """
+
+    out: str | os.PathLike
+    cfg: CaptureConfig = field(default_factory=CaptureConfig)
+    robot: str | None = None
+    tcp_offset: tuple[float, ...] | None = None
+    cam2flange: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+
+def capture(opts: CaptureOptions, rs: Any = None, rtde_receive: Any = None, rtde_control: Any = None) -> Path:
+    """Capture a scan folder (``cadless capture``); devices opened here, closed on every path.
+
+    ``rs``, ``rtde_receive``, ``rtde_control``: the ``pyrealsense2`` and ``ur_rtde`` modules
+    (None: imported; tests pass fakes).
+    """
+    from cadless.robot.ur_client import UrClientConfig, UrFlangeReader  # optional extra: ur_rtde
+
+    cfg = opts.cfg.check()
+    if cfg.mode != "free" and not opts.robot:
         raise InputError(f"capture --mode {cfg.mode}: needs --robot HOST (or use --mode free)")
     robot = None
     if cfg.mode != "free":  # connect the robot first: it is quick to fail, the camera is slow to start
-        robot = UrFlangeReader(UrClientConfig(args.robot, tcp_offset=parse_tcp_offset(args.tcp_offset)),
-                               rtde_receive, rtde_control)
+        robot = UrFlangeReader(UrClientConfig(opts.robot, tcp_offset=opts.tcp_offset), rtde_receive, rtde_control)
     try:
         cam = open_realsense(cfg, rs)
         try:
             if cfg.mode == "stop-and-go":
-                return capture_stop_and_go(args.out, cam, robot, cfg, cam2flange)
+                return capture_stop_and_go(opts.out, cam, robot, cfg, opts.cam2flange)
             if cfg.mode == "continuous":
-                return capture_continuous(args.out, cam, robot, cfg, cam2flange)
-            return capture_free(args.out, cam, cfg)
+                return capture_continuous(opts.out, cam, robot, cfg, opts.cam2flange)
+            return capture_free(opts.out, cam, cfg)
         finally:
             cam.close()
     finally:
@@ -474,4 +501,4 @@ def capture_from_options(args: Any, rs: Any = None, rtde_receive: Any = None, rt
 
 __all__ = ["CaptureConfig", "CameraError", "CaptureTimeoutError", "RealSenseCamera", "open_realsense",
            "capture_stop_and_go", "capture_continuous", "capture_free", "interpolate_pose", "parse_tcp_offset",
-           "capture_from_options"]
+           "CaptureOptions", "capture", "parse_resolution"]
