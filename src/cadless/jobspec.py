@@ -30,7 +30,7 @@ MAX_LENGTH_MM = 2000.0
 #: A value a job file may hold (after YAML): what the ``read_*`` helpers take apart.
 JobValue = object
 #: Option values of a registered area mode that has no field of its own in :class:`AreaSpec`.
-OptionValue = float | str | tuple[float, ...]
+OptionValue = float | str | tuple[float, ...] | tuple[tuple[float, ...], ...] | None
 
 
 @dataclass(frozen=True)
@@ -41,12 +41,15 @@ class AreaSpec:
     ----------
     mode : str
         The selector (a key of :data:`cadless.select.registry.SELECTORS`): ``center``,
-        ``face``, ``edges``, ``color``, ``box``, or a registered one.
+        ``face``, ``edges``, ``color``, ``box``, one drawn by hand: ``polygon``,
+        ``region``, ``polyline`` (:mod:`cadless.select.drawn`), or a registered one.
     size_m : (2,) float, metres
         ``center``: extent along base x and y (rotated by ``angle_rad`` about z).
     angle_rad : float
         ``center``: rotation of the rectangle about base z. ``edges``: smallest angle
-        between neighbouring normals that makes an edge.
+        between neighbouring normals that makes an edge. ``region`` grown ``planar``:
+        largest angle of a normal from the seed's; ``smooth``: largest angle between the
+        normals of neighbouring points.
     top_tolerance_rad : float
         ``center``/``face``: largest angle of a top-face normal from base +z.
     face : str
@@ -65,6 +68,26 @@ class AreaSpec:
         ``box`` bounds.
     label : str
         Name in messages and logs (default: the mode).
+    near_m : (3,) float, metres, base frame, or None
+        ``edges``: keep only the edge polyline nearest this point (an edge picked on the model).
+    points_m : tuple of (3,) float, metres, base frame
+        ``polygon``: the outline's vertices on the surface; ``polyline``: the path's
+        vertices in order; ``region`` painted: the brush's centres.
+    normal : (3,) float, unit, base frame, or None
+        ``polygon``: the direction the selected surface faces (the view direction of a
+        lasso, reversed); None: the outline's best-fit plane normal, turned up.
+    normal_tolerance_rad : float
+        ``polygon``, painted ``region``: largest angle of a point's normal from ``normal``
+        (from the surface normal under the brush when painted).
+    seed_m : (3,) float, metres, base frame, or None
+        ``region`` grown from a click: the clicked point (None: a painted region).
+    grow : str
+        ``region``: ``planar`` (normals near the seed's and within ``plane_tolerance_m`` of
+        its plane) or ``smooth`` (normals turn slowly from point to point).
+    plane_tolerance_m : float, metres
+        ``region`` ``planar``: largest distance from the seed's tangent plane.
+    brush_radius_m : float, metres
+        ``region`` painted: radius of the brush around each of ``points_m``.
     options : tuple of (str, value)
         Parameters of a registered mode that has no field here (SI units, as its parser
         made them); read them with :meth:`option`.
@@ -86,6 +109,14 @@ class AreaSpec:
     min_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     label: str = ""
+    near_m: tuple[float, float, float] | None = None
+    points_m: tuple[tuple[float, float, float], ...] = ()
+    normal: tuple[float, float, float] | None = None
+    normal_tolerance_rad: float = 45.0 * DEG
+    seed_m: tuple[float, float, float] | None = None
+    grow: str = "planar"
+    plane_tolerance_m: float = 0.002
+    brush_radius_m: float = 0.005
     options: tuple[tuple[str, OptionValue], ...] = ()
     description: str = ""
 
@@ -234,6 +265,25 @@ def read_vector(d: dict[str, JobValue], key: str, where: str, n: int, default: t
     if bound is not None and any(abs(x) > bound for x in v):
         raise ConfigError(f"{where}.{key}: expected numbers within +-{bound:g}, got {short(v)}")
     return tuple(float(x) for x in v)
+
+
+def read_point(d: dict[str, JobValue], key: str, where: str) -> tuple[float, float, float]:
+    """``d[key]``: one [x, y, z] point in millimetres (base frame, within the robot's cell), in metres."""
+    p = read_vector(d, key, where, 3, ())
+    if max(abs(c) for c in p) > MAX_LENGTH_MM:
+        raise ConfigError(f"{where}.{key}: expected coordinates within +-{MAX_LENGTH_MM:g} mm of the robot base, "
+                          f"got {list(p)} (millimetres, not micrometres?)")
+    return (p[0] * MM, p[1] * MM, p[2] * MM)
+
+
+def read_points(d: dict[str, JobValue], key: str, where: str, least: int,
+                most: int) -> tuple[tuple[float, float, float], ...]:
+    """``d[key]``: a list of ``least`` .. ``most`` [x, y, z] millimetre points, in metres."""
+    v = d.get(key)
+    if not isinstance(v, list) or not least <= len(v) <= most:
+        raise ConfigError(f"{where}.{key}: expected a list of {least} to {most} points [x, y, z] "
+                          f"(mm, base frame), got {short(v)}")
+    return tuple(read_point({key: p}, key, f"{where}.{key}[{i}]") for i, p in enumerate(v))
 
 
 def read_mapping(v: JobValue, where: str) -> dict[str, JobValue]:

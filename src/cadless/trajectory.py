@@ -229,7 +229,8 @@ def trajectory_from_dict(doc: object, where: str = "trajectory.json") -> Traject
 
     Waypoints are grouped by ``segment`` (in order of the segment numbers, renumbered
     ``0 .. S-1``); a waypoint without ``kind`` is a contact waypoint when it has a force,
-    else an approach. Labels are not read back.
+    else an approach. Labels are read from cadless's ``segments`` summary (other writers
+    may omit it: empty labels).
 
     Raises
     ------
@@ -259,8 +260,13 @@ def trajectory_from_dict(doc: object, where: str = "trajectory.json") -> Traject
     if isinstance(payload, bool) or not isinstance(payload, (int, float)) or not 0 <= payload < 1e3:
         raise InputError(f"{where} payload_kg: expected a number >= 0, got {short(payload)}")
     cog = _numbers(doc.get("cog_m", [0.0, 0.0, 0.0]), 3, f"{where} cog_m")
+    # cadless's own "segments" summary names each pass (other writers may omit it)
+    summary = doc.get("segments") if isinstance(doc.get("segments"), list) else []
+    labels = {s.get("segment"): s["label"][:80] for s in summary
+              if isinstance(s, dict) and isinstance(s.get("label"), str)}
     return Trajectory(np.array(pos).reshape(-1, 3), rot, np.array(speed), np.array(force), np.array(kind),
-                      np.asarray(number), tcp2flange, float(payload), np.asarray(cog), ("",) * len(segs))
+                      np.asarray(number), tcp2flange, float(payload), np.asarray(cog),
+                      tuple(labels.get(k, "") for k in sorted(segs)))
 
 
 def _numbers(v: object, n: int, where: str) -> list[float]:

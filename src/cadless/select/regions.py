@@ -3,10 +3,8 @@
 A selector maps the extracted workpiece (a :class:`~cadless.surface.PointSet` in the base
 frame) and an :class:`~cadless.jobspec.AreaSpec` to a list of
 :class:`~cadless.select.types.Region` (one per separate piece: a face, a coloured spot, an
-edge polyline). Each mode here is a selector, the reader of its job-file keys and its
-description, bundled as a :class:`~cadless.select.types.SelectorEntry` in :data:`BUILTIN`
-(registered by :mod:`cadless.select.registry`, where a new mode is registered too). A
-selector that finds nothing raises :class:`~cadless.errors.EmptyRegionError` naming the
+edge polyline). :mod:`cadless.select.modes` bundles each with the reader of its job-file
+keys and its description (:data:`cadless.select.modes.BUILTIN`). A selector that finds nothing raises :class:`~cadless.errors.EmptyRegionError` naming the
 mode, its parameters and what it found instead.
 
 Face semantics (contracts section 5): ``top`` has its outward normal within
@@ -23,23 +21,12 @@ import math
 
 import numpy as np
 
-from cadless.errors import ConfigError, EmptyRegionError
-from cadless.jobspec import (
-    DEG,
-    MAX_LENGTH_MM,
-    MM,
-    AreaSpec,
-    JobValue,
-    OptionValue,
-    read_angle,
-    read_length,
-    read_number,
-    read_vector,
-)
-from cadless.safeio import short
+from cadless.errors import EmptyRegionError
+from cadless.jobspec import AreaSpec
 from cadless.segment.filters import cluster_labels
+from cadless.select import drawn
 from cadless.select.color import delta_e, srgb_to_lab
-from cadless.select.types import Region, SelectorEntry
+from cadless.select.types import Region
 from cadless.spatial import KDTree
 from cadless.surface import PointSet
 
@@ -233,13 +220,15 @@ def select_box(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
 def select_edges(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
     """Edges: strong change of neighbouring normals, as ordered polylines (one region each)."""
     # start-up: select.edges imports scipy.sparse.csgraph (0.4 s), needed by the edges mode only
-    from cadless.select.edges import edge_polylines
+    from cadless.select.edges import edge_polylines_cached
 
-    lines, n_edge = edge_polylines(workpiece, spec.angle_rad, spec.radius_m, spec.min_length_m)
+    lines, n_edge = edge_polylines_cached(workpiece, spec.angle_rad, spec.radius_m, spec.min_length_m)
     if not lines:
         raise EmptyRegionError(f"area {spec.describe()}: no edge polyline of at least "
                                f"{spec.min_length_m * 1e3:.0f} mm ({n_edge} points where neighbouring normals "
                                f"differ by {math.degrees(spec.angle_rad):.0f} deg or more)")
+    if spec.near_m is not None:
+        lines = [_nearest_line(lines, np.asarray(spec.near_m), spec)]
     tree = KDTree(workpiece.points_m)
     regions = []
     for k, line in enumerate(lines):
@@ -248,74 +237,51 @@ def select_edges(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
     return regions
 
 
-# ------------------------------------------------------------------------------ job-file keys
-# Each mode reads its own keys (millimetres, degrees) into AreaSpec fields (SI).
+def _nearest_line(lines: list[np.ndarray], near_m: np.ndarray, spec: AreaSpec) -> np.ndarray:
+    """The edge polyline nearest a picked point (refused when the nearest is far from it)."""
+    dist = [float(np.linalg.norm(line - near_m, axis=1).min()) for line in lines]
+    k = int(np.argmin(dist))
+    limit = max(0.010, 3 * spec.radius_m)
+    if dist[k] > limit:
+        raise EmptyRegionError(f"area {spec.describe()}: the nearest of {len(lines)} edge polylines is "
+                               f"{dist[k] * 1e3:.1f} mm from near_mm (expected within {limit * 1e3:.0f} mm)")
+    return lines[k]
 
 
-def _parse_top_tolerance(d: dict[str, JobValue], where: str) -> dict[str, OptionValue]:
-    return {"top_tolerance_rad": read_number(d, "top_tolerance_deg", where, 45.0, hi=89.0) * DEG}
+def select_polygon(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
+    """The points inside a drawn outline (a lasso), facing its way (:func:`drawn.polygon_mask`)."""
+    mask = drawn.polygon_mask(workpiece.points_m, workpiece.normals, np.asarray(spec.points_m),
+                              None if spec.normal is None else np.asarray(spec.normal), spec.normal_tolerance_rad)
+    mask = _largest_piece(workpiece, mask)
+    if mask.sum() < MIN_REGION_POINTS:
+        raise EmptyRegionError(f"area {spec.describe()}: only {int(mask.sum())} workpiece points inside the outline "
+                               f"facing its way (within {math.degrees(spec.normal_tolerance_rad):.0f} deg)")
+    return [Region(workpiece.subset(mask), spec.label)]
 
 
-def _parse_center(d: dict[str, JobValue], where: str) -> dict[str, OptionValue]:
-    size = read_vector(d, "size_mm", where, 2, [v / MM for v in AreaSpec().size_m])
-    if min(size) <= 0 or max(size) > MAX_LENGTH_MM:
-        raise ConfigError(f"{where}.size_mm: expected 2 numbers in (0, {MAX_LENGTH_MM:g}], got {list(size)}")
-    return {"size_m": (size[0] * MM, size[1] * MM), "angle_rad": read_angle(d, "angle_deg", where, 0.0),
-            **_parse_top_tolerance(d, where)}
+def select_region(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
+    """A region grown from a clicked seed (planar or smooth), or painted with a brush."""
+    p, n = workpiece.points_m, workpiece.normals
+    where = f"area {spec.describe()}"
+    if spec.seed_m is None:
+        mask = _largest_piece(workpiece, drawn.paint_mask(p, n, np.asarray(spec.points_m), spec.brush_radius_m,
+                                                          spec.normal_tolerance_rad, where))
+    elif spec.grow == "planar":
+        cand, seed = drawn.grow_planar(p, n, np.asarray(spec.seed_m), spec.angle_rad, spec.plane_tolerance_m, where)
+        idx = np.flatnonzero(cand)
+        labels = cluster_labels(p[idx], CLUSTER_CELL_M)
+        mask = np.zeros(len(p), bool)
+        mask[idx[labels == labels[np.searchsorted(idx, seed)]]] = True
+    else:
+        mask = drawn.grow_smooth(p, n, np.asarray(spec.seed_m), spec.angle_rad, where=where)
+    if mask.sum() < MIN_REGION_POINTS:
+        raise EmptyRegionError(f"{where}: only {int(mask.sum())} points in the region")
+    return [Region(workpiece.subset(mask), spec.label)]
 
 
-def _parse_face(d: dict[str, JobValue], where: str) -> dict[str, OptionValue]:
-    kw = _parse_top_tolerance(d, where)
-    face = d.get("face", "top")
-    if not isinstance(face, str) or face not in FACES:
-        raise ConfigError(f"{where}.face: expected one of {', '.join(FACES)}, got {short(face)}")
-    return {**kw, "face": face}
-
-
-def _parse_edges(d: dict[str, JobValue], where: str) -> dict[str, OptionValue]:
-    base = AreaSpec()
-    return {"angle_rad": read_number(d, "angle_deg", where, 30.0, hi=150.0) * DEG,
-            "min_length_m": read_length(d, "min_length_mm", where, base.min_length_m / MM),
-            "radius_m": read_number(d, "radius_mm", where, base.radius_m / MM, hi=MAX_EDGE_RADIUS_MM) * MM}
-
-
-def _parse_color(d: dict[str, JobValue], where: str) -> dict[str, OptionValue]:
-    base = AreaSpec()
-    if "rgb" not in d:
-        raise ConfigError(f"{where}.rgb: color mode needs a reference colour rgb: [r, g, b] (0..255)")
-    rgb = read_vector(d, "rgb", where, 3, base.rgb)
-    if min(rgb) < 0 or max(rgb) > 255:
-        raise ConfigError(f"{where}.rgb: expected 3 numbers in 0..255, got {list(rgb)}")
-    # CIELAB Delta E between any two sRGB colours is below 260
-    return {"rgb": rgb, "tolerance": read_number(d, "tolerance", where, base.tolerance, hi=300.0),
-            "min_area_m2": read_number(d, "min_area_mm2", where, base.min_area_m2 / MM**2, strict=False,
-                                       hi=MAX_LENGTH_MM ** 2) * MM**2}
-
-
-def _parse_box(d: dict[str, JobValue], where: str) -> dict[str, OptionValue]:
-    if "min_mm" not in d or "max_mm" not in d:
-        raise ConfigError(f"{where}: box mode needs min_mm: [x, y, z] and max_mm: [x, y, z] (base frame)")
-    lo = read_vector(d, "min_mm", where, 3, (), bound=MAX_LENGTH_MM)
-    hi = read_vector(d, "max_mm", where, 3, (), bound=MAX_LENGTH_MM)
-    if any(h <= l for l, h in zip(lo, hi)):
-        raise ConfigError(f"{where}: max_mm must exceed min_mm on every axis, got {list(lo)} .. {list(hi)}")
-    return {"min_m": tuple(v * MM for v in lo), "max_m": tuple(v * MM for v in hi)}
-
-
-def _mm_list(values: tuple[float, ...]) -> list[float]:
-    return [round(v / MM, 1) for v in values]
-
-
-#: The built-in modes (contracts section 5), in the order the job-file errors list them.
-BUILTIN: dict[str, SelectorEntry] = {
-    "center": SelectorEntry(select_center, ("size_mm", "angle_deg", "top_tolerance_deg"), _parse_center,
-                            lambda s: f"center (size_mm {_mm_list(s.size_m)})"),
-    "face": SelectorEntry(select_face, ("face", "top_tolerance_deg"), _parse_face, lambda s: f"face {s.face}"),
-    "edges": SelectorEntry(select_edges, ("angle_deg", "min_length_mm", "radius_mm"), _parse_edges,
-                           lambda s: f"edges (angle_deg {s.angle_rad / DEG:.0f}, min_length_mm "
-                                     f"{s.min_length_m / MM:.0f})", planner="edge"),
-    "color": SelectorEntry(select_color, ("rgb", "tolerance", "min_area_mm2"), _parse_color,
-                           lambda s: f"color (rgb {[round(c) for c in s.rgb]}, tolerance {s.tolerance:g})"),
-    "box": SelectorEntry(select_box, ("min_mm", "max_mm"), _parse_box,
-                         lambda s: f"box (min_mm {_mm_list(s.min_m)}, max_mm {_mm_list(s.max_m)})"),
-}
+def select_polyline(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
+    """A drawn polyline to follow: the densified line and the surface points along it."""
+    line = drawn.polyline_on_surface(workpiece.points_m, np.asarray(spec.points_m), f"area {spec.describe()}")
+    near = KDTree(workpiece.points_m).query_ball_point(line, spec.radius_m)
+    idx = np.unique(np.concatenate([np.asarray(i, dtype=np.int64) for i in near]))
+    return [Region(workpiece.subset(idx), spec.label, line)]

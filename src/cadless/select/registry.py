@@ -2,7 +2,7 @@
 
 :data:`SELECTORS` maps a mode to its :class:`~cadless.select.types.SelectorEntry` (the
 selector, its job-file keys and their reader, its description, the planner it forces).
-The built-in modes are those of :mod:`cadless.select.regions`; a new mode is one new file
+The built-in modes are those of :mod:`cadless.select.modes`; a new mode is one new file
 (a selector and, if it has keys, their reader) plus one :func:`register_selector` line.
 :func:`parse_area` reads a job's area mapping through the registry, :func:`select_regions`
 runs the mode.
@@ -16,7 +16,7 @@ from dataclasses import fields, replace
 from cadless.errors import ConfigError, EmptyRegionError
 from cadless.jobspec import AreaSpec, JobValue, check_keys, read_mapping
 from cadless.safeio import short
-from cadless.select.regions import BUILTIN
+from cadless.select.modes import BUILTIN
 from cadless.select.types import AreaParser, Region, Selector, SelectorEntry
 from cadless.surface import PointSet
 
@@ -26,9 +26,10 @@ _FIELDS = frozenset(f.name for f in fields(AreaSpec)) - {"mode", "label", "optio
 
 
 def register_selector(name: str, select: Selector, keys: tuple[str, ...] = (), parse: AreaParser | None = None,
-                      describe: Callable[[AreaSpec], str] | None = None, planner: str | None = None) -> None:
+                      describe: Callable[[AreaSpec], str] | None = None, planner: str | None = None,
+                      sharp: bool = False) -> None:
     """Register area mode ``name`` (see :class:`~cadless.select.types.SelectorEntry`)."""
-    SELECTORS[name] = SelectorEntry(select, tuple(keys), parse, describe, planner)
+    SELECTORS[name] = SelectorEntry(select, tuple(keys), parse, describe, planner, sharp)
 
 
 def parse_area(d: JobValue, where: str = "area") -> AreaSpec:
@@ -58,6 +59,12 @@ def planner_of(spec: AreaSpec, pattern: str) -> str:
     """The planner an area is covered with: the one its mode forces, else the job's ``pattern``."""
     entry = SELECTORS.get(spec.mode)
     return entry.planner if entry is not None and entry.planner else pattern
+
+
+def follows_sharp_edge(spec: AreaSpec) -> bool:
+    """Whether the area's regions follow a sharp edge (:attr:`SelectorEntry.sharp`)."""
+    entry = SELECTORS.get(spec.mode)
+    return entry is not None and entry.sharp
 
 
 def select_regions(workpiece: PointSet, spec: AreaSpec) -> list[Region]:

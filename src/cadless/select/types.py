@@ -66,7 +66,11 @@ class SelectorEntry:
     describe : callable or None
         ``AreaSpec -> str``: the mode and its values in job-file units, for messages.
     planner : str or None
-        The planner the mode always uses (``edges``: ``edge``); None: the job's ``path.pattern``.
+        The planner the mode always uses (``edges``, ``polyline``: ``edge``); None: the
+        job's ``path.pattern``.
+    sharp : bool
+        Its regions follow a sharp edge (``edges``): the waypoints are projected onto the
+        surface and smoothed over narrower neighbourhoods, not to round the corner off.
     """
 
     select: Selector
@@ -74,3 +78,4 @@ class SelectorEntry:
     parse: AreaParser | None = None
     describe: Callable[[AreaSpec], str] | None = None
     planner: str | None = None
+    sharp: bool = False

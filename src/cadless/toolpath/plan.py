@@ -15,7 +15,7 @@ import logging
 import numpy as np
 
 from cadless.errors import EmptyRegionError
-from cadless.select.registry import planner_of, select_regions
+from cadless.select.registry import follows_sharp_edge, planner_of, select_regions
 from cadless.select.types import Region
 from cadless.surface import PointSet
 from cadless.toolpath.job import AreaJob, PlanJob, check_waypoint_budget
@@ -42,7 +42,7 @@ MAX_TURN_RAD = np.radians(10.0)
 
 def modifier_chain(aj: AreaJob, surface: SurfaceIndex) -> list[Modifier]:
     """The modifiers applied to every pass of an area, in order."""
-    edge = planner_of(aj.area, aj.path.pattern) == "edge"
+    edge = follows_sharp_edge(aj.area)
     # On an edge, a wide position neighbourhood would pull the waypoint inside the rounded
     # corner: average positions over 1.5 mm there, over 3 mm on faces.
     project = ProjectToSurface(surface, position_radius_m=0.0015 if edge else 0.003, normal_radius_m=0.004,
