@@ -853,7 +853,7 @@ def _cmd_pick(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from cadless.robot.exporters import export_run
+    from cadless.export import export_run
 
     path = export_run(args.out, args.format, args.to)
     if path is not None:

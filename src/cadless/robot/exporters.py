@@ -11,18 +11,16 @@ from __future__ import annotations
 import csv
 import io
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 from cadless.errors import InputError
 from cadless.geometry import continuous_rotvecs
-from cadless.outdir import write_atomic
 from cadless.robot.safety import SafetyLimitError, SafetyLimits, check_trajectory
 from cadless.robot.urscript import URScriptConfig, trajectory_to_urscript
 from cadless.robot.urscript_lint import lint_program
-from cadless.trajectory import KIND_NAMES, Trajectory, read_trajectory, rounded, trajectory_to_json
+from cadless.trajectory import KIND_NAMES, Trajectory, rounded, trajectory_to_json
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,38 +107,3 @@ def export(traj: Trajectory, folder: str | os.PathLike, names: tuple[str, ...] =
     for p, text in texts:
         p.write_text(text)
     return [p for p, _ in texts]
-
-
-def export_run(out: str | os.PathLike, fmt: str, to: str | os.PathLike | None = None) -> Path | None:
-    """``cadless export OUT --format F [--to FILE]``: a run's trajectory in another format.
-
-    Reads ``OUT/trajectory.json`` (and the safety limits of the job in ``OUT/config.yaml``
-    for URScript) and writes ``to``: by default ``OUT/trajectory.csv`` or
-    ``OUT/program.script``, and stdout for json; ``-`` is stdout.
-
-    Returns
-    -------
-    Path or None
-        The file written (None for stdout).
-
-    Raises
-    ------
-    InputError
-        An unknown format, or no readable ``trajectory.json``.
-    """
-    if fmt not in EXPORT_FORMATS:
-        raise InputError(f"--format: expected one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
-    folder = Path(out)
-    traj = read_trajectory(folder / "trajectory.json")
-    ctx = ExportContext()
-    if (folder / "config.yaml").is_file():
-        from cadless.config import load_run_config  # deferred: the config pulls in every stage's options
-
-        ctx = ExportContext(limits=load_run_config(folder / "config.yaml").job.plan_job().limits)
-    # json: the run's own file, byte for byte (it already is the contract's format)
-    text = (folder / "trajectory.json").read_text() if fmt == "json" else EXPORTERS[EXPORT_FORMATS[fmt]](traj, ctx)
-    if to is None and fmt == "json" or to == "-":
-        sys.stdout.write(text)
-        return None
-    target = Path(to) if to is not None else folder / EXPORT_FORMATS[fmt]
-    return write_atomic(target, text)
