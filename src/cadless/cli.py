@@ -203,6 +203,12 @@ def _capture_modes() -> Iterable[str]:
     return MODES
 
 
+def _export_formats() -> Iterable[str]:
+    from cadless.robot.exporters import EXPORT_FORMATS
+
+    return EXPORT_FORMATS
+
+
 def _depth_encodings() -> Iterable[str]:
     from cadless.scan.importers.frame_folder import DEPTH_ENCODINGS
 
@@ -771,15 +777,13 @@ def _view_parsers(sub: Any) -> None:
                          "page to the network)")
     pk.set_defaults(func=_cmd_pick)
 
-    from cadless.robot.exporters import EXPORT_FORMATS
-
     ex = sub.add_parser(
         "export", help="write a run's trajectory as CSV, URScript or JSON",
         description="Convert OUT/trajectory.json to another format: csv (one row per waypoint, SI units: "
                     "segment, kind, x_m .. rz_rad, speed_m_s, force_n), urscript (the force-mode program for a "
                     "UR e-Series, as program.script) or json (trajectory.json itself, contracts section 2).")
     ex.add_argument("out", metavar="OUT", help="a run folder with trajectory.json")
-    ex.add_argument("--format", required=True, choices=list(EXPORT_FORMATS), help="output format (required)")
+    ex.add_argument("--format", required=True, choices=_Choices(_export_formats), help="output format (required)")
     ex.add_argument("--to", metavar="FILE",
                     help="where to write (default: OUT/trajectory.csv, OUT/program.script or stdout for json; "
                          "'-' for stdout)")

@@ -84,6 +84,13 @@ RUN_EXPORTS = ("trajectory.json", "program.script")
 EXPORT_FORMATS = {"csv": "trajectory.csv", "urscript": "program.script", "json": "trajectory.json"}
 
 
+def register_exporter(name: str, exporter: Exporter, fmt: str | None = None) -> None:
+    """Register an exporter writing file ``name``; ``fmt``: its ``cadless export --format`` name."""
+    EXPORTERS[name] = exporter
+    if fmt is not None:
+        EXPORT_FORMATS[fmt] = name
+
+
 def export(traj: Trajectory, folder: str | os.PathLike, names: tuple[str, ...] = RUN_EXPORTS,
            ctx: ExportContext | None = None) -> list[Path]:
     """Write the named exports into ``folder``; returns the paths written.

@@ -1,7 +1,8 @@
 """Dataset readers: ``cadless import SRC OUT_SCAN --format NAME`` converts to a scan folder.
 
 Each format is one module with one reader function ``(src, cfg) -> Dataset``, registered
-in :data:`READERS`; a new format is one new entry. Datasets give camera-to-world poses and
+in :data:`READERS` (:func:`register_reader`); a new format is one new file plus one
+registration line (``cadless import --format`` takes its choices from the registry). Datasets give camera-to-world poses and
 no robot: they become ``flange2base`` with an identity ``cam2flange``, ``scan.json`` has
 no ``robot`` entry, and ``scan.json`` ``source`` records where the data came from and
 that the poses are the dataset's camera poses (``"robot": null``).
@@ -36,7 +37,12 @@ READERS: dict[str, Reader] = {
     "tum": read_tum,
 }
 
-__all__ = ["READERS", "Dataset", "DatasetFrame", "ImportConfig", "import_dataset", "read_dataset"]
+__all__ = ["READERS", "Dataset", "DatasetFrame", "ImportConfig", "import_dataset", "read_dataset", "register_reader"]
+
+
+def register_reader(name: str, reader: Reader) -> None:
+    """Register dataset format ``name`` (``cadless import --format NAME``)."""
+    READERS[name] = reader
 
 
 def read_dataset(src: str | os.PathLike, fmt: str, cfg: ImportConfig = ImportConfig()) -> Dataset:
