@@ -1,6 +1,6 @@
 """Rigid transforms and the ``check_*`` validators used at the public boundary.
 
-Conventions (see ``docs/conventions.md``): a transform named ``a2b`` maps coordinates in
+Conventions (see ``docs/architecture.md``): a transform named ``a2b`` maps coordinates in
 frame ``a`` to frame ``b``: ``p_b = a2b @ p_a``. Matrices are 4x4 homogeneous, float64.
 """
 
