@@ -1,17 +1,20 @@
 """The pinhole camera of a scan: intrinsics, projection and back-projection.
 
-One camera type for every stage (as kornia's ``PinholeCamera``): the scan folder's
-``camera`` object, the simulator's sensor modes (:class:`cadless.scan.sensor.SensorMode`
-carries one), the views of visibility and plausibility checks. Pixel centres are at
-integer coordinates (OpenCV, Open3D); the optical frame is x right, y down, z forward.
-This module is a leaf: it imports no stage.
+:class:`CameraIntrinsics` is the scan folder's ``camera`` object. The pinhole maths
+(:func:`pixel_rays`, :func:`unproject`, :func:`project`, as kornia's ``PinholeCamera``) is
+written once, here, for any :class:`Pinhole`: the intrinsics, the simulator's sensor
+modes (:class:`cadless.scan.sensor.SensorMode`, which also gives its
+:class:`CameraIntrinsics`) and the evaluation's posed views
+(:class:`cadless.evaluate.distance.CameraView`). Pixel centres are at integer coordinates
+(OpenCV, Open3D); the optical frame is x right, y down, z forward. This module is a leaf:
+it imports no stage.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -22,6 +25,36 @@ from cadless.safeio import short
 #: anything is decoded): 16 MP is above every RGB-D camera's resolution (D415 colour
 #: 1920x1080, Azure Kinect colour 4096x3072, Zivid 2+ 2448x2048).
 MAX_IMAGE_PIXELS = 16 * 1024 * 1024
+
+
+class Pinhole(Protocol):
+    """What the pinhole maths reads of a camera: focal lengths and principal point, pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def pixel_rays(camera: Pinhole, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) float64, camera optical frame: ``((u - cx) / fx, (v - cy) / fy, 1)`` through
+    pixels ``u``, ``v`` (N,) (a ray parameter along it is the depth along the optical axis)."""
+    u = np.asarray(u)
+    return np.stack([(u - camera.cx) / camera.fx, (np.asarray(v) - camera.cy) / camera.fy, np.ones(u.size)], 1)
+
+
+def unproject(camera: Pinhole, u: np.ndarray, v: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+    """(N, 3) float64, camera optical frame, metres: the points at depth ``depth_m`` (N,)
+    along the optical axis seen at pixels ``u``, ``v`` (N,)."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    return np.column_stack([(u - camera.cx) / camera.fx * d, (v - camera.cy) / camera.fy * d, d])
+
+
+def project(camera: Pinhole, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates ``(u, v)``, each (N,) float64, of points (N, 3) in the camera
+    optical frame (in front of the camera: z > 0)."""
+    q = np.asarray(points_cam, dtype=np.float64)
+    return q[:, 0] / q[:, 2] * camera.fx + camera.cx, q[:, 1] / q[:, 2] * camera.fy + camera.cy
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from cadless.camera import project, unproject
 from cadless.errors import StageError
 
 log = logging.getLogger(__name__)
@@ -447,8 +448,7 @@ def _draw_points(z: np.ndarray, camera: Any, samples: int, rng: np.random.Genera
         u, v = u[keep], v[keep]
 
     def point(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d = z[vv, uu].astype(np.float64)
-        return np.column_stack([(uu - camera.cx) / camera.fx * d, (vv - camera.cy) / camera.fy * d, d])
+        return unproject(camera, uu, vv, z[vv, uu])
 
     nrm = np.cross(point(u + step, v) - point(u - step, v), point(u, v + step) - point(u, v - step)) @ cam2base[:3, :3].T
     axis = np.argmax(np.abs(nrm), axis=1)
@@ -476,14 +476,12 @@ def _point_to_plane(z: np.ndarray, camera: Any, q: np.ndarray, step: int
     q = q[front]
     if not len(q):
         return None
-    u = np.rint(q[:, 0] / q[:, 2] * camera.fx + camera.cx).astype(np.int64)
-    v = np.rint(q[:, 1] / q[:, 2] * camera.fy + camera.cy).astype(np.int64)
+    u, v = (np.rint(c).astype(np.int64) for c in project(camera, q))
     inside = (u >= step) & (u < w - step) & (v >= step) & (v < h - step)
     q, u, v = q[inside], u[inside], v[inside]
 
     def point(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d = z[vv, uu].astype(np.float64)
-        return np.column_stack([(uu - camera.cx) / camera.fx * d, (vv - camera.cy) / camera.fy * d, d])
+        return unproject(camera, uu, vv, z[vv, uu])
 
     p = point(u, v)
     du = point(u + step, v) - point(u - step, v)

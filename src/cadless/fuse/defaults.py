@@ -59,7 +59,7 @@ from cadless.errors import InputError
 from cadless.fuse.config import DEFAULT_TRUNC_VOXELS, DEFAULT_VOXEL_M, FusionConfig
 from cadless.geometry import AxisBox, invert_transform, transform_points
 from cadless.scan.depth_scale import PLAUSIBLE_MEDIAN_DEPTH_M, check_depth_scale
-from cadless.camera import CameraIntrinsics
+from cadless.camera import CameraIntrinsics, pixel_rays
 
 #: The reference voxel: the papers' 1.3 mm for the D415 in their cell.
 REFERENCE_VOXEL_M = DEFAULT_VOXEL_M
@@ -191,8 +191,7 @@ def sample_depths(depths: Sequence[np.ndarray], camera: CameraIntrinsics,
     views = np.unique(np.linspace(0, n - 1, min(n, max_views)).round().astype(np.int64))
     s = max(1, camera.width // STATS_SAMPLES_PER_ROW)
     v, u = np.mgrid[0:camera.height:s, 0:camera.width:s]
-    rays = np.stack([(u.ravel() - camera.cx) / camera.fx, (v.ravel() - camera.cy) / camera.fy,
-                     np.ones(u.size)], 1)
+    rays = pixel_rays(camera, u.ravel(), v.ravel())
     zs, pts, idx, density = [], [], [], []
     total = 0
     density_views = set(views[np.unique(np.linspace(0, len(views) - 1, min(len(views), 4)).round().astype(int))])

@@ -17,7 +17,7 @@ import numpy as np
 
 from cadless.errors import EmptyRegionError
 from cadless.geometry import AxisBox, invert_transform, transform_points
-from cadless.camera import CameraIntrinsics
+from cadless.camera import CameraIntrinsics, pixel_rays
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,7 @@ def infer_working_volume(cam2base: np.ndarray, camera: CameraIntrinsics,
     v, u = np.mgrid[0:camera.height:s, 0:camera.width:s]
     u = u.ravel().astype(np.float64)
     v = v.ravel().astype(np.float64)
-    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], 1)
+    rays = pixel_rays(camera, u, v)
     center = convergence_point(cam2base, camera, depths)
     dist = np.linalg.norm(cam2base[:, :3, 3] - center, axis=1)
     ray_len = np.linalg.norm(rays, axis=1)

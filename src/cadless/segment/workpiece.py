@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cadless.camera import pixel_rays
 from cadless.errors import InputError, PlaneNotFoundError, WorkpieceNotFoundError
 from cadless.geometry import AxisBox
 from cadless.segment.filters import (cluster_labels, crop_mask, statistical_inliers,
@@ -253,8 +254,7 @@ def scene_volume(cam2base: np.ndarray, camera, depths, stride_px: int = 8, max_r
     from cadless.errors import EmptyRegionError
 
     v, u = np.mgrid[0:camera.height:stride_px, 0:camera.width:stride_px]
-    rays = np.stack([(u.ravel() - camera.cx) / camera.fx, (v.ravel() - camera.cy) / camera.fy,
-                     np.ones(u.size)], 1)
+    rays = pixel_rays(camera, u.ravel(), v.ravel())
     pts = []
     for c, d in zip(cam2base, depths):
         z = d[::stride_px, ::stride_px].ravel() / camera.depth_scale

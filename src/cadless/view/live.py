@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from cadless.camera import pixel_rays, unproject
 from cadless.surface import PointSet
 from cadless.view import payload
 from cadless.view.summary import program_summary
@@ -55,7 +56,7 @@ def depth_points(depth: np.ndarray, color: np.ndarray, camera: Any, cam2base: np
     z = depth[v, u].astype(np.float64) / camera.depth_scale
     ok = z > 0
     u, v, z = u[ok], v[ok], z[ok]
-    points_cam = np.column_stack([(u - camera.cx) * z / camera.fx, (v - camera.cy) * z / camera.fy, z])
+    points_cam = unproject(camera, u, v, z)
     points_base = points_cam @ cam2base[:3, :3].T + cam2base[:3, 3]
     return points_base, color[v, u].astype(np.float64) / 255.0
 
@@ -63,8 +64,7 @@ def depth_points(depth: np.ndarray, color: np.ndarray, camera: Any, cam2base: np
 def frustum_lines(camera: Any, cam2base: np.ndarray, depth_m: float = FRUSTUM_M) -> np.ndarray:
     """(5, 3) metres, base frame: the camera centre, then the image corners at ``depth_m``."""
     corners = np.array([[0, 0], [camera.width, 0], [camera.width, camera.height], [0, camera.height]], float)
-    rays = np.column_stack([(corners[:, 0] - camera.cx) / camera.fx, (corners[:, 1] - camera.cy) / camera.fy,
-                            np.ones(4)]) * depth_m
+    rays = pixel_rays(camera, corners[:, 0], corners[:, 1]) * depth_m
     pts = np.vstack([np.zeros(3), rays])
     return pts @ cam2base[:3, :3].T + cam2base[:3, 3]
 
