@@ -13,6 +13,7 @@ at 0.5 m and a room at 3 m).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,20 +34,7 @@ def depth_edge_mask(depth: np.ndarray, jump: float, band_px: int = 1) -> np.ndar
     -------
     (H, W) bool
     """
-    d = depth.astype(np.float32)
-    valid = d > 0
-    edge = np.zeros(d.shape, bool)
-    for axis in (0, 1):
-        diff = np.abs(np.diff(d, axis=axis))
-        both = valid[1:, :] & valid[:-1, :] if axis == 0 else valid[:, 1:] & valid[:, :-1]
-        jumpy = (diff > jump) & both
-        if axis == 0:
-            edge[1:, :] |= jumpy
-            edge[:-1, :] |= jumpy
-        else:
-            edge[:, 1:] |= jumpy
-            edge[:, :-1] |= jumpy
-    return _grow(edge, band_px)
+    return _pair_edges(depth.astype(np.float32), lambda a, b: np.abs(a - b) > jump, band_px)
 
 
 def relative_jump_mask(depth: np.ndarray, depth_scale: float, fx_px: float, noise_m_per_m2: float,
@@ -87,17 +75,25 @@ def relative_jump_mask(depth: np.ndarray, depth_scale: float, fx_px: float, nois
     -------
     (H, W) bool
     """
-    d = depth.astype(np.float32)
-    valid = d > 0
     slope = np.float32(math.tan(math.radians(max_incidence_deg)) / fx_px)   # per unit of depth
     quad = np.float32(k_sigma * math.sqrt(2.0) * noise_m_per_m2 / depth_scale)  # per unit^2
+
+    def is_jump(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        zm = 0.5 * (a + b)
+        return np.abs(a - b) > zm * slope + zm * zm * quad + 1.0
+
+    return _pair_edges(depth.astype(np.float32), is_jump, band_px)
+
+
+def _pair_edges(d: np.ndarray, is_jump: Callable[[np.ndarray, np.ndarray], np.ndarray], band_px: int) -> np.ndarray:
+    """(H, W) bool: both pixels of every pair of neighbours (rows, then columns) that both
+    have depth and ``is_jump(next, previous)`` says differ too much, grown by ``band_px``."""
+    valid = d > 0
     edge = np.zeros(d.shape, bool)
     for axis in (0, 1):
-        a = d[1:, :] if axis == 0 else d[:, 1:]
-        b = d[:-1, :] if axis == 0 else d[:, :-1]
+        a, b = (d[1:, :], d[:-1, :]) if axis == 0 else (d[:, 1:], d[:, :-1])
         both = valid[1:, :] & valid[:-1, :] if axis == 0 else valid[:, 1:] & valid[:, :-1]
-        zm = 0.5 * (a + b)
-        jumpy = (np.abs(a - b) > zm * slope + zm * zm * quad + 1.0) & both
+        jumpy = is_jump(a, b) & both
         if axis == 0:
             edge[1:, :] |= jumpy
             edge[:-1, :] |= jumpy
