@@ -76,13 +76,7 @@ def load_job(path: str | os.PathLike) -> Job:
         ``cell.working_area``.
     """
     p = Path(path)
-    try:
-        doc = load_yaml(p, "job file")
-    except ConfigError:
-        raise
-    except InputError as exc:
-        raise ConfigError(str(exc)) from None
-    return job_from_dict(doc or {}, str(p))
+    return job_from_dict(_load_yaml(p, "job file") or {}, str(p))
 
 
 def job_from_dict(doc: Any, where: str = "job") -> Job:
@@ -194,13 +188,17 @@ def run_config_from_dict(doc: Any, where: str = "config") -> RunConfig:
 
 def load_run_config(path: str | os.PathLike) -> RunConfig:
     p = Path(path)
+    return run_config_from_dict(_load_yaml(p, "config file"), str(p))
+
+
+def _load_yaml(p: Path, what: str) -> object:
+    """The parsed YAML of ``p``; a file that cannot be read is a :class:`ConfigError` too."""
     try:
-        doc = load_yaml(p, "config file")
+        return load_yaml(p, what)
     except ConfigError:
         raise
     except InputError as exc:
         raise ConfigError(str(exc)) from None
-    return run_config_from_dict(doc, str(p))
 
 
 def _from_dict(cls: type, doc: dict[str, Any], where: str) -> Any:
