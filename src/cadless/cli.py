@@ -227,7 +227,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="log more on stderr: -v progress and warnings, -vv debug (default: errors only)")
     p.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     sub = p.add_subparsers(title="commands", metavar="COMMAND")
+    for add in (_demo_parser, _simulate_parser, _run_parser, _evaluate_parser, _bench_parser, _plan_parser,
+                _view_parsers, _device_parsers):
+        add(sub)
+    return p
 
+
+def _demo_parser(sub: Any) -> None:
     d = sub.add_parser("demo", help="the whole job on the built-in simulated cell", description=(
         "Simulate the papers' 127 x 99 x 40 mm box on a table scanned by a UR5e with a RealSense D415 "
         "(stop-and-go views, realistic sensor and robot errors), reconstruct it from the robot poses, plan a "
@@ -245,6 +251,8 @@ def _parser() -> argparse.ArgumentParser:
     _overwrite_arg(d, "replace an existing DIR and DIR-scan")
     d.set_defaults(func=_cmd_demo)
 
+
+def _simulate_parser(sub: Any) -> None:
     s = sub.add_parser("simulate", help="write a scan folder from the simulated cell", description=(
         "Render a scan folder (contracts section 1: scan.json, colour and depth PNGs) of a simulated UR5e + "
         "RGB-D camera cell, with the ground truth in OUT_SCAN/truth/ (the true surface and every simulated "
@@ -253,6 +261,8 @@ def _parser() -> argparse.ArgumentParser:
     _simulate_args(s)
     s.set_defaults(func=_cmd_simulate)
 
+
+def _run_parser(sub: Any) -> None:
     r = sub.add_parser("run", help="reconstruct a scan and plan the program: model, workpiece, trajectory, report",
                        description=(
         "Fuse the scan's frames into a coloured mesh (camera poses from the robot, odometry or both), find the "
@@ -283,6 +293,8 @@ def _parser() -> argparse.ArgumentParser:
     _live_args(r)
     r.set_defaults(func=_cmd_run)
 
+
+def _evaluate_parser(sub: Any) -> None:
     e = sub.add_parser("evaluate", help="measure a run: distance to the true surface or CAD, touch-stop, force",
                        description=(
         "Fill metrics.json accuracy: distance of the workpiece to the true surface (--truth) or a CAD model "
@@ -307,6 +319,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="skip the force-controlled execution in MuJoCo (touch-stop only)")
     e.set_defaults(func=_cmd_evaluate)
 
+
+def _bench_parser(sub: Any) -> None:
     bn = sub.add_parser("bench", help="benchmarks: the papers' Table 1 + the straightforward baseline",
                         description=(
         "Time and measure the papers' Table 1 cases (robot poses with 5 and 8 views, odometry with 100 images) "
@@ -316,10 +330,6 @@ def _parser() -> argparse.ArgumentParser:
 
     _bench_arguments(bn)
     bn.set_defaults(func=_cmd_bench)
-    _plan_parser(sub)
-    _view_parsers(sub)
-    _device_parsers(sub)
-    return p
 
 
 def _simulate_args(s: argparse.ArgumentParser) -> None:
