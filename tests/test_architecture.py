@@ -37,7 +37,6 @@ APP_LAYER = 7
 KNOWN_LONG = {
     "pipeline.py:run": 206,                                # issue 17 (helper serve) rebuilds the pipeline
     "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
-    "report/html.py:build_report": 178,                    # issue 12: one function per report section
     "benchmark.py:markdown": 112,                          # issue 12: the bench harness moves to bench/
     "robot/kinematics.py:check_reachable_chain": 106,      # issue 12
     "scan/sensor.py:apply_depth_errors": 105,              # issue 12

@@ -187,8 +187,25 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
     """
     gen = np.random.default_rng(rng)
     ev = evaluation or {}
-    t = metrics.get("timings_s", {})
     acc = metrics.get("accuracy")
+    ta, fo = metrics.get("trajectory_accuracy"), metrics.get("force")
+    parts = _header(metrics)
+    parts += _key_figures(metrics, acc)
+    parts += poses_section(metrics)
+    parts += _execution_figures(ta, fo)
+    parts += _view_section(model_points, model_colors, workpiece_points, trajectory_points, trajectory, cfg, gen)
+    if acc:
+        parts += _accuracy_section(acc, cad_samples, cad_sample_error_m, cfg, gen)
+    if ta and ev.get("touch"):
+        parts += _touch_section(ta, ev["touch"])
+    if fo and ev.get("force"):
+        parts += _force_section(fo, ev["force"])
+    parts += _tail(metrics.get("timings_s", {}), config_text)
+    return "".join(parts)
+
+
+def _header(metrics: dict[str, Any]) -> list[str]:
+    """Title, what was scanned and when, and the run's warnings."""
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>cadless report</title>"
              f"<style>{CSS}</style></head><body>",
              "<h1>cadless report</h1>",
@@ -198,21 +215,27 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
              f"{_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>"]
     for w in metrics.get("warnings", []) or []:
         parts.append(f"<p class='warn'>warning: {html.escape(str(w))}</p>")
+    return parts
 
-    parts += _key_figures(metrics, acc)
-    parts += poses_section(metrics)
-    ta, fo = metrics.get("trajectory_accuracy"), metrics.get("force")
-    if ta or fo:
-        krows = []
-        if ta:
-            e = ta["abs_error_m"]
-            krows.append(["trajectory height error, touch-stop (mm)", _mm(e["min"]), _mm(e["mean"]), _mm(e["max"])])
-        for r in (fo or {}).get("runs", []):
-            krows.append([f"contact force at {r['setpoint_n']:g} N: min / mean / max (N)", f"{r['min_n']:.2f}",
-                          f"{r['mean_n']:.2f}", f"{r['max_n']:.2f}"])
-        parts.append(_table(["", "min", "mean", "max"], krows))
 
-    # ---- 3D view
+def _execution_figures(ta: dict[str, Any] | None, fo: dict[str, Any] | None) -> list[str]:
+    """The touch-stop and force figures in one table (empty before evaluation)."""
+    if not (ta or fo):
+        return []
+    krows = []
+    if ta:
+        e = ta["abs_error_m"]
+        krows.append(["trajectory height error, touch-stop (mm)", _mm(e["min"]), _mm(e["mean"]), _mm(e["max"])])
+    for r in (fo or {}).get("runs", []):
+        krows.append([f"contact force at {r['setpoint_n']:g} N: min / mean / max (N)", f"{r['min_n']:.2f}",
+                      f"{r['mean_n']:.2f}", f"{r['max_n']:.2f}"])
+    return [_table(["", "min", "mean", "max"], krows)]
+
+
+def _view_section(model_points: np.ndarray | None, model_colors: np.ndarray | None,
+                  workpiece_points: np.ndarray | None, trajectory_points: np.ndarray | None,
+                  trajectory: Trajectory | None, cfg: ReportConfig, gen: np.random.Generator) -> list[str]:
+    """The 3D view of model, workpiece and tool path."""
     layers = []
     if model_points is not None and len(model_points):
         i = _subsample(len(model_points), cfg.max_model_points, gen)
@@ -225,107 +248,116 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
         layers += _path_layers(trajectory)
     elif trajectory_points is not None and len(trajectory_points):
         layers.append(_layer("trajectory", trajectory_points, color="#e02020", kind="line", size=2))
-    if layers:
-        parts += ["<h2>Model, workpiece and trajectory</h2>", _view("view3d", layers)]
-        if trajectory is not None:
-            parts.append("<p class='note'>Red: the tool in contact (one polyline per segment, labelled "
-                         "<i>segment: area</i>); grey dashed: free travel, approach and retract moves. Axes: the "
-                         "robot base frame's directions at the corner of the data.</p>")
+    if not layers:
+        return []
+    parts = ["<h2>Model, workpiece and trajectory</h2>", _view("view3d", layers)]
+    if trajectory is not None:
+        parts.append("<p class='note'>Red: the tool in contact (one polyline per segment, labelled "
+                     "<i>segment: area</i>); grey dashed: free travel, approach and retract moves. Axes: the "
+                     "robot base frame's directions at the corner of the data.</p>")
+    return parts
 
-    # ---- Model accuracy
-    if acc:
-        parts.append("<h2>Model accuracy</h2>")
-        vmax = cfg.colormap_max_m
-        if cad_samples is not None and cad_sample_error_m is not None and len(cad_samples):
-            i = _subsample(len(cad_samples), cfg.max_cad_points, gen)
-            err = np.asarray(cad_sample_error_m)[i]
-            rgb = error_colors(np.nan_to_num(err, nan=0.0), vmax)
-            rgb[~np.isfinite(err)] = (190, 190, 190)
-            parts.append("<p class='note'>Each true-surface point coloured by the distance to the CAD of its nearest "
-                         f"reconstructed point (blue 0 mm to red ≥ {vmax * 1e3:g} mm; grey: no reconstructed point "
-                         "within 2 mm).</p>")
-            parts.append(_view("viewcad", [_layer("CAD points, error colour", cad_samples[i], rgb=rgb, size=2)],
-                               height=460))
-            parts.append(colour_bar(vmax * 1e3, "distance of the nearest reconstructed point to the CAD (mm)",
-                                    missing="no reconstructed point within 2 mm"))
-        to_cad_meaningful = acc.get("meaningful", {}).get("to_cad", True)
-        h = acc.get("histogram")
-        if h and to_cad_meaningful:
-            edges = np.asarray(h["edges_m"]) * 1000
-            centres = 0.5 * (edges[:-1] + edges[1:]) / 1000
-            cols = hex_colors(error_colors(centres, vmax))
-            parts.append(histogram_plot(edges.tolist(), h["counts"], "Distance of workpiece points to the true "
-                                        "surface", "distance (mm)", colors=cols))
-        if to_cad_meaningful:
-            s = acc["to_cad"]
-            parts.append(_table(["workpiece → CAD (mm)", "min", "mean", "median", "p95", "max"],
-                                [["", _mm(s["min"], 4), _mm(s["mean"]), _mm(s["median"]), _mm(s["p95"]),
-                                  _mm(s["max"])]]))
-        fc = acc.get("from_cad", {})
-        if not to_cad_meaningful and "median" in fc:
-            parts.append(_table(["CAD → reconstruction (mm)", "min", "mean", "median", "p95", "max"],
-                                [["", _mm(fc["min"], 4), _mm(fc["mean"]), _mm(fc["median"]), _mm(fc["p95"]),
-                                  _mm(fc["max"])]]))
-            parts.append(f"<p class='note'>Workpiece → CAD is not shown: "
-                         f"{html.escape(str(acc['meaningful'].get('why', '')))}.</p>")
-        if "coverage" in fc:
-            over = html.escape(str(fc.get("coverage_over", "")))
-            parts.append(f"<p class='note'>Coverage: {100 * fc['coverage']:.1f} % of the {over} "
-                         f"within {fc.get('coverage_threshold_m', 0.002) * 1e3:g} mm of a reconstructed point.</p>")
-        al = acc.get("alignment_info") or {}
-        if acc.get("alignment") not in (None, "none"):
-            parts.append(f"<p class='note'>Alignment {html.escape(str(acc['alignment']))}: "
-                         f"{html.escape(json.dumps(al, default=str)[:400])}</p>")
 
-    # ---- Trajectory accuracy
-    tc = ev.get("touch")
-    if ta and tc:
-        s_mm = [x * 1000 for x in tc["path_s_m"]]
-        gen_z = [z * 1000 for z in tc["generated_z_m"]]
-        tou_z = [None if z is None else z * 1000 for z in tc["touched_z_m"]]
-        mg, mt = float(np.mean(gen_z)), float(np.nanmean([z for z in tou_z if z is not None]))
-        parts += ["<h2>Trajectory accuracy (touch-stop)</h2>",
-                  "<p class='note'>At each contact waypoint the tool moves along tool z until it meets the true "
-                  "surface; error = generated minus touched height. Dashed: the means.</p>",
-                  line_plot([("generated (model)", s_mm, gen_z), ("touched (true surface)", s_mm, tou_z),
-                             ("mean generated", [s_mm[0], s_mm[-1]], [mg, mg]),
-                             ("mean touched", [s_mm[0], s_mm[-1]], [mt, mt])],
-                            "Height along the path", "path (mm)", "height z (mm)",
-                            dashed=("mean generated", "mean touched")),
-                  line_plot([("error", s_mm, [None if b is None else a - b for a, b in zip(gen_z, tou_z)])],
-                            "Height error along the path", "path (mm)", "generated − touched (mm)"),
-                  _table(["|error| (mm)", "min", "mean", "max", "p95", "signed mean", "missed"],
-                         [["", _mm(ta["abs_error_m"]["min"]), _mm(ta["abs_error_m"]["mean"]),
-                           _mm(ta["abs_error_m"]["max"]), _mm(ta["abs_error_m"]["p95"]),
-                           _mm(ta["signed_error_m"]["mean"]), ta["missed"]]])]
+def _accuracy_section(acc: dict[str, Any], cad_samples: np.ndarray | None, cad_sample_error_m: np.ndarray | None,
+                      cfg: ReportConfig, gen: np.random.Generator) -> list[str]:
+    """Model accuracy: the CAD colour map, the histogram, the distance tables, coverage, alignment."""
+    parts = ["<h2>Model accuracy</h2>"]
+    vmax = cfg.colormap_max_m
+    if cad_samples is not None and cad_sample_error_m is not None and len(cad_samples):
+        i = _subsample(len(cad_samples), cfg.max_cad_points, gen)
+        err = np.asarray(cad_sample_error_m)[i]
+        rgb = error_colors(np.nan_to_num(err, nan=0.0), vmax)
+        rgb[~np.isfinite(err)] = (190, 190, 190)
+        parts.append("<p class='note'>Each true-surface point coloured by the distance to the CAD of its nearest "
+                     f"reconstructed point (blue 0 mm to red ≥ {vmax * 1e3:g} mm; grey: no reconstructed point "
+                     "within 2 mm).</p>")
+        parts.append(_view("viewcad", [_layer("CAD points, error colour", cad_samples[i], rgb=rgb, size=2)],
+                           height=460))
+        parts.append(colour_bar(vmax * 1e3, "distance of the nearest reconstructed point to the CAD (mm)",
+                                missing="no reconstructed point within 2 mm"))
+    to_cad_meaningful = acc.get("meaningful", {}).get("to_cad", True)
+    h = acc.get("histogram")
+    if h and to_cad_meaningful:
+        edges = np.asarray(h["edges_m"]) * 1000
+        centres = 0.5 * (edges[:-1] + edges[1:]) / 1000
+        cols = hex_colors(error_colors(centres, vmax))
+        parts.append(histogram_plot(edges.tolist(), h["counts"], "Distance of workpiece points to the true "
+                                    "surface", "distance (mm)", colors=cols))
+    if to_cad_meaningful:
+        s = acc["to_cad"]
+        parts.append(_table(["workpiece → CAD (mm)", "min", "mean", "median", "p95", "max"],
+                            [["", _mm(s["min"], 4), _mm(s["mean"]), _mm(s["median"]), _mm(s["p95"]),
+                              _mm(s["max"])]]))
+    fc = acc.get("from_cad", {})
+    if not to_cad_meaningful and "median" in fc:
+        parts.append(_table(["CAD → reconstruction (mm)", "min", "mean", "median", "p95", "max"],
+                            [["", _mm(fc["min"], 4), _mm(fc["mean"]), _mm(fc["median"]), _mm(fc["p95"]),
+                              _mm(fc["max"])]]))
+        parts.append(f"<p class='note'>Workpiece → CAD is not shown: "
+                     f"{html.escape(str(acc['meaningful'].get('why', '')))}.</p>")
+    if "coverage" in fc:
+        over = html.escape(str(fc.get("coverage_over", "")))
+        parts.append(f"<p class='note'>Coverage: {100 * fc['coverage']:.1f} % of the {over} "
+                     f"within {fc.get('coverage_threshold_m', 0.002) * 1e3:g} mm of a reconstructed point.</p>")
+    al = acc.get("alignment_info") or {}
+    if acc.get("alignment") not in (None, "none"):
+        parts.append(f"<p class='note'>Alignment {html.escape(str(acc['alignment']))}: "
+                     f"{html.escape(json.dumps(al, default=str)[:400])}</p>")
+    return parts
 
-    # ---- Force
-    fcur = ev.get("force")
-    if fo and fcur:
-        parts += ["<h2>Contact force along the path (simulated force mode)</h2>",
-                  f"<p class='note'>{html.escape(fo.get('backend', ''))}: the UR5e built from its DH table follows the "
-                  "trajectory in force mode along tool z on the true workpiece (heightfield); force measured at the "
-                  f"flange. {html.escape(fo.get('definition', ''))}.</p>"]
-        for key, c in fcur.items():
-            parts.append(line_plot([("force", c["time_s"], c["force_n"]), ("setpoint", c["time_s"], c["setpoint_n"])],
-                                   f"Contact force, setpoint {key} N", "time in contact (s)", "force (N)",
-                                   height=220))
-        parts.append(_table(["setpoint (N)", "mean (N)", "std (N)", "min (N)", "max (N)", "contact lost (% path)",
-                             "contact lost (% time)", "real-time factor"],
-                            [[f"{r['setpoint_n']:g}", f"{r['mean_n']:.2f}", f"{r['std_n']:.2f}", f"{r['min_n']:.2f}",
-                              f"{r['max_n']:.2f}", f"{100 * r['contact_lost_path_fraction']:.2f}",
-                              f"{100 * r['contact_lost_time_fraction']:.2f}",
-                              f"{r.get('execution', {}).get('real_time_factor', float('nan')):.1f}x"]
-                             for r in fo.get("runs", [])]))
 
-    # ---- Timings and config
-    if t:
-        parts += ["<h2>Timings</h2>", _table(["stage", "seconds"], [[k, f"{v:.3f}"] for k, v in t.items()])]
+def _touch_section(ta: dict[str, Any], tc: dict[str, Any]) -> list[str]:
+    """Trajectory accuracy: generated and touched heights along the path."""
+    s_mm = [x * 1000 for x in tc["path_s_m"]]
+    gen_z = [z * 1000 for z in tc["generated_z_m"]]
+    tou_z = [None if z is None else z * 1000 for z in tc["touched_z_m"]]
+    mg, mt = float(np.mean(gen_z)), float(np.nanmean([z for z in tou_z if z is not None]))
+    return ["<h2>Trajectory accuracy (touch-stop)</h2>",
+            "<p class='note'>At each contact waypoint the tool moves along tool z until it meets the true "
+            "surface; error = generated minus touched height. Dashed: the means.</p>",
+            line_plot([("generated (model)", s_mm, gen_z), ("touched (true surface)", s_mm, tou_z),
+                       ("mean generated", [s_mm[0], s_mm[-1]], [mg, mg]),
+                       ("mean touched", [s_mm[0], s_mm[-1]], [mt, mt])],
+                      "Height along the path", "path (mm)", "height z (mm)",
+                      dashed=("mean generated", "mean touched")),
+            line_plot([("error", s_mm, [None if b is None else a - b for a, b in zip(gen_z, tou_z)])],
+                      "Height error along the path", "path (mm)", "generated − touched (mm)"),
+            _table(["|error| (mm)", "min", "mean", "max", "p95", "signed mean", "missed"],
+                   [["", _mm(ta["abs_error_m"]["min"]), _mm(ta["abs_error_m"]["mean"]),
+                     _mm(ta["abs_error_m"]["max"]), _mm(ta["abs_error_m"]["p95"]),
+                     _mm(ta["signed_error_m"]["mean"]), ta["missed"]]])]
+
+
+def _force_section(fo: dict[str, Any], fcur: dict[str, Any]) -> list[str]:
+    """Contact force along the path, per setpoint, and its table."""
+    parts = ["<h2>Contact force along the path (simulated force mode)</h2>",
+             f"<p class='note'>{html.escape(fo.get('backend', ''))}: the UR5e built from its DH table follows the "
+             "trajectory in force mode along tool z on the true workpiece (heightfield); force measured at the "
+             f"flange. {html.escape(fo.get('definition', ''))}.</p>"]
+    for key, c in fcur.items():
+        parts.append(line_plot([("force", c["time_s"], c["force_n"]), ("setpoint", c["time_s"], c["setpoint_n"])],
+                               f"Contact force, setpoint {key} N", "time in contact (s)", "force (N)",
+                               height=220))
+    parts.append(_table(["setpoint (N)", "mean (N)", "std (N)", "min (N)", "max (N)", "contact lost (% path)",
+                         "contact lost (% time)", "real-time factor"],
+                        [[f"{r['setpoint_n']:g}", f"{r['mean_n']:.2f}", f"{r['std_n']:.2f}", f"{r['min_n']:.2f}",
+                          f"{r['max_n']:.2f}", f"{100 * r['contact_lost_path_fraction']:.2f}",
+                          f"{100 * r['contact_lost_time_fraction']:.2f}",
+                          f"{r.get('execution', {}).get('real_time_factor', float('nan')):.1f}x"]
+                         for r in fo.get("runs", [])]))
+    return parts
+
+
+def _tail(timings: dict[str, float], config_text: str) -> list[str]:
+    """Timings, the configuration, and the viewer's script."""
+    parts: list[str] = []
+    if timings:
+        parts += ["<h2>Timings</h2>", _table(["stage", "seconds"], [[k, f"{v:.3f}"] for k, v in timings.items()])]
     if config_text:
         parts += ["<h2>Configuration</h2>", "<p class='note'>Each key links to its meaning below (the same "
                   "text as docs/config.md and docs/jobs.md of cadless).</p>", config_dump(config_text)]
     parts.append(f"<script>{VIEWER_JS}</script></body></html>")
-    return "".join(parts)
+    return parts
 
 
 def _path_layers(traj: Trajectory) -> list[dict[str, Any]]:
