@@ -116,70 +116,84 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
            f"  set_payload({_f(traj.payload_kg)}, [{', '.join(_f(v) for v in traj.cog_m)}])",
            f"  force_mode_set_damping({_f(cfg.damping)})",
            f"  force_mode_set_gain_scaling({_f(cfg.gain_scaling)})",
-           "",
-           "  # Touch-stop: move along the unit direction d (base frame) at speed v until the tool",
-           "  # touches, at most max_travel metres; then go back to the first contact pose.",
-           "  def cadless_touch_stop(d, v, max_travel):",
-           "    local xd = [d[0] * v, d[1] * v, d[2] * v, 0, 0, 0]",
-           "    local t = 0",
-           "    local steps = 0",
-           "    while steps == 0:",
-           "      if t > max_travel / v:",
-           "        stopl(1.0)",
-           "        popup(\"cadless: no contact within the touch-stop travel\", title=\"cadless\", error=True, blocking=True)",
-           "        halt",
-           "      end",
-           "      speedl(xd, 0.5, 0.008)",
-           "      t = t + 0.008",
-           "      steps = tool_contact(xd)",
-           "    end",
-           "    stopl(3.0)",
-           "    movel(get_forward_kin(get_actual_joint_positions_history(steps)), a=0.1, v=v)",
-           "  end",
            ""]
+    out += _TOUCH_STOP
     for si, seg in enumerate(traj.split()):
-        c = np.flatnonzero(seg.kind == CONTACT)
-        if len(c) == 0:
-            continue
-        a = np.flatnonzero(seg.kind == APPROACH)
-        rt = np.flatnonzero(seg.kind == RETRACT)
-        p, rot = seg.positions_m, seg.rotations
-        rvs = continuous_rotvecs(rot)
-        force = float(seg.force_n[c].max())
-        first = c[0]
-        out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
-        out.append(f"  textmsg(\"cadless: segment {si}\")")
-        if len(a):
-            out.append(f"  movel({_pose(p[a[0]], rv=rvs[a[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[a[0]])})")
-            dist = float(np.linalg.norm(p[first] - p[a[0]]))
-        else:
-            dist = 0.02
-        out.append("  sleep(0.2)")
-        out.append("  zero_ftsensor()")
-        z = rot[first][:, 2]
-        v_touch = min(float(seg.speed_m_s[first]), limits.max_approach_speed_m_s)
-        out.append(f"  cadless_touch_stop([{', '.join(_f(v) for v in z)}], {_f(v_touch)}, {_f(2 * dist)})")
-        lim = (f"[{_f(limits.max_deviation_m)}, {_f(limits.max_deviation_m)}, {_f(limits.max_approach_speed_m_s)}, "
-               f"{_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}]")
-
-        def fm(i: int) -> str:
-            return (f"  force_mode({_pose(p[i], rv=rvs[i])}, [0, 0, 1, 0, 0, 0], [0, 0, {_f(seg.force_n[i])}, 0, 0, 0], "
-                    f"2, {lim})")
-
-        out.append(fm(first))
-        task_z = z
-        radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
-        for k, i in enumerate(c[1:], start=1):
-            zi = rot[i][:, 2]
-            if math.acos(max(-1.0, min(1.0, float(zi @ task_z)))) > cfg.retask_rad:
-                out.append(fm(i))
-                task_z = zi
-            out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[i])}, "
-                       f"r={_f(radii[k])})")
-        out.append("  end_force_mode()")
-        if len(rt):
-            out.append(f"  movel({_pose(p[rt[0]], rv=rvs[rt[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[rt[0]])})")
-        out.append("")
+        out += _segment(si, seg, limits, cfg)
     out.append("  textmsg(\"cadless: done\")")
     out.append("end")
     return "\n".join(out) + "\n"
+
+
+#: The touch-stop helper ``def`` of every program (URScript lines).
+_TOUCH_STOP = [
+    "  # Touch-stop: move along the unit direction d (base frame) at speed v until the tool",
+    "  # touches, at most max_travel metres; then go back to the first contact pose.",
+    "  def cadless_touch_stop(d, v, max_travel):",
+    "    local xd = [d[0] * v, d[1] * v, d[2] * v, 0, 0, 0]",
+    "    local t = 0",
+    "    local steps = 0",
+    "    while steps == 0:",
+    "      if t > max_travel / v:",
+    "        stopl(1.0)",
+    "        popup(\"cadless: no contact within the touch-stop travel\", title=\"cadless\", error=True, blocking=True)",
+    "        halt",
+    "      end",
+    "      speedl(xd, 0.5, 0.008)",
+    "      t = t + 0.008",
+    "      steps = tool_contact(xd)",
+    "    end",
+    "    stopl(3.0)",
+    "    movel(get_forward_kin(get_actual_joint_positions_history(steps)), a=0.1, v=v)",
+    "  end",
+    "",
+]
+
+
+def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig) -> list[str]:
+    """The program lines of segment ``si`` (a single-segment trajectory): approach, zero the
+    sensor, touch-stop, force mode along the contact waypoints, retract; none without contact."""
+    out: list[str] = []
+    c = np.flatnonzero(seg.kind == CONTACT)
+    if len(c) == 0:
+        return []
+    a = np.flatnonzero(seg.kind == APPROACH)
+    rt = np.flatnonzero(seg.kind == RETRACT)
+    p, rot = seg.positions_m, seg.rotations
+    rvs = continuous_rotvecs(rot)
+    force = float(seg.force_n[c].max())
+    first = c[0]
+    out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
+    out.append(f"  textmsg(\"cadless: segment {si}\")")
+    if len(a):
+        out.append(f"  movel({_pose(p[a[0]], rv=rvs[a[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[a[0]])})")
+        dist = float(np.linalg.norm(p[first] - p[a[0]]))
+    else:
+        dist = 0.02
+    out.append("  sleep(0.2)")
+    out.append("  zero_ftsensor()")
+    z = rot[first][:, 2]
+    v_touch = min(float(seg.speed_m_s[first]), limits.max_approach_speed_m_s)
+    out.append(f"  cadless_touch_stop([{', '.join(_f(v) for v in z)}], {_f(v_touch)}, {_f(2 * dist)})")
+    lim = (f"[{_f(limits.max_deviation_m)}, {_f(limits.max_deviation_m)}, {_f(limits.max_approach_speed_m_s)}, "
+           f"{_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}]")
+
+    def fm(i: int) -> str:
+        return (f"  force_mode({_pose(p[i], rv=rvs[i])}, [0, 0, 1, 0, 0, 0], [0, 0, {_f(seg.force_n[i])}, 0, 0, 0], "
+                f"2, {lim})")
+
+    out.append(fm(first))
+    task_z = z
+    radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
+    for k, i in enumerate(c[1:], start=1):
+        zi = rot[i][:, 2]
+        if math.acos(max(-1.0, min(1.0, float(zi @ task_z)))) > cfg.retask_rad:
+            out.append(fm(i))
+            task_z = zi
+        out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[i])}, "
+                   f"r={_f(radii[k])})")
+    out.append("  end_force_mode()")
+    if len(rt):
+        out.append(f"  movel({_pose(p[rt[0]], rv=rvs[rt[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[rt[0]])})")
+    out.append("")
+    return out
