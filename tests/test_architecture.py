@@ -43,7 +43,6 @@ KNOWN_LONG = {
     "fuse/volume.py:infer_working_volume": 95,             # issue 12
     "evaluate/distance.py:evaluate_output": 94,            # issue 12
     "scan/folder.py:read_scan": 93,                        # issue 12
-    "robot/urscript_lint.py:lint_urscript": 83,            # issue 12
     "poses/calibration.py:self_calibrate": 81,             # issue 12
 }
 MAX_FUNCTION_LINES = 80

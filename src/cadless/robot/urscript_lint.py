@@ -133,12 +133,7 @@ def lint_urscript(text: str, max_force_n: float = 30.0, max_speed_m_s: float = 0
     moves: list[tuple[int, list[float], float]] = []  # consecutive movep: (line, xyz, r)
 
     def flush_moves() -> None:
-        for k, (ln, xyz, r) in enumerate(moves):
-            for j in (k - 1, k + 1):
-                if 0 <= j < len(moves):
-                    d = math.dist(xyz, moves[j][1])
-                    if r >= d / 2:
-                        issues.append(LintIssue(ln, f"blend radius {r:g} m not below half the segment ({d / 2:g} m)"))
+        issues.extend(_blend_issues(moves))
         moves.clear()
 
     for ln, raw in enumerate(lines, start=1):
@@ -146,19 +141,7 @@ def lint_urscript(text: str, max_force_n: float = 30.0, max_speed_m_s: float = 0
         code = line.strip()
         if not code:
             continue
-        head = code.split()[0].rstrip(":").split("(")[0]
-        if head in ("def", "thread", "if", "while"):
-            if not code.endswith(":"):
-                issues.append(LintIssue(ln, f"'{head}' line must end with ':'"))
-            stack.append((head, ln))
-        elif head in ("elif", "else"):
-            if not stack or stack[-1][0] != "if":
-                issues.append(LintIssue(ln, f"'{head}' outside an if block"))
-        elif code == "end":
-            if not stack:
-                issues.append(LintIssue(ln, "'end' without an open block"))
-            else:
-                stack.pop()
+        issues.extend(_block_issues(code, ln, stack))
         for m in _CALL.finditer(code):
             name = m.group(1)
             if name in _KEYWORDS or (code.startswith("def ") and m.start() == code.index(name)):
@@ -178,14 +161,8 @@ def lint_urscript(text: str, max_force_n: float = 30.0, max_speed_m_s: float = 0
             lo, hi, kws = KNOWN[name]
             if not lo <= len(args) <= hi:
                 issues.append(LintIssue(ln, f"{name} takes {lo}..{hi} arguments, got {len(args)}"))
-            kw = {}
-            for a in args:
-                mk = re.match(r"^([A-Za-z_]\w*)\s*=(?!=)\s*(.*)$", a)
-                if mk:
-                    if mk.group(1) not in kws:
-                        issues.append(LintIssue(ln, f"{name}: unknown keyword argument {mk.group(1)}"))
-                    kw[mk.group(1)] = mk.group(2)
-            pos = [a for a in args if not re.match(r"^[A-Za-z_]\w*\s*=(?!=)", a)]
+            pos, kw, names = _positional_and_keywords(args)
+            issues.extend(LintIssue(ln, f"{name}: unknown keyword argument {k}") for k in names if k not in kws)
             issues.extend(LintIssue(ln, msg) for msg in _check_call(
                 name, pos, kw, state, max_force_n, speeds, max_approach_speed_m_s, max_deviation_m))
             if name == "movep":
@@ -201,6 +178,46 @@ def lint_urscript(text: str, max_force_n: float = 30.0, max_speed_m_s: float = 0
         issues.append(LintIssue(ln, f"'{head}' block opened here is never closed with 'end'"))
     if state["force"]:
         issues.append(LintIssue(len(lines), "force_mode still active at the end (missing end_force_mode)"))
+    return issues
+
+
+def _block_issues(code: str, ln: int, stack: list[tuple[str, int]]) -> list[LintIssue]:
+    """Block structure of line ``ln``: opens (``def``, ``thread``, ``if``, ``while``) pushed
+    on ``stack``, ``end`` pops; what is wrong with it."""
+    head = code.split()[0].rstrip(":").split("(")[0]
+    if head in ("def", "thread", "if", "while"):
+        stack.append((head, ln))
+        return [] if code.endswith(":") else [LintIssue(ln, f"'{head}' line must end with ':'")]
+    if head in ("elif", "else"):
+        return [] if stack and stack[-1][0] == "if" else [LintIssue(ln, f"'{head}' outside an if block")]
+    if code == "end":
+        if not stack:
+            return [LintIssue(ln, "'end' without an open block")]
+        stack.pop()
+    return []
+
+
+def _positional_and_keywords(args: list[str]) -> tuple[list[str], dict[str, str], list[str]]:
+    """A call's arguments split into positional ones and ``name=value`` keywords (the last
+    value of each), with the keyword names in order as written."""
+    kw, names = {}, []
+    for a in args:
+        mk = re.match(r"^([A-Za-z_]\w*)\s*=(?!=)\s*(.*)$", a)
+        if mk:
+            kw[mk.group(1)] = mk.group(2)
+            names.append(mk.group(1))
+    return [a for a in args if not re.match(r"^[A-Za-z_]\w*\s*=(?!=)", a)], kw, names
+
+
+def _blend_issues(moves: list[tuple[int, list[float], float]]) -> list[LintIssue]:
+    """Consecutive ``movep`` (line, xyz, blend radius) whose radius is not below half a neighbouring segment."""
+    issues = []
+    for k, (ln, xyz, r) in enumerate(moves):
+        for j in (k - 1, k + 1):
+            if 0 <= j < len(moves):
+                d = math.dist(xyz, moves[j][1])
+                if r >= d / 2:
+                    issues.append(LintIssue(ln, f"blend radius {r:g} m not below half the segment ({d / 2:g} m)"))
     return issues
 
 
