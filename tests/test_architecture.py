@@ -42,7 +42,6 @@ KNOWN_LONG = {
     "scan/sensor.py:apply_depth_errors": 105,              # issue 12
     "fuse/volume.py:infer_working_volume": 95,             # issue 12
     "evaluate/distance.py:evaluate_output": 94,            # issue 12
-    "scan/folder.py:read_scan": 93,                        # issue 12
     "poses/calibration.py:self_calibrate": 81,             # issue 12
 }
 MAX_FUNCTION_LINES = 80

@@ -111,20 +111,7 @@ def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
         root = root.parent
     root = root.absolute()
     jpath = root / "scan.json"
-    if not root.is_dir():
-        raise ScanFormatError(f"{root}: scan folder does not exist")
-    if not jpath.exists():
-        raise ScanFormatError(f"{jpath}: missing (a scan folder needs scan.json)")
-    try:
-        doc = read_json(jpath, "missing (a scan folder needs scan.json)")
-    except InputError as exc:
-        raise ScanFormatError(str(exc)) from None
-    if not isinstance(doc, dict):
-        raise ScanFormatError(f"{jpath}: expected a JSON object at top level")
-    if doc.get("format", FORMAT) != FORMAT:
-        raise ScanFormatError(f"{jpath} format: expected {FORMAT!r}, got {doc.get('format')!r}")
-    if doc.get("version") != VERSION:
-        raise ScanFormatError(f"{jpath} version: expected {VERSION}, got {doc.get('version')!r}")
+    doc = _scan_document(root, jpath)
     camera = CameraIntrinsics.from_json(doc.get("camera"), f"{jpath} camera")
     hand_eye_given = doc.get("cam2flange") is not None
     try:
@@ -144,29 +131,7 @@ def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
         raise ScanFormatError(f"{jpath} frames: {len(frames_doc)} frames of {camera.width}x{camera.height} decode "
                               f"to {decoded / 2**30:.1f} GiB, more than the {MAX_DECODED_BYTES / 2**30:g} GiB "
                               f"(and {MAX_FRAMES} frames) accepted; keep every N-th frame (cadless import --stride)")
-    frames = []
-    for i, fd in enumerate(frames_doc):
-        where = f"{jpath} frames[{i}]"
-        if not isinstance(fd, dict):
-            raise ScanFormatError(f"{where}: expected an object")
-        color = _inside(root, fd.get("color"), f"{where}.color")
-        depth = _inside(root, fd.get("depth"), f"{where}.depth")
-        time_s = fd.get("time_s")
-        if time_s is not None and (isinstance(time_s, bool) or not isinstance(time_s, (int, float))
-                                   or not math.isfinite(time_s)):
-            raise ScanFormatError(f"{where}.time_s: expected a finite number, got {time_s!r}")
-        flange2base = None
-        joints = None
-        if fd.get("flange2base") is not None:
-            try:
-                flange2base = check_transform(fd["flange2base"], f"{where}.flange2base")
-            except ValueError as exc:
-                raise ScanFormatError(str(exc)) from None
-        elif fd.get("joints_rad") is not None:
-            joints = _joints(fd["joints_rad"], f"{where}.joints_rad")
-            flange2base = _forward_kinematics(robot_model, joints, f"{where}.joints_rad")
-        frames.append(ScanFrame(i, color, depth, None if time_s is None else float(time_s),
-                                flange2base, joints))
+    frames = [_scan_frame(root, i, fd, robot_model, f"{jpath} frames[{i}]") for i, fd in enumerate(frames_doc)]
     if frames[0].flange2base is None:
         raise ScanFormatError(f"{jpath} frames[0]: the first frame needs flange2base or joints_rad "
                               "(it anchors the scan in the robot base frame)")
@@ -177,6 +142,49 @@ def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
     meta = {k: v for k, v in doc.items()
             if k not in ("format", "version", "camera", "cam2flange", "robot", "frames")}
     return Scan(root, camera, cam2flange, tuple(frames), robot_model, meta, hand_eye_given)
+
+
+def _scan_document(root: Path, jpath: Path) -> dict[str, object]:
+    """``scan.json`` of the folder ``root``, checked to be a cadless scan of this version."""
+    if not root.is_dir():
+        raise ScanFormatError(f"{root}: scan folder does not exist")
+    if not jpath.exists():
+        raise ScanFormatError(f"{jpath}: missing (a scan folder needs scan.json)")
+    try:
+        doc = read_json(jpath, "missing (a scan folder needs scan.json)")
+    except InputError as exc:
+        raise ScanFormatError(str(exc)) from None
+    if not isinstance(doc, dict):
+        raise ScanFormatError(f"{jpath}: expected a JSON object at top level")
+    if doc.get("format", FORMAT) != FORMAT:
+        raise ScanFormatError(f"{jpath} format: expected {FORMAT!r}, got {doc.get('format')!r}")
+    if doc.get("version") != VERSION:
+        raise ScanFormatError(f"{jpath} version: expected {VERSION}, got {doc.get('version')!r}")
+    return doc
+
+
+def _scan_frame(root: Path, i: int, fd: object, robot_model: str | None, where: str) -> ScanFrame:
+    """Frame ``i`` of ``scan.json``: image paths inside ``root``, time, and the flange pose
+    (given, or from the joints by the robot's forward kinematics)."""
+    if not isinstance(fd, dict):
+        raise ScanFormatError(f"{where}: expected an object")
+    color = _inside(root, fd.get("color"), f"{where}.color")
+    depth = _inside(root, fd.get("depth"), f"{where}.depth")
+    time_s = fd.get("time_s")
+    if time_s is not None and (isinstance(time_s, bool) or not isinstance(time_s, (int, float))
+                               or not math.isfinite(time_s)):
+        raise ScanFormatError(f"{where}.time_s: expected a finite number, got {time_s!r}")
+    flange2base = None
+    joints = None
+    if fd.get("flange2base") is not None:
+        try:
+            flange2base = check_transform(fd["flange2base"], f"{where}.flange2base")
+        except ValueError as exc:
+            raise ScanFormatError(str(exc)) from None
+    elif fd.get("joints_rad") is not None:
+        joints = _joints(fd["joints_rad"], f"{where}.joints_rad")
+        flange2base = _forward_kinematics(robot_model, joints, f"{where}.joints_rad")
+    return ScanFrame(i, color, depth, None if time_s is None else float(time_s), flange2base, joints)
 
 
 def load_frame(scan: Scan, index: int) -> tuple[np.ndarray, np.ndarray]:
