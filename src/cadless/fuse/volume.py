@@ -15,9 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from cadless.errors import EmptyRegionError
+from cadless.errors import EmptyRegionError, PlaneNotFoundError
 from cadless.geometry import AxisBox, invert_transform, transform_points
 from cadless.camera import CameraIntrinsics, pixel_rays
+from cadless.segment.filters import cluster_labels
+from cadless.segment.table import Plane, PlaneConfig, fit_table_plane
 
 
 @dataclass(frozen=True)
@@ -128,10 +130,28 @@ def infer_working_volume(cam2base: np.ndarray, camera: CameraIntrinsics,
     EmptyRegionError
         If no point is observed by enough views (the views do not converge).
     """
-    from cadless.errors import PlaneNotFoundError
-    from cadless.segment.filters import cluster_labels
-    from cadless.segment.table import PlaneConfig, fit_table_plane
+    center = convergence_point(cam2base, camera, depths)
+    pts = _co_observed_points(cam2base, camera, depths, center, cfg)
+    observed = _bounds(pts, cfg.percentile, cfg.margin_m)
+    try:
+        viewpoints = cam2base[:, :3, 3]
+        rough = PlaneConfig(distance_m=0.004, iterations=300, score_samples=2000, min_inlier_fraction=0.1)
+        table = fit_table_plane(pts, rough, rng, viewpoints)
+    except PlaneNotFoundError:
+        return WorkingVolume(observed, center, "co-observed")
+    share = table.inliers / len(pts)
+    incidence = float(np.median(np.degrees(np.arccos(np.clip(-(cam2base[:, :3, 2] @ table.normal), -1.0, 1.0)))))
+    h = table.height(pts)
+    above = pts[h > cfg.object_min_height_m]
+    if len(above) < 20:
+        return WorkingVolume(observed, center, "co-observed", table, share, incidence)
+    return WorkingVolume(_object_box(above, center, table, cfg), center, "object", table, share, incidence)
 
+
+def _co_observed_points(cam2base: np.ndarray, camera: CameraIntrinsics, depths: Sequence[np.ndarray],
+                        center: np.ndarray, cfg: VolumeConfig) -> np.ndarray:
+    """(M, 3) base frame: depth samples near the views' convergence point that enough views
+    observe consistently (steps 1-2 of :func:`infer_working_volume`)."""
     n = len(depths)
     need = 1 if n == 1 else max(2, math.ceil(cfg.min_view_fraction * n))
     s = cfg.stride_px or max(1, round(camera.width / 160))
@@ -139,7 +159,6 @@ def infer_working_volume(cam2base: np.ndarray, camera: CameraIntrinsics,
     u = u.ravel().astype(np.float64)
     v = v.ravel().astype(np.float64)
     rays = pixel_rays(camera, u, v)
-    center = convergence_point(cam2base, camera, depths)
     dist = np.linalg.norm(cam2base[:, :3, 3] - center, axis=1)
     ray_len = np.linalg.norm(rays, axis=1)
     base2cam = np.stack([invert_transform(c) for c in cam2base])
@@ -158,19 +177,12 @@ def infer_working_volume(cam2base: np.ndarray, camera: CameraIntrinsics,
             f"working volume: no region is observed by {need} of the {n} views (found {len(pts)} "
             "co-observed points); the views do not converge on a part; give the working area "
             "in the job (cell.working_area)")
-    observed = _bounds(pts, cfg.percentile, cfg.margin_m)
-    try:
-        viewpoints = cam2base[:, :3, 3]
-        rough = PlaneConfig(distance_m=0.004, iterations=300, score_samples=2000, min_inlier_fraction=0.1)
-        table = fit_table_plane(pts, rough, rng, viewpoints)
-    except PlaneNotFoundError:
-        return WorkingVolume(observed, center, "co-observed")
-    share = table.inliers / len(pts)
-    incidence = float(np.median(np.degrees(np.arccos(np.clip(-(cam2base[:, :3, 2] @ table.normal), -1.0, 1.0)))))
-    h = table.height(pts)
-    above = pts[h > cfg.object_min_height_m]
-    if len(above) < 20:
-        return WorkingVolume(observed, center, "co-observed", table, share, incidence)
+    return pts
+
+
+def _object_box(above: np.ndarray, center: np.ndarray, table: Plane, cfg: VolumeConfig) -> AxisBox:
+    """The bounds, plus the margin and down to the table, of the cluster above the table
+    that best combines size and nearness to the convergence point."""
     labels = cluster_labels(above, cfg.object_cell_m)
     best, best_score = 0, -1.0
     for k in range(min(int(labels.max()) + 1, 20)):
@@ -189,7 +201,7 @@ def infer_working_volume(cam2base: np.ndarray, camera: CameraIntrinsics,
     nz = table.normal[2] if abs(table.normal[2]) > 1e-6 else 1e-6
     table_z = -(corners @ table.normal[:2] + table.offset_m) / nz
     lo[2] = min(lo[2], float(table_z.min())) - cfg.margin_m
-    return WorkingVolume(AxisBox(lo, hi), center, "object", table, share, incidence)
+    return AxisBox(lo, hi)
 
 
 def _bounds(pts: np.ndarray, percentile: float, margin_m: float) -> AxisBox:
