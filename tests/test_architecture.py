@@ -40,7 +40,6 @@ KNOWN_LONG = {
     "benchmark.py:markdown": 112,                          # issue 12: the bench harness moves to bench/
     "robot/kinematics.py:check_reachable_chain": 106,      # issue 12
     "scan/sensor.py:apply_depth_errors": 105,              # issue 12
-    "evaluate/distance.py:evaluate_output": 94,            # issue 12
     "poses/calibration.py:self_calibrate": 81,             # issue 12
 }
 MAX_FUNCTION_LINES = 80

@@ -1158,6 +1158,37 @@ def evaluate_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike | N
         If an ICP or global alignment is not credible.
     """
     t0 = time.perf_counter()
+    out = _check_evaluate_args(out_dir, truth_dir, cad_path, cad2base, align)
+    metrics_path = out / "metrics.json"
+    metrics = read_metrics(metrics_path)
+    points, gen = _read_points(out / "workpiece.ply"), np.random.default_rng(rng)
+    icp = _icp_for_voxel(float((metrics.get("model") or {}).get("voxel_size_m") or 0.0))
+    tol = icp.max_correspondence_m[-1]  # also how near the CAD must be to count as placed
+    if truth_dir is not None:
+        cad, samples, cad_info = _truth_cad(truth_dir, sample_spacing_m, gen)
+        choice = ("none", "the truth is in the base frame") if align == "auto" else (align, "--align")
+    else:
+        cad, cad_info = _user_cad(cad_path, cad2base, cad_unit, points)
+        samples, choice = None, _choose_alignment(align, cad, points, cad2base is not None, tol)
+    with _library("measuring the distances to the CAD"):
+        result = measure_distances(points, cad, samples, choice[0], coverage_threshold_m, gen, sample_spacing_m, icp)
+    report = result.report
+    check_alignment(Alignment(report["alignment"], result.points_aligned, np.asarray(report["recon2cad"]),
+                              report["alignment_info"]), registration.MIN_FITNESS)
+    report.update(cad=cad_info, alignment_choice={"method": choice[0], "reason": choice[1]},
+                  meaningful=_meaningful(metrics, cad_info), sample_spacing_m=float(sample_spacing_m),
+                  time_s=time.perf_counter() - t0)
+    metrics["accuracy"] = report
+    write_metrics(metrics_path, metrics)
+    fc = report["from_cad"]
+    log.info("evaluate: %d points, mean %.3f mm to CAD, coverage %.1f%% (%s)", report["points"],
+             1000 * report["to_cad"]["mean"], 100 * fc["coverage"], fc["coverage_over"])
+    return report
+
+
+def _check_evaluate_args(out_dir: str | os.PathLike, truth_dir: object, cad_path: object, cad2base: object,
+                         align: str) -> Path:
+    """The run folder; refuses what ``cadless evaluate`` cannot combine, naming the options."""
     if (truth_dir is None) == (cad_path is None):
         raise InputError("evaluate: give exactly one of --truth DIR and --cad FILE")
     if truth_dir is not None and cad2base is not None:
@@ -1167,37 +1198,14 @@ def evaluate_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike | N
     out = Path(out_dir)
     if not out.is_dir():
         raise InputError(f"{out}: output folder not found")
-    metrics_path = out / "metrics.json"
-    metrics = read_metrics(metrics_path)
-    points = _read_points(out / "workpiece.ply")
-    gen = np.random.default_rng(rng)
-    voxel = float((metrics.get("model") or {}).get("voxel_size_m") or 0.0)
-    tol = max(IcpConfig().max_correspondence_m[-1], 2.0 * voxel)
-    icp = IcpConfig(max_correspondence_m=(max(0.015, 6 * voxel), max(0.006, 3 * voxel), tol))
+    return out
 
-    if truth_dir is not None:
-        cad, samples, cad_info = _truth_cad(truth_dir, sample_spacing_m, gen)
-        choice = ("none", "the truth is in the base frame") if align == "auto" else (align, "--align")
-    else:
-        cad, cad_info = _user_cad(cad_path, cad2base, cad_unit, points)
-        samples = None
-        choice = _choose_alignment(align, cad, points, cad2base is not None, tol)
-    with _library("measuring the distances to the CAD"):
-        result = measure_distances(points, cad, samples, choice[0], coverage_threshold_m, gen, sample_spacing_m, icp)
-    report = result.report
-    check_alignment(Alignment(report["alignment"], result.points_aligned, np.asarray(report["recon2cad"]),
-                              report["alignment_info"]), registration.MIN_FITNESS)
-    report["cad"] = cad_info
-    report["alignment_choice"] = {"method": choice[0], "reason": choice[1]}
-    report["meaningful"] = _meaningful(metrics, cad_info)
-    report["sample_spacing_m"] = float(sample_spacing_m)
-    report["time_s"] = time.perf_counter() - t0
-    metrics["accuracy"] = report
-    write_metrics(metrics_path, metrics)
-    log.info("evaluate: %d points, mean %.3f mm to CAD, coverage %.1f%% (%s)", report["points"],
-             1000 * report["to_cad"]["mean"], 100 * report["from_cad"]["coverage"],
-             report["from_cad"]["coverage_over"])
-    return report
+
+def _icp_for_voxel(voxel_m: float) -> IcpConfig:
+    """ICP correspondence distances for a model fused at ``voxel_m`` (0: unknown); the last
+    one is also the overlap tolerance of the alignment choice."""
+    tol = max(IcpConfig().max_correspondence_m[-1], 2.0 * voxel_m)
+    return IcpConfig(max_correspondence_m=(max(0.015, 6 * voxel_m), max(0.006, 3 * voxel_m), tol))
 
 
 def _library(what: str) -> Any:
