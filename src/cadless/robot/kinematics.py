@@ -405,12 +405,7 @@ class DHRobot:
             If ``flange2base`` is not (N, 4, 4) numbers, and otherwise as
             :meth:`check_reachable` raises for the first offending pose.
         """
-        try:
-            poses = np.array(flange2base, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError("flange2base: expected (N, 4, 4) numbers") from None
-        if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-            raise InputError(f"flange2base: expected shape (N, 4, 4), got {poses.shape}")
+        poses = _pose_sequence(flange2base)
         n = len(poses)
         if n == 0:
             return []
@@ -430,32 +425,10 @@ class DHRobot:
 
         principal, scalar = self._principal_batch(np.where(np.isfinite(poses), poses, 0.0), np.zeros(n))
         scalar |= ~_clearly_rigid(poses)
-        # Range of 2 pi shifts that keep each joint within its limits (as _wrap_into_limits).
-        with np.errstate(invalid="ignore"):
-            x_lo = (lo - _ANGLE_EPS - principal) / _TWO_PI
-            x_hi = (hi + _ANGLE_EPS - principal) / _TWO_PI
-            k_lo, k_hi = np.ceil(x_lo), np.floor(x_hi)
-            exists = ~np.isnan(principal[..., 0])
-            usable = exists & np.all(k_lo <= k_hi, axis=2)
-            boundary = ((np.abs(x_lo - np.rint(x_lo)) < _BOUNDARY_MARGIN)
-                        | (np.abs(x_hi - np.rint(x_hi)) < _BOUNDARY_MARGIN))
-        scalar |= np.any(exists[:, :, None] & boundary, axis=(1, 2))
-        scalar |= ~np.any(usable, axis=1)
-        # Two branches equal modulo 2 pi would be deduplicated; which copy survives is a tie.
-        first, second = np.triu_indices(8, 1)
-        gap = np.abs(principal[:, first] - principal[:, second])  # angles in (-pi, pi]: gap <= 2 pi
-        circular = np.minimum(gap, _TWO_PI - gap).max(axis=2)
-        scalar |= np.any(usable[:, first] & usable[:, second] & (circular < _DUPLICATE_MARGIN), axis=1)
-        # Every 2 pi shift of every joint of every branch, clamped to the limits as
-        # _wrap_into_limits does, and inf where a shift leaves them; near only picks among them.
+        k_lo, k_hi, usable, ambiguous = _turn_ranges(principal, lo, hi)
+        scalar |= ambiguous
         good = ~scalar
-        k_lo, k_hi, principal, usable = k_lo[good], k_hi[good], principal[good], usable[good]
-        turns = np.arange(k_lo[usable].min(), k_hi[usable].max() + 1.0) if usable.any() else np.zeros(1)
-        turns = turns[:, None, None, None]  # (S, 1, 1, 1)
-        shifted = np.minimum(np.maximum(principal[None] + turns * _TWO_PI, lo), hi)  # (S, M, 8, 6)
-        off = np.where((turns >= k_lo) & (turns <= k_hi), 0.0, np.inf)
-        shifted, off = np.moveaxis(shifted, 0, 1), np.moveaxis(off, 0, 1)  # (M, S, 8, 6)
-        unusable = np.where(usable, 0.0, np.inf)
+        shifted, off, unusable = _shifted_branches(principal[good], k_lo[good], k_hi[good], usable[good], lo, hi)
         slot = np.cumsum(good) - 1
 
         results: list[Reachability] = []
@@ -706,6 +679,52 @@ class DHRobot:
         if self._principal_solutions(target2base, q6_free=0.0):
             return "no IK solution within joint limits"
         return "target outside the arm's workspace for this orientation (elbow cannot reach the wrist point)"
+
+
+def _pose_sequence(flange2base: Any) -> np.ndarray:
+    """(N, 4, 4) float64 of the poses (not yet checked to be rigid)."""
+    try:
+        poses = np.array(flange2base, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("flange2base: expected (N, 4, 4) numbers") from None
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise InputError(f"flange2base: expected shape (N, 4, 4), got {poses.shape}")
+    return poses
+
+
+def _turn_ranges(principal: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For (N, 8, 6) branches: the range ``k_lo .. k_hi`` (N, 8, 6) of 2 pi shifts that keep
+    each joint within its limits (as :func:`_wrap_into_limits`), which branches are usable
+    (N, 8), and which poses (N,) sit within round-off of a decision (a shift at a limit, no
+    usable branch, two branches equal modulo 2 pi: which copy survives is a tie)."""
+    with np.errstate(invalid="ignore"):
+        x_lo = (lo - _ANGLE_EPS - principal) / _TWO_PI
+        x_hi = (hi + _ANGLE_EPS - principal) / _TWO_PI
+        k_lo, k_hi = np.ceil(x_lo), np.floor(x_hi)
+        exists = ~np.isnan(principal[..., 0])
+        usable = exists & np.all(k_lo <= k_hi, axis=2)
+        boundary = ((np.abs(x_lo - np.rint(x_lo)) < _BOUNDARY_MARGIN)
+                    | (np.abs(x_hi - np.rint(x_hi)) < _BOUNDARY_MARGIN))
+    ambiguous = np.any(exists[:, :, None] & boundary, axis=(1, 2))
+    ambiguous |= ~np.any(usable, axis=1)
+    first, second = np.triu_indices(8, 1)
+    gap = np.abs(principal[:, first] - principal[:, second])  # angles in (-pi, pi]: gap <= 2 pi
+    circular = np.minimum(gap, _TWO_PI - gap).max(axis=2)
+    ambiguous |= np.any(usable[:, first] & usable[:, second] & (circular < _DUPLICATE_MARGIN), axis=1)
+    return k_lo, k_hi, usable, ambiguous
+
+
+def _shifted_branches(principal: np.ndarray, k_lo: np.ndarray, k_hi: np.ndarray, usable: np.ndarray,
+                      lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every 2 pi shift of every joint of every branch of M poses, clamped to the limits as
+    :func:`_wrap_into_limits` does (M, S, 8, 6), with inf where a shift leaves them (M, S, 8,
+    6) and where a branch is unusable (M, 8); the nearest configuration only picks among them."""
+    turns = np.arange(k_lo[usable].min(), k_hi[usable].max() + 1.0) if usable.any() else np.zeros(1)
+    turns = turns[:, None, None, None]  # (S, 1, 1, 1)
+    shifted = np.minimum(np.maximum(principal[None] + turns * _TWO_PI, lo), hi)  # (S, M, 8, 6)
+    off = np.where((turns >= k_lo) & (turns <= k_hi), 0.0, np.inf)
+    return np.moveaxis(shifted, 0, 1), np.moveaxis(off, 0, 1), np.where(usable, 0.0, np.inf)
 
 
 def _check_joints(value: Any, name: str, allow_batch: bool) -> np.ndarray:
