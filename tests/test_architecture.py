@@ -38,7 +38,6 @@ KNOWN_LONG = {
     "pipeline.py:run": 206,                                # issue 17 (helper serve) rebuilds the pipeline
     "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
     "benchmark.py:markdown": 112,                          # issue 12: the bench harness moves to bench/
-    "scan/sensor.py:apply_depth_errors": 105,              # issue 12
     "poses/calibration.py:self_calibrate": 81,             # issue 12
 }
 MAX_FUNCTION_LINES = 80

@@ -443,41 +443,18 @@ def apply_depth_errors(depth_m: np.ndarray, normals_cam: np.ndarray | None, colo
         If shapes disagree, a needed input is missing, or no mode matches the image size.
     """
     depth = np.asarray(depth_m)
-    if depth.ndim != 2:
-        raise InputError(f"depth_m: expected an (H, W) array, got shape {depth.shape}")
+    mode = _mode_of(depth, mode)
     h, w = depth.shape
-    if mode is None:
-        if (w, h) not in D415_MODES:
-            raise InputError(f"apply_depth_errors: no D415 mode is {w}x{h}; pass mode=")
-        mode = D415_MODES[(w, h)]
-    if (mode.width, mode.height) != (w, h):
-        raise InputError(f"depth_m: size {w}x{h} differs from mode {mode.width}x{mode.height}")
     gen = np.random.default_rng(rng)
     z = np.array(depth, dtype=np.float32)  # copy
     valid = np.isfinite(z) & (z > 0)
     z[~valid] = 0.0
 
     if cfg.flying_pixel_jump_m > 0:
-        hi, lo = _neighbour_extremes(z, valid)
-        jump = cfg.flying_pixel_jump_m if cfg.flying_pixel_rel == 0 else \
-            np.maximum(np.float32(cfg.flying_pixel_jump_m), np.float32(cfg.flying_pixel_rel) * z)
-        up = valid & (hi - z > jump)      # foreground pixel next to background
-        down = valid & (z - lo > jump)    # background pixel next to foreground
-        other = np.where(up, hi, lo)
-        edge = up | down
-        n_edge = int(np.count_nonzero(edge))
-        if n_edge:
-            a = gen.uniform(0.0, 0.5, n_edge).astype(np.float32)
-            z[edge] = z[edge] + a * (other[edge] - z[edge])
+        _flying_pixels(z, valid, cfg, gen)
 
     if cfg.max_incidence_deg < 90.0:
-        if normals_cam is None:
-            raise InputError("apply_depth_errors: max_incidence_deg < 90 needs normals_cam")
-        n = np.asarray(normals_cam, dtype=np.float32)
-        if n.shape != (h, w, 3):
-            raise InputError(f"normals_cam: expected shape {(h, w, 3)}, got {n.shape}")
-        cos_incidence = np.abs(np.einsum("ijk,ijk->ij", n, _unit_rays(mode)))
-        valid &= cos_incidence >= np.float32(math.cos(math.radians(cfg.max_incidence_deg)))
+        valid &= _within_incidence(normals_cam, mode, cfg.max_incidence_deg)
 
     if cfg.shadows:
         hidden = stereo_occlusion(z, valid, mode.fx, cfg.baseline_m) if occluded is None else occluded
@@ -493,13 +470,7 @@ def apply_depth_errors(depth_m: np.ndarray, normals_cam: np.ndarray | None, colo
         z *= np.float32(1.0 + cfg.depth_scale_bias)
 
     if cfg.dark_threshold > 0:
-        if color is None:
-            raise InputError("apply_depth_errors: dark_threshold > 0 needs the colour image")
-        c = np.asarray(color)
-        if c.shape != (h, w, 3) or c.dtype != np.uint8:
-            raise InputError(f"color: expected ({h}, {w}, 3) uint8, got {c.shape} {c.dtype}")
-        intensity_sum = c[..., 0].astype(np.uint16) + c[..., 1] + c[..., 2]
-        valid &= intensity_sum >= np.uint16(min(765, math.ceil(cfg.dark_threshold * 765.0)))
+        valid &= _bright_enough(color, (h, w), cfg.dark_threshold)
 
     if cfg.dropout_fraction > 0:
         valid &= gen.random((h, w), dtype=np.float32) >= cfg.dropout_fraction
@@ -507,6 +478,58 @@ def apply_depth_errors(depth_m: np.ndarray, normals_cam: np.ndarray | None, colo
     z[~valid] = 0.0
     z[z < 0] = 0.0
     return z
+
+
+def _mode_of(depth: np.ndarray, mode: SensorMode | None) -> SensorMode:
+    """The sensor mode of an (H, W) depth image: ``mode`` checked, or the D415's of that size."""
+    if depth.ndim != 2:
+        raise InputError(f"depth_m: expected an (H, W) array, got shape {depth.shape}")
+    h, w = depth.shape
+    if mode is None:
+        if (w, h) not in D415_MODES:
+            raise InputError(f"apply_depth_errors: no D415 mode is {w}x{h}; pass mode=")
+        mode = D415_MODES[(w, h)]
+    if (mode.width, mode.height) != (w, h):
+        raise InputError(f"depth_m: size {w}x{h} differs from mode {mode.width}x{mode.height}")
+    return mode
+
+
+def _flying_pixels(z: np.ndarray, valid: np.ndarray, cfg: DepthErrorModel, gen: np.random.Generator) -> None:
+    """Move the pixels at a depth jump a random part (0..0.5) of the way across it, in place."""
+    hi, lo = _neighbour_extremes(z, valid)
+    jump = cfg.flying_pixel_jump_m if cfg.flying_pixel_rel == 0 else \
+        np.maximum(np.float32(cfg.flying_pixel_jump_m), np.float32(cfg.flying_pixel_rel) * z)
+    up = valid & (hi - z > jump)      # foreground pixel next to background
+    down = valid & (z - lo > jump)    # background pixel next to foreground
+    other = np.where(up, hi, lo)
+    edge = up | down
+    n_edge = int(np.count_nonzero(edge))
+    if n_edge:
+        a = gen.uniform(0.0, 0.5, n_edge).astype(np.float32)
+        z[edge] = z[edge] + a * (other[edge] - z[edge])
+
+
+def _within_incidence(normals_cam: np.ndarray | None, mode: SensorMode, max_incidence_deg: float) -> np.ndarray:
+    """(H, W) bool: pixels whose surface is seen within ``max_incidence_deg`` of its normal."""
+    if normals_cam is None:
+        raise InputError("apply_depth_errors: max_incidence_deg < 90 needs normals_cam")
+    n = np.asarray(normals_cam, dtype=np.float32)
+    if n.shape != (mode.height, mode.width, 3):
+        raise InputError(f"normals_cam: expected shape {(mode.height, mode.width, 3)}, got {n.shape}")
+    cos_incidence = np.abs(np.einsum("ijk,ijk->ij", n, _unit_rays(mode)))
+    return cos_incidence >= np.float32(math.cos(math.radians(max_incidence_deg)))
+
+
+def _bright_enough(color: np.ndarray | None, shape: tuple[int, int], dark_threshold: float) -> np.ndarray:
+    """(H, W) bool: pixels bright enough to give depth (summed RGB at least ``dark_threshold``
+    of full white)."""
+    if color is None:
+        raise InputError("apply_depth_errors: dark_threshold > 0 needs the colour image")
+    c = np.asarray(color)
+    if c.shape != (*shape, 3) or c.dtype != np.uint8:
+        raise InputError(f"color: expected ({shape[0]}, {shape[1]}, 3) uint8, got {c.shape} {c.dtype}")
+    intensity_sum = c[..., 0].astype(np.uint16) + c[..., 1] + c[..., 2]
+    return intensity_sum >= np.uint16(min(765, math.ceil(dark_threshold * 765.0)))
 
 
 def stereo_occlusion(depth_m: np.ndarray, valid: np.ndarray, fx_px: float, baseline_m: float,
