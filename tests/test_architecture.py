@@ -37,7 +37,6 @@ APP_LAYER = 7
 KNOWN_LONG = {
     "pipeline.py:run": 206,                                # issue 17 (helper serve) rebuilds the pipeline
     "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
-    "benchmark.py:markdown": 112,                          # issue 12: the bench harness moves to bench/
     "poses/calibration.py:self_calibrate": 81,             # issue 12
 }
 MAX_FUNCTION_LINES = 80

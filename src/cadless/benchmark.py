@@ -445,7 +445,18 @@ def _mm(v: float) -> str:
 
 
 def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
+    """docs/benchmarks.md of a bench result: the tables, the targets and how the modes work."""
     rows = result["rows"]
+    lines = _intro(result)
+    for section in (_table1, _baseline_table, _harsh_table, _foundation_table, _stage_timings):
+        lines += section(rows)
+    lines += _targets(result["targets"])
+    lines += _MODES
+    return "\n".join(lines)
+
+
+def _intro(result: dict[str, Any]) -> list[str]:
+    """Title, machine, how each case is timed and measured; the Table 1 header."""
     lines = ["# Benchmarks", ""]
     if result["quick"]:
         lines += ["**Quick mode** (quarter-size images, one repeat): a smoke test of the harness, not a benchmark.", ""]
@@ -465,6 +476,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
         "| case | frames | acquisition [s] | elaboration [s] | peak [MB] | min / mean / max [mm] | CAD within 2 mm | papers: acq. / elab. [s], min / mean / max [mm] |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    return lines
+
+
+def _table1(rows: list[dict[str, Any]]) -> list[str]:
+    """The rows of the papers' Table 1."""
+    lines: list[str] = []
     for r in rows:
         if r["table"] != "table1":
             continue
@@ -474,6 +491,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
         lines.append(f"| {r['case']} | {r['frames']} | {r['acquisition_s']:.2f} | {r['process_s']:.2f} | "
                      f"{r['peak_mb']:.0f} | {_mm(a['min'])} / {_mm(a['mean'])} / {_mm(a['max'])} | "
                      f"{100 * r['accuracy']['from_cad']['coverage_within_2mm']:.1f} % | {ps} |")
+    return lines
+
+
+def _baseline_table(rows: list[dict[str, Any]]) -> list[str]:
+    """cadless beside the straightforward pipeline."""
+    lines: list[str] = []
     base = [r for r in rows if "baseline" in r and r["table"] == "table1"]
     if base:
         lines += ["", "## The straightforward pipeline (baseline), same scans, same run", "",
@@ -485,6 +508,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
                          f"{r['process_s']:.2f} | {b['process_s']:.2f} | **{r['speedup']:.1f}x** | {b['peak_mb']:.0f} | "
                          f"{_mm(b['accuracy']['to_cad']['mean'])} | "
                          f"{100 * b['accuracy']['from_cad']['coverage_within_2mm']:.1f} % |")
+    return lines
+
+
+def _harsh_table(rows: list[dict[str, Any]]) -> list[str]:
+    """Hybrid poses and the calibration health check."""
+    lines: list[str] = []
     harsh = [r for r in rows if r["table"] == "harsh"]
     if harsh:
         lines += ["", "## Hybrid poses and the calibration health check (`harsh` preset)", "",
@@ -504,6 +533,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
                 he, bias = "as reported", "-"
             lines.append(f"| {r['case']} | {r['frames']} | {r['process_s']:.2f} | {_mm(a['to_cad']['mean'])} / "
                          f"{_mm(a['to_cad']['max'])} | {100 * a['from_cad']['coverage_within_2mm']:.1f} % | {he} | {bias} |")
+    return lines
+
+
+def _foundation_table(rows: list[dict[str, Any]]) -> list[str]:
+    """The robot-pose cases, warm and cold."""
+    lines: list[str] = []
     found = [r for r in rows if r["poses"] == "robot" and (r["table"] == "foundation" or "baseline" in r)]
     if found:
         lines += ["", "## Robot-pose cases (the foundation's)", "",
@@ -522,6 +557,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
                   "a second time in one process, with Python, numpy and Open3D already imported. In the cold "
                   "process of the first column the frames decode while Open3D is imported, so those stages "
                   "overlap the start-up and the stage timings below overlap each other."]
+    return lines
+
+
+def _stage_timings(rows: list[dict[str, Any]]) -> list[str]:
+    """Stage timings of each cold run."""
+    lines: list[str] = []
     lines += ["", "Stage timings of the cold `cadless run` (seconds, from metrics.json; `load` and the robot "
               "working volume run in the background from the process start):", "",
               "| case | start-up | load | poses | working volume | fusion | extraction | to workpiece | total in-process |",
@@ -531,31 +572,40 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
         lines.append(f"| {r['case']} | {t.get('startup', 0):.3f} | {t.get('load', 0):.3f} | {t.get('poses', 0):.3f} | "
                      f"{t.get('working_volume', 0):.3f} | {t.get('fusion', 0):.3f} | {t.get('extraction', 0):.3f} | "
                      f"{t.get('to_extraction', 0):.3f} | {t.get('total', 0):.3f} |")
+    return lines
+
+
+def _targets(targets: list[dict[str, Any]]) -> list[str]:
+    """The targets, passed or failed."""
+    lines: list[str] = []
     lines += ["", "## Targets", ""]
-    for t in result["targets"]:
+    for t in targets:
         mark = "pass" if t["ok"] else ("**FAIL**" if t["ok"] is False else "n/a")
         lines.append(f"- {mark}: {t['what']} ({t['value']})")
-    lines += ["", "## How the modes work", "",
-              "- **robot**: `cam2base = flange2base @ cam2flange` per frame.",
-              "- **odometry** (`src/cadless/poses/odometry.py`): Open3D tensor multi-scale RGB-D odometry "
-              "(hybrid photometric + geometric, the papers' Eq. 2) at half resolution; every frame is tracked "
-              "against the current keyframe from a constant-velocity prediction (a new keyframe every 4 frames "
-              "or when the overlap drops), so errors do not add up frame by frame; the frames between keyframes "
-              "(whose errors do not chain) at half that resolution, re-tracked at keyframe resolution when they "
-              "become keyframes or their texture correlation after alignment is below 0.8; anchored by frame 0's "
-              "robot pose. Each pair is checked (overlap, residual, implausible motion vs the previous frame and the "
-              "prediction); a pair that does not converge to the usual residual is retried longer from two "
-              "starts. Loop closures with pose-graph optimisation are available (`odometry.loop_closure`) but "
-              "off by default: on this sweep they cost ~2 s and changed the mean pose error by < 0.05 mm.",
-              "- **hybrid** (`src/cadless/poses/hybrid.py`): robot poses as the prior; odometry between frame "
-              "pairs whose views differ by 8-40 deg, started from the robot's relative pose; one shared "
-              "hand-eye correction (and the depth scale) from `X A = B X` by robust least squares; "
-              "`cam2base_i = flange2base_i @ cam2flange_estimated`, fused with the corrected depth scale. "
-              "metrics.json `poses.calibration` is the health check.",
-              "- **baseline** (`bench/baseline_o3d019.py`, see `bench/README.md`): Open3D 0.19 legacy "
-              "pipeline as the tutorials write it; with `--odometry`, legacy `compute_rgbd_odometry` per "
-              "consecutive pair (identity initial guess, default options), chained.", ""]
-    return "\n".join(lines)
+    return lines
+
+
+#: The last section of docs/benchmarks.md.
+_MODES = ["", "## How the modes work", "",
+          "- **robot**: `cam2base = flange2base @ cam2flange` per frame.",
+          "- **odometry** (`src/cadless/poses/odometry.py`): Open3D tensor multi-scale RGB-D odometry "
+          "(hybrid photometric + geometric, the papers' Eq. 2) at half resolution; every frame is tracked "
+          "against the current keyframe from a constant-velocity prediction (a new keyframe every 4 frames "
+          "or when the overlap drops), so errors do not add up frame by frame; the frames between keyframes "
+          "(whose errors do not chain) at half that resolution, re-tracked at keyframe resolution when they "
+          "become keyframes or their texture correlation after alignment is below 0.8; anchored by frame 0's "
+          "robot pose. Each pair is checked (overlap, residual, implausible motion vs the previous frame and the "
+          "prediction); a pair that does not converge to the usual residual is retried longer from two "
+          "starts. Loop closures with pose-graph optimisation are available (`odometry.loop_closure`) but "
+          "off by default: on this sweep they cost ~2 s and changed the mean pose error by < 0.05 mm.",
+          "- **hybrid** (`src/cadless/poses/hybrid.py`): robot poses as the prior; odometry between frame "
+          "pairs whose views differ by 8-40 deg, started from the robot's relative pose; one shared "
+          "hand-eye correction (and the depth scale) from `X A = B X` by robust least squares; "
+          "`cam2base_i = flange2base_i @ cam2flange_estimated`, fused with the corrected depth scale. "
+          "metrics.json `poses.calibration` is the health check.",
+          "- **baseline** (`bench/baseline_o3d019.py`, see `bench/README.md`): Open3D 0.19 legacy "
+          "pipeline as the tutorials write it; with `--odometry`, legacy `compute_rgbd_odometry` per "
+          "consecutive pair (identity initial guess, default options), chained.", ""]
 
 
 def main(argv: list[str] | None = None) -> int:
