@@ -12,11 +12,15 @@ benchmark's definitions).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cadless.errors import InputError
 from cadless.geometry import invert_transform, rotation_angle_rad
+from cadless.jsonio import read_json
+from cadless.poses.io import read_poses
 
 
 def _stats(v: np.ndarray) -> dict[str, float]:
@@ -79,11 +83,6 @@ def trajectory_errors(cam2base: np.ndarray, cam2base_true: np.ndarray) -> dict[s
 def evaluate_poses(run_dir: Any, truth_dir: Any) -> dict[str, Any] | None:
     """ATE/RPE of a run folder's ``poses.json`` against ``truth/truth.json``; None when either
     is missing or the truth has no camera poses."""
-    from pathlib import Path
-
-    from cadless.jsonio import read_json
-    from cadless.poses.io import read_poses
-
     run_dir, truth_dir = Path(run_dir), Path(truth_dir)
     if not (run_dir / "poses.json").is_file() or not (truth_dir / "truth.json").is_file():
         return None
@@ -116,11 +115,6 @@ def run_trajectory_errors(run_dir: Any, truth_frames_cam2base: Any) -> dict[str,
     InputError
         When poses.json names a frame the truth does not have.
     """
-    from pathlib import Path
-
-    from cadless.errors import InputError
-    from cadless.poses.io import read_poses
-
     f = Path(run_dir) / "poses.json"
     if not f.is_file():
         return None

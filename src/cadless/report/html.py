@@ -18,11 +18,14 @@ from typing import Any
 
 import numpy as np
 
+from cadless.errors import InputError
+from cadless.geometry import transform_points
 from cadless.outdir import write_atomic
 from cadless.report.figures import colour_bar, error_colors, hex_colors, histogram_plot, line_plot
 from cadless.report.poses import poses_section
 from cadless.report.viewer import VIEWER_JS
-from cadless.trajectory import CONTACT, Trajectory
+from cadless.spatial import KDTree
+from cadless.trajectory import CONTACT, Trajectory, read_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -397,7 +400,7 @@ class KeyDocSection:
 
 def config_dump(config_text: str) -> str:
     """``config.yaml`` as preformatted text whose keys link to a glossary of their meaning."""
-    from cadless.configdoc import docs_by_key
+    from cadless.configdoc import docs_by_key  # start-up: the glossary imports every stage's options
 
     docs = docs_by_key()
     out, stack, used = [], [], []
@@ -452,7 +455,7 @@ def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = 
     Path
         The written file.
     """
-    from cadless import o3d_adapter
+    from cadless import o3d_adapter  # start-up: Open3D, for the PLY files only
 
     out = Path(out_dir)
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
@@ -464,9 +467,6 @@ def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = 
         wp = o3d_adapter.read_points(out / "workpiece.ply").points_m
     traj = None
     if (out / "trajectory.json").is_file():
-        from cadless.errors import InputError
-        from cadless.trajectory import read_trajectory
-
         try:
             traj = read_trajectory(out / "trajectory.json")
         except InputError as exc:  # a broken trajectory must not stop the report
@@ -506,9 +506,7 @@ def refresh_report(out_dir: str | os.PathLike) -> Path:
 def _cad_colour_map(points_base: np.ndarray, truth_dir: Path,
                     accuracy: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Visible true-surface samples and the to-CAD error of their nearest reconstructed point."""
-    from cadless.evaluate.distance import load_cad, read_truth, visible_surface_samples
-    from cadless.geometry import transform_points
-    from cadless.spatial import KDTree
+    from cadless.evaluate.distance import load_cad, read_truth, visible_surface_samples  # start-up: Open3D
 
     truth = read_truth(truth_dir)
     cad = load_cad(truth.stl_path)
