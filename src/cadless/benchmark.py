@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from cadless.errors import InputError
+from cadless.geometry import invert_transform, rotation_angle_rad
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ class BenchCase:
 
 
 def _scans(quick: bool) -> list[BenchScan]:
-    from cadless.scan.simulate import ContinuousConfig, SimConfig
+    from cadless.scan.simulate import ContinuousConfig, SimConfig  # start-up: the renderer, for bench scans
 
     s = 0.25 if quick else 1.0
     cont = ContinuousConfig(n_frames=100, speed_m_s=0.15)
@@ -138,7 +139,7 @@ def timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, flo
 
 def ensure_scan(scan: BenchScan, out: Path) -> Path:
     """Simulate ``scan`` into ``out/scan-KEY`` unless an identical one is already there."""
-    from cadless.scan.simulate import simulate
+    from cadless.scan.simulate import simulate  # start-up: the renderer, for bench scans
 
     path = out / f"scan-{scan.key}"
     meta = path / "scan.json"
@@ -190,7 +191,7 @@ def _s(seconds: float | None) -> str:
 def _config_file(case: BenchCase, out: Path) -> Path | None:
     if not case.config:
         return None
-    from cadless.config import RunConfig, run_config_from_dict
+    from cadless.config import RunConfig, run_config_from_dict  # start-up: imports every stage's options
     import yaml
 
     doc = yaml.safe_load(RunConfig(poses=case.poses).to_yaml())
@@ -207,15 +208,13 @@ def _slug(name: str) -> str:
 
 
 def _accuracy(run_dir: Path, scan_dir: Path) -> dict[str, Any]:
-    from cadless.evaluate.distance import evaluate_output
+    from cadless.evaluate.distance import evaluate_output  # start-up: CAD readers, Open3D registration
 
     return evaluate_output(run_dir, truth_dir=scan_dir / "truth")
 
 
 def _pose_error(a2b: Any, b2b: Any) -> tuple[float, float]:
     import numpy as np
-
-    from cadless.geometry import invert_transform, rotation_angle_rad
 
     d = invert_transform(a2b) @ b2b
     return float(np.linalg.norm(d[:3, 3])), math.degrees(rotation_angle_rad(np.eye(3), d[:3, :3]))

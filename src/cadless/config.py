@@ -50,7 +50,7 @@ class Job:
 
     def plan_job(self) -> Any:
         """The typed planning job (:class:`cadless.toolpath.job.PlanJob`); raises ConfigError."""
-        from cadless.toolpath.job import plan_job_from
+        from cadless.toolpath.job import plan_job_from  # start-up: selectors and scipy (0.5-1 s)
 
         return plan_job_from(self.area, self.path, self.process, self.areas, self.tool, self.limits)
 

@@ -108,7 +108,7 @@ def attribute_docs(cls: type) -> dict[str, tuple[str, str]]:
 
 def config_keys() -> list[KeyDoc]:
     """Every key of ``config.yaml`` in file order (the job's sections last)."""
-    from cadless.config import RunConfig
+    from cadless.config import RunConfig  # start-up: imports every stage's options
 
     out: list[KeyDoc] = []
     _walk(RunConfig, RunConfig(), "", out)

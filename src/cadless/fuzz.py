@@ -49,6 +49,9 @@ from typing import Any
 
 import numpy as np
 
+from cadless.geometry import rotvec_to_matrix
+from cadless.spatial import KDTree
+
 CLASSES = ("clean error", "success", "success, off the reconstructed surface", "success, off the true surface",
            "internal error", "traceback", "hang", "killed", "messy stderr", "leftovers", "unsafe program")
 FAILURES = CLASSES[4:]
@@ -199,8 +202,6 @@ def pose_moved(doc, rng):
 
 @_edit
 def pose_rotated(doc, rng):
-    from cadless.geometry import rotvec_to_matrix
-
     f = rng.choice(doc["frames"])
     m = np.array(f["flange2base"], dtype=float)
     axis = np.array([rng.gauss(0, 1) for _ in range(3)])
@@ -572,8 +573,8 @@ def program_violations(out: Path) -> str:
     and every segment's approach and retract poses must lie at least the minimum
     clearance off their contact waypoint, reached at no more than the free-motion limit.
     """
-    from cadless.config import load_run_config
-    from cadless.robot.urscript_lint import lint_program
+    from cadless.config import load_run_config  # start-up: imports every stage's options
+    from cadless.robot.urscript_lint import lint_program  # start-up: this fuzz case only
 
     if not (out / "program.script").is_file():
         return ""
@@ -600,10 +601,8 @@ def _success_distances(case: Case) -> tuple[float, float] | None:
     traj = case.out / "trajectory.json"
     if not traj.is_file():
         return None
-    from cadless.o3d_adapter import read_mesh, read_points
-    from cadless.geometry import rotvec_to_matrix
-    from cadless.spatial import KDTree
-    from cadless.toolpath.accuracy import trajectory_errors
+    from cadless.o3d_adapter import read_mesh, read_points  # start-up: Open3D on first use
+    from cadless.toolpath.accuracy import trajectory_errors  # start-up: this fuzz case only
 
     wps = [w for w in json.loads(traj.read_text())["waypoints"] if w["force_n"] > 0]
     p = np.array([w["position_m"] for w in wps])
@@ -621,8 +620,8 @@ def _success_distances(case: Case) -> tuple[float, float] | None:
 
 def make_base(work: Path, seed: int = 3) -> tuple[Path, Path]:
     """A small good scan and its finished run folder (built once, reused by every case)."""
-    from cadless.cli import main
-    from cadless.scan.simulate import SimConfig, simulate
+    from cadless.cli import main  # the fuzzer drives the CLI, per case
+    from cadless.scan.simulate import SimConfig, simulate  # start-up: the renderer, for bench scans
 
     scan, run = work / "base-scan", work / "base-run"
     if not (scan / "scan.json").is_file():

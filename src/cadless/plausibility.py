@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from cadless.camera import project, unproject
-from cadless.errors import StageError
+from cadless.errors import ConfigError, InputError, StageError
 
 log = logging.getLogger(__name__)
 
@@ -120,8 +120,6 @@ class PlausibilityConfig:
     below_table_m: float = 0.002
 
     def check(self) -> PlausibilityConfig:
-        from cadless.errors import ConfigError
-
         for f in ("max_hand_eye_translation_m", "view_min_disagreement_m", "view_noise_factor",
                   "max_table_tilt_deg", "below_table_m", "same_pose_translation_m", "same_pose_rotation_deg"):
             v = getattr(self, f)
@@ -155,8 +153,6 @@ class Plausibility:
         allowed = set(allowed)
         unknown = allowed - set(CHECKS) - {"all"}
         if unknown:
-            from cadless.errors import InputError
-
             raise InputError(f"--allow-implausible: unknown check(s) {sorted(unknown)}; expected some of "
                              f"{', '.join(CHECKS)} or all")
         self.allowed = set(CHECKS) if "all" in allowed else allowed

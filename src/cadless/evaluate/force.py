@@ -22,6 +22,7 @@ from cadless.errors import EmptyRegionError, InputError
 from cadless.liberrors import library_errors
 from cadless.metrics import update_metrics
 from cadless.outdir import write_atomic
+from cadless.trajectory import read_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -176,10 +177,9 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     InputError
         If the trajectory or STL is missing or invalid, or has no contact waypoint.
     """
-    from cadless.evaluate.distance import load_cad
-    from cadless.robot.execution import check_executable, get_backend
-    from cadless.trajectory import read_trajectory
-    from cadless.robot.execution.heightfield import heightfield_from_mesh
+    from cadless.evaluate.distance import load_cad  # start-up: CAD readers, Open3D registration
+    from cadless.robot.execution import check_executable, get_backend  # start-up: execution backends (MuJoCo)
+    from cadless.robot.execution.heightfield import heightfield_from_mesh  # start-up: with the backend
 
     traj = check_executable(read_trajectory(Path(out_dir) / "trajectory.json"), str(Path(out_dir) / "trajectory.json"))
     if not traj.contact.any():
@@ -229,8 +229,8 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
     InputError
         If a file is missing or invalid.
     """
-    from cadless.evaluate.distance import read_truth
-    from cadless.evaluate.touch import evaluate_touch_output
+    from cadless.evaluate.distance import read_truth  # start-up: CAD readers, Open3D registration
+    from cadless.evaluate.touch import evaluate_touch_output  # start-up: with the CAD readers
 
     out = Path(out_dir)
     truth = read_truth(truth_dir)

@@ -20,6 +20,7 @@ import numpy as np
 
 from cadless.errors import EmptyRegionError, InputError
 from cadless.geometry import check_points, check_positive
+from cadless.trajectory import read_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -174,8 +175,7 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     InputError
         If the trajectory or the STL is missing or invalid.
     """
-    from cadless.evaluate.distance import load_cad
-    from cadless.trajectory import read_trajectory
+    from cadless.evaluate.distance import load_cad  # start-up: CAD readers, Open3D registration
 
     traj = read_trajectory(Path(out_dir) / "trajectory.json")
     cad = load_cad(truth_stl)

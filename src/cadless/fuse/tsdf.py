@@ -18,6 +18,8 @@ from cadless.fuse.config import FusionConfig
 from cadless.geometry import AxisBox
 from cadless.camera import CameraIntrinsics
 from cadless.surface import Mesh
+from cadless.fuse.depth import depth_edge_mask, relative_jump_mask
+from cadless.liberrors import clean_library_message, is_library_error
 
 __all__ = ["FusionConfig", "TSDFVolume"]
 
@@ -39,7 +41,7 @@ class TSDFVolume:
 
     def __init__(self, camera: CameraIntrinsics, cfg: FusionConfig = FusionConfig(),
                  volume: AxisBox | None = None):
-        from cadless.fuse.defaults import fill_static_defaults
+        from cadless.fuse.defaults import fill_static_defaults  # start-up: OpenCV, once per scan
 
         cfg = fill_static_defaults(cfg.check(), camera)  # fields the caller did not derive from a scan
         self.cfg = cfg
@@ -77,13 +79,13 @@ class TSDFVolume:
         The surfaces inside a box (table, part) have at most a few times the box's
         footprint in area; the truncation band is one or two blocks thick.
         """
-        from cadless.fuse.defaults import estimate_blocks
+        from cadless.fuse.defaults import estimate_blocks  # start-up: OpenCV, once per scan
 
         return estimate_blocks(volume, self.cfg.voxel_m, self.cfg.block_resolution, self.cfg.trunc_voxels)
 
     def suggest_voxel_m(self, volume: AxisBox) -> float:
         """Smallest voxel size whose estimate fits the memory limit."""
-        from cadless.fuse.defaults import fits_memory
+        from cadless.fuse.defaults import fits_memory  # start-up: OpenCV, once per scan
 
         v = self.cfg.voxel_m
         while v < 0.05 and not fits_memory(volume, v, self.cfg, self.cfg.trunc_voxels):
@@ -144,8 +146,6 @@ class TSDFVolume:
 
     def _error(self, exc: BaseException, what: str) -> BaseException:
         """A StageError for an Open3D failure; ``exc`` itself (a bug, not Open3D's report) otherwise."""
-        from cadless.liberrors import clean_library_message, is_library_error
-
         if not is_library_error(exc):
             return exc
         return StageError(f"fusion: {what} failed (frame {self.frames}): {clean_library_message(exc)}; check the "
@@ -155,8 +155,6 @@ class TSDFVolume:
                         ) -> tuple[np.ndarray, np.ndarray, o3c.Tensor]:
         """Cut the images to the rectangle the working volume projects to, drop depth outside
         the volume's depth range and at flying-pixel edges; intrinsics shifted to match."""
-        from cadless.fuse.depth import depth_edge_mask, relative_jump_mask
-
         cam = self.camera
         cfg = self.cfg
         x0, y0, x1, y1 = 0, 0, cam.width, cam.height

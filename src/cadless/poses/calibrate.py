@@ -28,6 +28,7 @@ import numpy as np
 from cadless.errors import InputError, ScanFormatError, StageError
 from cadless.geometry import check_transform, rotation_angle_rad, rotvec_to_matrix
 from cadless.outdir import write_atomic
+from cadless.scan.folder import load_frame, read_scan
 
 log = logging.getLogger(__name__)
 
@@ -285,8 +286,6 @@ def calibrate_scan_folder(folder: str | os.PathLike, target: TargetConfig, metho
         ``max_rms_mm`` / ``max_rms_deg`` (wrong target geometry, a moved target, TCP instead
         of flange poses); nothing is written then.
     """
-    from cadless.scan.folder import load_frame, read_scan
-
     target = target.check()
     scan = read_scan(folder)
     k = scan.camera.matrix()
@@ -332,8 +331,6 @@ def apply_cam2flange(scan_dir: str | os.PathLike, cam2flange: np.ndarray, source
     The previous value is kept as ``cam2flange_previous`` and ``hand_eye.source`` says where
     the new one came from.
     """
-    from cadless.scan.folder import read_scan
-
     scan = read_scan(scan_dir, check_images=False)
     path = scan.root / "scan.json"
     doc = json.loads(path.read_text())

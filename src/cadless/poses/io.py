@@ -25,6 +25,7 @@ import numpy as np
 
 from cadless.errors import InputError
 from cadless.geometry import check_transform, make_transform, matrix_to_quaternion, quaternion_to_matrix
+from cadless.jsonio import read_json
 
 POSES_FORMAT = "cadless-poses"
 
@@ -93,8 +94,6 @@ def read_poses(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     InputError
         Naming the file and the field that is wrong.
     """
-    from cadless.jsonio import read_json
-
     p = Path(path)
     doc = read_json(p, missing="poses file not found")
     if not isinstance(doc, dict) or doc.get("format") != POSES_FORMAT:

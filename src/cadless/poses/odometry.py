@@ -49,6 +49,7 @@ from cadless.errors import ConfigError, OdometryFailedError, ScanFormatError
 from cadless.geometry import invert_transform, make_transform, matrix_to_rotvec, rotation_angle_rad, rotvec_to_matrix
 from cadless.poses.consistency import associate, depth_view, sample_pixels, texture_correlation, textured, view_agreement
 from cadless.scan.folder import Scan
+from cadless.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -577,8 +578,6 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
         Frame 0 has no depth, or more than ``max_skipped`` frames in a row could not be
         tracked (``on_failure="error"``: the first one); the message names the frames.
     """
-    from cadless.progress import progress
-
     cfg = cfg.check()
     t_start = time.perf_counter()
     anchor = first_frame_cam2base(scan)

@@ -26,6 +26,7 @@ from cadless.geometry import check_transform
 from cadless.jsonio import read_json
 from cadless.outdir import atomic_output_dir
 from cadless.safeio import short
+from cadless.robot.kinematics import get_robot
 
 FORMAT = "cadless-scan"
 VERSION = 1
@@ -374,8 +375,6 @@ def _joints(value: Any, where: str) -> tuple[float, ...]:
 
 
 def _forward_kinematics(robot_model: str | None, joints: tuple[float, ...], where: str) -> np.ndarray:
-    from cadless.robot.kinematics import get_robot
-
     try:
         robot = get_robot(robot_model or "UR5e")
     except KeyError as exc:

@@ -35,6 +35,7 @@ import numpy as np
 
 from cadless.errors import ConfigError, UnreachableError
 from cadless.geometry import check_transform, invert_transform, look_at, make_transform
+from cadless.robot.kinematics import UR5E
 
 log = logging.getLogger(__name__)
 
@@ -465,8 +466,6 @@ def plan_robot_poses(cam2base: Any, cam2flange: Any, robot: Any = None,
         Naming the index and the reason (out of reach, joint limits, singularity, below
         the table clearance).
     """
-    from cadless.robot.kinematics import UR5E
-
     robot = UR5E if robot is None else robot
     poses = np.asarray(cam2base, dtype=np.float64).reshape(-1, 4, 4)
     flange2cam = invert_transform(check_transform(cam2flange, "cam2flange"))

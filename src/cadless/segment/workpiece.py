@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cadless.camera import pixel_rays
-from cadless.errors import InputError, PlaneNotFoundError, WorkpieceNotFoundError
+from cadless.errors import EmptyRegionError, InputError, PlaneNotFoundError, WorkpieceNotFoundError
 from cadless.geometry import AxisBox
 from cadless.segment.filters import (cluster_labels, crop_mask, statistical_inliers,
                                      statistical_inliers_uniform)
@@ -251,8 +251,6 @@ def scene_volume(cam2base: np.ndarray, camera, depths, stride_px: int = 8, max_r
     EmptyRegionError
         If no view has depth within ``max_range_m``.
     """
-    from cadless.errors import EmptyRegionError
-
     v, u = np.mgrid[0:camera.height:stride_px, 0:camera.width:stride_px]
     rays = pixel_rays(camera, u.ravel(), v.ravel())
     pts = []

@@ -56,7 +56,7 @@ def trajectory_errors(positions_m: np.ndarray, tool_z: np.ndarray, vertices_m: n
 
 def trajectory_accuracy(trajectory_json: str | Path, truth_mesh: str | Path) -> dict[str, Any]:
     """Summary (mm, degrees) of :func:`trajectory_errors` for a ``trajectory.json``."""
-    from cadless.o3d_adapter import read_mesh
+    from cadless.o3d_adapter import read_mesh  # start-up: Open3D on first use
 
     doc = json.loads(Path(trajectory_json).read_text())
     wps = [w for w in doc["waypoints"] if w["force_n"] > 0]

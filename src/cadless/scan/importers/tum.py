@@ -32,6 +32,7 @@ from cadless.errors import ScanFormatError
 from cadless.camera import CameraIntrinsics
 from cadless.scan.importers._common import (Dataset, DatasetFrame, ImportConfig, check_cam2world, check_pair,
                                             missing_file_error, read_image, select)
+from cadless.scan.importers.open3d_layout import read_intrinsic_json
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +90,6 @@ def quat_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
 def _intrinsics(src: Path) -> tuple[float, float, float, float]:
     j = src / "camera_intrinsic.json"
     if j.is_file():
-        from cadless.scan.importers.open3d_layout import read_intrinsic_json
-
         cam = read_intrinsic_json(j, 1.0)
         return cam.fx, cam.fy, cam.cx, cam.cy
     for key, k in FREIBURG_INTRINSICS.items():
