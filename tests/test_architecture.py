@@ -156,3 +156,34 @@ def test_leaf_modules_import_only_core(module):
     stages = {u for u, layer in LAYERS.items() if layer > 0}
     bad = sorted(d for d in _imports()[module] if _unit(d) in stages)
     assert not bad, f"{module} imports stage modules {bad}"
+
+
+#: Files whose function-local imports need no comment each: cli.py defers every command's
+#: modules to when it runs (its module docstring says so); the others are owned elsewhere.
+UNCOMMENTED_IMPORTS_OK = ("cli.py", "pipeline.py",           # pipeline: issue 17 (helper serve)
+                          "robot/execution/")                  # issue 14 (helper collide)
+
+
+def test_every_deferred_import_says_why():
+    """A function-local import is for start-up time (or an optional extra): one comment says so,
+    on its line, above it, or on another line of its block of imports."""
+    bare = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(PKG).as_posix()
+        if rel.startswith(UNCOMMENTED_IMPORTS_OK):
+            continue
+        src = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(src), str(path))):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for sub in ast.walk(node):
+                if isinstance(sub, (ast.Import, ast.ImportFrom)):
+                    first, last = sub.lineno - 1, sub.end_lineno - 1
+                    while first > 0 and src[first - 1].lstrip().startswith(("import ", "from ")):
+                        first -= 1
+                    while last + 1 < len(src) and src[last + 1].lstrip().startswith(("import ", "from ")):
+                        last += 1
+                    block = src[first - 1:last + 1]
+                    if not any("#" in line for line in block):
+                        bare.append(f"{rel}:{sub.lineno}: {src[sub.lineno - 1].strip()}")
+    assert not bare, "function-local imports without a reason (move them up, or say why):\n" + "\n".join(bare)

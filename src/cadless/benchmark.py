@@ -192,7 +192,7 @@ def _config_file(case: BenchCase, out: Path) -> Path | None:
     if not case.config:
         return None
     from cadless.config import RunConfig, run_config_from_dict  # start-up: imports every stage's options
-    import yaml
+    import yaml  # start-up: every CLI start imports this module (the bench parser)
 
     doc = yaml.safe_load(RunConfig(poses=case.poses).to_yaml())
     for section, values in case.config.items():
@@ -214,7 +214,7 @@ def _accuracy(run_dir: Path, scan_dir: Path) -> dict[str, Any]:
 
 
 def _pose_error(a2b: Any, b2b: Any) -> tuple[float, float]:
-    import numpy as np
+    import numpy as np  # start-up: every CLI start imports this module (the bench parser)
 
     d = invert_transform(a2b) @ b2b
     return float(np.linalg.norm(d[:3, 3])), math.degrees(rotation_angle_rad(np.eye(3), d[:3, :3]))
@@ -255,7 +255,7 @@ def run_case(case: BenchCase, scan_dir: Path, out: Path, repeats: int, warm: boo
     truth = json.loads((scan_dir / "truth" / "truth.json").read_text())
     cal = m.get("poses", {}).get("calibration")
     if cal:
-        import numpy as np
+        import numpy as np  # start-up: every CLI start imports this module (the bench parser)
 
         true = np.array(truth["cam2flange_true"])
         row["hand_eye"] = {

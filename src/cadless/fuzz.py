@@ -37,9 +37,11 @@ import random
 import re
 import resource
 import shutil
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -341,7 +343,7 @@ def image_bytes(case: Case, rng: random.Random) -> None:
 
 def image_kind(case: Case, rng: random.Random) -> None:
     """Wrong-typed images: swapped colour/depth, 8-bit depth, grey colour, huge header, FIFO, folder."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     p = _image(case, rng)
     op = rng.choice(["swap", "8bit", "grey", "huge", "fifo", "dir", "symlink_loop", "jpeg"])
@@ -358,9 +360,6 @@ def image_kind(case: Case, rng: random.Random) -> None:
         if op == "jpeg":
             os.replace(str(p) + ".jpg", p)
     elif op == "huge":
-        import struct
-        import zlib
-
         ihdr = struct.pack(">IIBBBBB", 30000, 30000, 16, 0, 0, 0, 0)
         p.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
                       + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\x00" * 100)
@@ -377,7 +376,7 @@ def image_kind(case: Case, rng: random.Random) -> None:
 
 def depth_values(case: Case, rng: random.Random) -> None:
     """Depth content: all zero, scaled (units), noise, a constant, saturated."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     files = sorted(p for p in (case.scan / "depth").iterdir() if p.is_file() and not p.is_symlink())
     op = rng.choice(["zero", "scale", "noise", "constant", "saturate", "one_frame_zero"])

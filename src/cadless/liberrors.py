@@ -12,6 +12,7 @@ the library's own words (cleaned by :func:`clean_library_message`) at the end.
 from __future__ import annotations
 
 import re
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -39,8 +40,6 @@ def is_library_error(exc: BaseException) -> bool:
     ``mujoco.FatalError``. A plain ``RuntimeError`` (a wrong argument type from a binding,
     a bug of cadless) is not: it stays an internal error, with its traceback under --debug.
     """
-    import sys
-
     if isinstance(exc, RuntimeError) and "[Open3D" in str(exc):
         return True
     for module, name in (("cv2", "error"), ("mujoco", "FatalError")):

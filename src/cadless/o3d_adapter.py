@@ -187,7 +187,7 @@ def odometry_frame(color: np.ndarray, depth: np.ndarray, stride: int = 2) -> o3d
     stride : int
         1 (full resolution) or 2 (half resolution, the default).
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     if stride > 1:
         c = cv2.blur(color, (stride, stride), anchor=(0, 0))

@@ -51,7 +51,7 @@ def load_real() -> types.ModuleType:
     current = sys.modules.get(TARGET)
     if current is not None and not isinstance(current, _DeferredModule):
         return current
-    import open3d.visualization as parent
+    import open3d.visualization as parent  # start-up: Open3D on first use
 
     spec = importlib.machinery.PathFinder.find_spec(TARGET, parent.__path__)
     if spec is None or spec.loader is None:

@@ -20,7 +20,7 @@ def progress(items: Iterable[T], desc: str, total: int | None = None, enabled: b
     if not show:
         yield from items
         return
-    from tqdm import tqdm
+    from tqdm import tqdm  # start-up: tqdm only for a progress bar
 
     yield from tqdm(items, desc=desc, total=total, leave=False, unit="frame", dynamic_ncols=True)
 
@@ -32,7 +32,7 @@ def progress_callback(desc: str, enabled: bool | None = None) -> Iterator[Callab
     if not show:
         yield lambda fraction: None
         return
-    from tqdm import tqdm
+    from tqdm import tqdm  # start-up: tqdm only for a progress bar
 
     bar = tqdm(total=100, desc=desc, leave=False, unit="%", dynamic_ncols=True)
 

@@ -179,7 +179,7 @@ class CadModel:
 
     @cached_property
     def _scene(self) -> Any:
-        import open3d as o3d
+        import open3d as o3d  # start-up: Open3D on first use
 
         scene = o3d.t.geometry.RaycastingScene()
         v = (self.vertices - self._centre).astype(np.float32)
@@ -191,7 +191,7 @@ class CadModel:
         return KDTree(self.vertices, self._centre)
 
     def _query_tensor(self, points_base: np.ndarray) -> Any:
-        import open3d as o3d
+        import open3d as o3d  # start-up: Open3D on first use
 
         return o3d.core.Tensor((points_base - self._centre).astype(np.float32))
 
@@ -309,7 +309,7 @@ def load_cad(path: str | os.PathLike, cad2base: Any = None, unit_scale: float = 
         If the file is missing, unreadable, or holds neither triangles nor points, or
         ``cad2base`` is not rigid. The message names the file.
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     p = Path(path)
     if not p.is_file():
@@ -454,7 +454,7 @@ def visible_mask(cad: CadModel, samples_base: np.ndarray, normals_base: np.ndarr
     -------
     (P,) bool
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     cad._require_mesh("visibility")
     pts = check_points(samples_base, "samples_base")
@@ -748,7 +748,7 @@ def _icp_to_mesh(src_c: np.ndarray, cad: CadModel, cfg: IcpConfig,
     ``min sum (n . (q + w x q + t - p))^2`` over the inliers by least squares (minimum-norm
     solution, so a direction the data does not constrain is left unchanged).
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     t_c = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     for thr in cfg.max_correspondence_m:
@@ -780,7 +780,7 @@ def _icp_to_mesh(src_c: np.ndarray, cad: CadModel, cfg: IcpConfig,
 def _icp_to_points(src_c: np.ndarray, cad: CadModel, cfg: IcpConfig,
                    init: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
     """Open3D point-to-plane ICP against the CAD points, with estimated normals."""
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     reg = o3d.pipelines.registration
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_c))
@@ -1087,7 +1087,7 @@ def read_truth(truth_dir: str | os.PathLike) -> Truth:
 
 
 def _read_points(path: Path) -> np.ndarray:
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     if not path.is_file():
         raise InputError(f"{path}: reconstruction not found")

@@ -27,7 +27,7 @@ MIN_FITNESS = 0.5
 
 
 def _cloud(points: np.ndarray, voxel_m: float):
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
     pc = pc.voxel_down_sample(voxel_m)
@@ -52,7 +52,7 @@ def feature_candidates(source_m: np.ndarray, target_m: np.ndarray, voxel_m: floa
     list of (4, 4) float64
         ``source2target`` candidates (possibly fewer than ``seeds`` if RANSAC finds none).
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     reg = o3d.pipelines.registration
     src, tgt = _cloud(source_m, voxel_m), _cloud(target_m, voxel_m)

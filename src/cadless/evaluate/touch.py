@@ -98,7 +98,7 @@ def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_bas
     InputError
         If the arrays have the wrong shapes or the mesh is empty.
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     p = check_points(positions_base, "positions_base")
     z = check_points(tool_z_base, "tool_z_base")

@@ -185,7 +185,7 @@ def sample_depths(depths: Sequence[np.ndarray], camera: CameraIntrinsics,
     InputError
         If no sampled view holds any depth.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     n = len(depths)
     views = np.unique(np.linspace(0, n - 1, min(n, max_views)).round().astype(np.int64))

@@ -78,7 +78,7 @@ class TargetConfig:
         return self
 
     def charuco_board(self) -> Any:
-        import cv2
+        import cv2  # start-up: OpenCV on first use
 
         name = self.dictionary if self.dictionary.startswith("DICT_") else f"DICT_{self.dictionary}"
         if not hasattr(cv2.aruco, name):
@@ -168,7 +168,7 @@ def calibrate_hand_eye(flange2base: np.ndarray, target2cam: np.ndarray, method: 
     CalibrationError
         The chosen method gives a non-finite result.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     f2b = np.asarray(flange2base, dtype=np.float64)
     t2c = np.asarray(target2cam, dtype=np.float64)
@@ -231,7 +231,7 @@ def detect_target(color_rgb: np.ndarray, target: TargetConfig, camera_matrix: np
     min_corners : int
         Fewer detected corners means not found.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     gray = cv2.cvtColor(np.ascontiguousarray(color_rgb), cv2.COLOR_RGB2GRAY)
     dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, dtype=np.float64)

@@ -107,7 +107,7 @@ def default_stride(camera: CameraIntrinsics) -> int:
 
 def highpass_gray(color: np.ndarray) -> np.ndarray:
     """(H, W) float32 intensity (0..1) minus its 31-pixel local mean (lighting removed)."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     g = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     local_mean = cv2.boxFilter(g, cv2.CV_32F, (31, 31))   # float box filter of the uint8 image
@@ -116,7 +116,7 @@ def highpass_gray(color: np.ndarray) -> np.ndarray:
 
 def _grid_intensity(color: np.ndarray, shape: tuple[int, int], stride: int) -> np.ndarray:
     """(h, w, 3): high-pass intensity on the subsampled grid and its gradients (per grid pixel)."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     g = highpass_gray(color)
     h, w = shape
@@ -146,7 +146,7 @@ def _smoothed_depth(depth: np.ndarray, half: int, max_relative_jump: float) -> n
     -------
     (H, W) float64, scan units
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     d = depth.astype(np.float32)
     valid = d > 0
@@ -249,7 +249,7 @@ def depth_view(depth: np.ndarray, camera: CameraIntrinsics, stride_px: int | Non
 
 def _depth_image(z: np.ndarray) -> np.ndarray:
     """(h, w, 3): depth blurred over valid pixels (sigma 1 grid pixel), and its gradients."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     valid = (z > 0).astype(np.float32)
     zf = z.astype(np.float32)
@@ -268,7 +268,7 @@ def coarser(view: DepthView) -> DepthView:
 
     Pixel ``(i, j)`` of the result is pixel ``(2 i, 2 j)`` of ``view``.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     surf = np.ascontiguousarray(view.surface[::2, ::2])
     valid = np.ascontiguousarray(view.valid[::2, ::2])

@@ -249,7 +249,7 @@ class _Odometer:
     """Open3D odometry between frames of one scan (images built once), and our checks."""
 
     def __init__(self, scan: Scan, colors: list, depths: list, cfg: OdometryConfig, depth_max_m: float):
-        from cadless import o3d_adapter as adapter
+        from cadless import o3d_adapter as adapter  # start-up: Open3D on first use
 
         self.adapter, self.scan, self.cfg = adapter, scan, cfg
         self.colors, self.depths, self.depth_max_m = colors, depths, depth_max_m

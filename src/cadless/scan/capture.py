@@ -131,7 +131,7 @@ def open_realsense(cfg: CaptureConfig, rs: Any = None) -> RealSenseCamera:
     """Start the camera (imports ``pyrealsense2`` unless a module is passed)."""
     if rs is None:
         try:
-            import pyrealsense2 as rs
+            import pyrealsense2 as rs  # optional extra: realsense
         except ImportError:
             raise InputError(f"pyrealsense2 is not installed; {INSTALL_HINT}") from None
     return RealSenseCamera(cfg, rs)

@@ -13,7 +13,9 @@ import math
 import os
 import stat
 import struct
+import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -229,7 +231,7 @@ def load_depth(scan: Scan, index: int) -> np.ndarray:
 
 def _decode(path: Path, index: int) -> np.ndarray:
     """Decode one PNG; its header is checked first (pixel count, size) so nothing huge is allocated."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     _png_header(path, f" (frame {index})")
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -306,7 +308,7 @@ class ScanWriter:
 
         ``color`` is (H, W, 3) uint8 RGB, ``depth`` (H, W) uint16 in scan depth units.
         """
-        import cv2
+        import cv2  # start-up: OpenCV on first use
 
         i = len(self._frames)
         cam = self.camera
@@ -445,9 +447,6 @@ class FrameLoader:
     """
 
     def __init__(self, scan: Scan, threads: int = 2, depth_first: bool = False):
-        import time
-        from concurrent.futures import ThreadPoolExecutor
-
         import cv2  # noqa: F401 - imported here, not in the threads: an import needs the GIL,
         # which the caller's own imports hold most of the time, and decoding waits for it.
 
@@ -469,8 +468,6 @@ class FrameLoader:
         pool.shutdown(wait=False)
 
     def _finished(self, _future: Any) -> None:
-        import time
-
         self._done_s = max(self._done_s, time.perf_counter() - self._t0)
         if all(f.done() for f in self._all):
             self.elapsed_s = self._done_s
@@ -502,8 +499,6 @@ class FrameLoader:
             The first image (in frame order, colour before depth) that failed to decode;
             the other decodes are cancelled.
         """
-        import time
-
         images = self._wait(self._all)
         if self.elapsed_s is None:
             self.elapsed_s = time.perf_counter() - self._t0

@@ -513,7 +513,7 @@ def _rng_streams(rng: np.random.Generator | int | None, seed: int) -> tuple[int,
 
 
 def _progress_bar(progress: Any, total: int) -> tuple[Any, Callable[[int], None]]:
-    from tqdm import tqdm
+    from tqdm import tqdm  # start-up: tqdm only for a progress bar
 
     if callable(progress):
         return None, lambda k: progress(k, total)
@@ -699,7 +699,7 @@ def _check_on_table(vertices_base: np.ndarray, name: str) -> None:
 
 def write_stl(path: Path, vertices_base: np.ndarray, triangles: np.ndarray) -> None:
     """Write a triangle mesh (base frame, metres) as binary STL with normals."""
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices_base),
                                      o3d.utility.Vector3iVector(triangles.astype(np.int32)))

@@ -183,7 +183,7 @@ def wood_image(seed: int, albedo: tuple[float, float, float], size_m: tuple[floa
     texels): grain along x whose spacing wanders between ~4 and ~9 mm, blotches and a
     fine speckle. Read-only (cached).
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     rng = np.random.default_rng(seed)
     w = int(round(size_m[0] / texel_m))
@@ -235,7 +235,7 @@ def _remap(image: np.ndarray, u: np.ndarray, v: np.ndarray, border: int) -> np.n
     OpenCV's remap limits each side of the map to 32767, so long 1-D maps are folded into
     rows of 1024 (the samples do not depend on the layout).
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     n = len(u)
     if n == 0:
@@ -260,7 +260,7 @@ class _Image:
 @functools.lru_cache(maxsize=16)
 def _pyramid(image: _Image) -> tuple[np.ndarray, ...]:
     """Image pyramid (each level half the size, Gaussian-filtered) of a cached texture."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     levels = [image.array]
     while min(levels[-1].shape[:2]) > 16 and len(levels) < 10:
@@ -345,7 +345,7 @@ def make_texture(cfg: TextureConfig) -> Albedo:
         tile = _noise_image(int(cfg.seed))
 
         def noisy(u: np.ndarray, v: np.ndarray, footprint_m: np.ndarray | None = None) -> np.ndarray:
-            import cv2
+            import cv2  # start-up: OpenCV on first use
 
             ru, rv = rotated(u, v)
             tu = np.mod(ru / np.float32(texel), NOISE_TEXELS).astype(np.float32)
@@ -375,7 +375,7 @@ def wood_texture(cfg: TextureConfig, size_m: tuple[float, float] = (1.2, 0.8), t
     panel beyond its size (else the edge texels are mirrored, as on the original table);
     ``cfg.offset_m`` shifts the pattern (the rotation is not used).
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     image = _wood(int(cfg.seed), tuple(float(a) for a in cfg.albedo), tuple(size_m), float(texel_m))
     th, tw = image.array.shape[:2]

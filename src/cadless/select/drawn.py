@@ -142,7 +142,7 @@ def grow_smooth(points_m: np.ndarray, normals: np.ndarray, seed_m: np.ndarray, a
     few degrees of noise, of the order of the step-to-step turn of a gently curved face).
     """
     from scipy.sparse import coo_matrix  # deferred: scipy.sparse costs 0.3 s to import
-    from scipy.sparse.csgraph import breadth_first_order
+    from scipy.sparse.csgraph import breadth_first_order  # start-up: scipy.sparse on first use
 
     tree = cKDTree(points_m)
     i = _nearest(tree, np.asarray(seed_m), where)

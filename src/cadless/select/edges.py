@@ -121,7 +121,7 @@ def _length(line: np.ndarray) -> float:
 
 def _graph_polylines(nodes: np.ndarray, link_m: float, min_length_m: float) -> list[np.ndarray]:
     from scipy.sparse import coo_matrix  # deferred: scipy.sparse costs 0.3 s to import
-    from scipy.sparse.csgraph import minimum_spanning_tree, shortest_path
+    from scipy.sparse.csgraph import minimum_spanning_tree, shortest_path  # start-up: scipy.sparse on first use
 
     n = len(nodes)
     pairs = KDTree(nodes).query_pairs(link_m)

@@ -37,7 +37,7 @@ def trajectory_errors(positions_m: np.ndarray, tool_z: np.ndarray, vertices_m: n
     distance_m : (N,) float64, metres (inf where the line misses the surface)
     angle_rad : (N,) float64, radians, between tool z and the inward true normal
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     centre = vertices_m.mean(0)
     scene = o3d.t.geometry.RaycastingScene()

@@ -131,7 +131,7 @@ def _distance_to_false(mask: np.ndarray) -> np.ndarray:
     OpenCV's precise distance transform: the same result as scipy.ndimage's
     ``distance_transform_edt`` without importing scipy.ndimage (0.2 s) in every run.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     return cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
 

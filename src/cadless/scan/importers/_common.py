@@ -121,7 +121,7 @@ def read_image(path: Path, kind: str) -> np.ndarray:
     ScanFormatError
         Missing, truncated or undecodable file, or the wrong pixel type.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     if not path.is_file():
         raise ScanFormatError(f"{path}: missing {kind} image")
@@ -219,7 +219,7 @@ def camera_from_first_image(colors: list[Path], k: np.ndarray, depth_scale: floa
     ScanFormatError
         If the first image cannot be decoded.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     first = cv2.imread(str(colors[0]), cv2.IMREAD_UNCHANGED)
     if first is None:

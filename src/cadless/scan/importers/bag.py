@@ -21,7 +21,7 @@ from cadless.scan.importers._common import Dataset, DatasetFrame, ImportConfig, 
 
 def open_bag(path: Path) -> Any:
     """Open a bag with Open3D (the one place that touches ``RSBagReader``)."""
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     reader = o3d.t.io.RSBagReader()
     if not reader.open(str(path)):

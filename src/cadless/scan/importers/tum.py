@@ -170,7 +170,7 @@ def read_tum(src: Path, cfg: ImportConfig) -> Dataset:
             cam2world = np.eye(4)  # no ground truth: the first frame is the world
         cpath, dpath = src / rel, src / rel_d
         if camera is None:
-            import cv2
+            import cv2  # start-up: OpenCV on first use
 
             first = cv2.imread(str(cpath), cv2.IMREAD_UNCHANGED)
             if first is None:
