@@ -24,6 +24,7 @@ from cadless.plausibility import PlausibilityConfig
 from cadless.safeio import load_yaml, short
 from cadless.poses.hybrid import HybridConfig
 from cadless.poses.odometry import OdometryConfig
+from cadless.poses.source import POSE_SOURCES, PoseOptions
 from cadless.segment.workpiece import ExtractionConfig
 
 MM = 1e-3
@@ -49,7 +50,7 @@ class Job:
 
     def plan_job(self) -> Any:
         """The typed planning job (:class:`cadless.toolpath.job.PlanJob`); raises ConfigError."""
-        from cadless.toolpath.job import plan_job_from
+        from cadless.toolpath.job import plan_job_from  # start-up: selectors and scipy (0.5-1 s)
 
         return plan_job_from(self.area, self.path, self.process, self.areas, self.tool, self.limits)
 
@@ -75,13 +76,7 @@ def load_job(path: str | os.PathLike) -> Job:
         ``cell.working_area``.
     """
     p = Path(path)
-    try:
-        doc = load_yaml(p, "job file")
-    except ConfigError:
-        raise
-    except InputError as exc:
-        raise ConfigError(str(exc)) from None
-    return job_from_dict(doc or {}, str(p))
+    return job_from_dict(_load_yaml(p, "job file") or {}, str(p))
 
 
 def job_from_dict(doc: Any, where: str = "job") -> Job:
@@ -150,12 +145,15 @@ class RunConfig:
     def early_working_volume(self) -> bool:
         """Whether the working volume is inferred from robot poses alongside the imports (the
         hybrid correction is sub-millimetre against the volume's 30 mm margin)."""
-        return (self.poses in ("robot", "hybrid", "auto") and self.job.working_area is None
+        source = POSE_SOURCES.get(self.poses)
+        return (source is not None and source.robot_poses and self.job.working_area is None
                 and self.extraction.mode != "scene")
 
-    def check(self) -> RunConfig:
-        from cadless.poses.source import POSE_SOURCES
+    def pose_options(self) -> PoseOptions:
+        """What the pose source reads of this configuration."""
+        return PoseOptions(self.odometry, self.hybrid, self.seed)
 
+    def check(self) -> RunConfig:
         if self.poses not in POSE_SOURCES:
             raise ConfigError(f"poses: expected one of {', '.join(POSE_SOURCES)}, got {self.poses!r}")
         self.fusion.check()
@@ -190,13 +188,17 @@ def run_config_from_dict(doc: Any, where: str = "config") -> RunConfig:
 
 def load_run_config(path: str | os.PathLike) -> RunConfig:
     p = Path(path)
+    return run_config_from_dict(_load_yaml(p, "config file"), str(p))
+
+
+def _load_yaml(p: Path, what: str) -> object:
+    """The parsed YAML of ``p``; a file that cannot be read is a :class:`ConfigError` too."""
     try:
-        doc = load_yaml(p, "config file")
+        return load_yaml(p, what)
     except ConfigError:
         raise
     except InputError as exc:
         raise ConfigError(str(exc)) from None
-    return run_config_from_dict(doc, str(p))
 
 
 def _from_dict(cls: type, doc: dict[str, Any], where: str) -> Any:

@@ -59,7 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from cadless.errors import StageError
+from cadless.camera import project, unproject
+from cadless.errors import ConfigError, InputError, StageError
 
 log = logging.getLogger(__name__)
 
@@ -122,8 +123,6 @@ class PlausibilityConfig:
     below_table_m: float = 0.002
 
     def check(self) -> PlausibilityConfig:
-        from cadless.errors import ConfigError
-
         for f in ("max_hand_eye_translation_m", "view_min_disagreement_m", "view_noise_factor",
                   "max_table_tilt_deg", "below_table_m", "same_pose_translation_m", "same_pose_rotation_deg"):
             v = getattr(self, f)
@@ -157,8 +156,6 @@ class Plausibility:
         allowed = set(allowed)
         unknown = allowed - set(CHECKS) - {"all"}
         if unknown:
-            from cadless.errors import InputError
-
             raise InputError(f"--allow-implausible: unknown check(s) {sorted(unknown)}; expected some of "
                              f"{', '.join(CHECKS)} or all")
         self.allowed = set(CHECKS) if "all" in allowed else allowed
@@ -450,8 +447,7 @@ def _draw_points(z: np.ndarray, camera: Any, samples: int, rng: np.random.Genera
         u, v = u[keep], v[keep]
 
     def point(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d = z[vv, uu].astype(np.float64)
-        return np.column_stack([(uu - camera.cx) / camera.fx * d, (vv - camera.cy) / camera.fy * d, d])
+        return unproject(camera, uu, vv, z[vv, uu])
 
     nrm = np.cross(point(u + step, v) - point(u - step, v), point(u, v + step) - point(u, v - step)) @ cam2base[:3, :3].T
     axis = np.argmax(np.abs(nrm), axis=1)
@@ -479,14 +475,12 @@ def _point_to_plane(z: np.ndarray, camera: Any, q: np.ndarray, step: int
     q = q[front]
     if not len(q):
         return None
-    u = np.rint(q[:, 0] / q[:, 2] * camera.fx + camera.cx).astype(np.int64)
-    v = np.rint(q[:, 1] / q[:, 2] * camera.fy + camera.cy).astype(np.int64)
+    u, v = (np.rint(c).astype(np.int64) for c in project(camera, q))
     inside = (u >= step) & (u < w - step) & (v >= step) & (v < h - step)
     q, u, v = q[inside], u[inside], v[inside]
 
     def point(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d = z[vv, uu].astype(np.float64)
-        return np.column_stack([(uu - camera.cx) / camera.fx * d, (vv - camera.cy) / camera.fy * d, d])
+        return unproject(camera, uu, vv, z[vv, uu])
 
     p = point(u, v)
     du = point(u + step, v) - point(u - step, v)

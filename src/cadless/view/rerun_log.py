@@ -86,19 +86,17 @@ class RerunLog:
     def trajectory(self, traj: Any) -> None:
         if traj is None:
             return
-        from cadless.toolpath.types import CONTACT
-
         contact, travel = [], []
-        for s in traj.segments:
-            contact.append(s.positions_m[s.kind == CONTACT])
+        segments = traj.split()
+        for s in segments:
+            contact.append(s.positions_m[s.contact])
             travel += [s.positions_m[:2], s.positions_m[-2:]]   # approach and retract
-        w = traj.stacked()
-        ends = np.flatnonzero(np.diff(w["segment"])) if len(w["segment"]) else []
-        travel += [w["positions_m"][i:i + 2] for i in ends]      # free travel between segments
+        ends = np.flatnonzero(np.diff(traj.segment)) if len(traj.segment) else []
+        travel += [traj.positions_m[i:i + 2] for i in ends]      # free travel between segments
         colours = [SEGMENT_COLOURS[i % len(SEGMENT_COLOURS)] for i in range(len(contact))]
         self._log("world/path/contact", self.rr.LineStrips3D(contact, colors=colours,
                                                              labels=[f"{i}: {s.label}" for i, s in
-                                                                     enumerate(traj.segments)]), static=True)
+                                                                     enumerate(segments)]), static=True)
         self._log("world/path/travel", self.rr.LineStrips3D(travel, colors=[154, 154, 154]), static=True)
 
     def finished(self, out: Any, error: str | None = None) -> None:

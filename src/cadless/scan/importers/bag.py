@@ -15,13 +15,13 @@ import numpy as np
 
 from cadless.errors import ScanFormatError
 from cadless.liberrors import clean_library_message, is_library_error
-from cadless.scan.folder import CameraIntrinsics
+from cadless.camera import CameraIntrinsics
 from cadless.scan.importers._common import Dataset, DatasetFrame, ImportConfig, check_pair, select
 
 
 def open_bag(path: Path) -> Any:
     """Open a bag with Open3D (the one place that touches ``RSBagReader``)."""
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     reader = o3d.t.io.RSBagReader()
     if not reader.open(str(path)):
