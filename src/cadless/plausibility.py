@@ -59,14 +59,18 @@ from typing import Any
 
 import numpy as np
 
-from cadless.errors import StageError
+from cadless.camera import project, unproject
+from cadless.errors import ConfigError, InputError, StageError
 
 log = logging.getLogger(__name__)
 
 CHECKS = ("hand-eye", "robot-poses", "intrinsics", "static-poses", "view-agreement", "table-tilt",
           "below-table")
-#: Reach of the robot models' flange from the base, metres, with a margin (UR5e: 0.85 m).
-ROBOT_REACH_M = {"UR5e": 1.0}
+#: Largest distance of the robot models' flange from the base origin, metres, with a margin.
+#: The UR5e's "850 mm reach" is measured from the shoulder to the wrist; the flange itself
+#: gets 1.125 m from the base origin (the DH forward kinematics sampled over the joint
+#: space: tests/test_plausibility.py), so 1.15 m.
+ROBOT_REACH_M = {"UR5e": 1.15}
 #: D415 depth noise: sigma_z = z^2 * subpixel / (focal_px * baseline) (Intel's tuning guide).
 D415_SUBPIXEL, D415_BASELINE_M, D415_DEPTH_HFOV_DEG = 0.08, 0.055, 65.0
 #: Other structured-light / time-of-flight RGB-D cameras: sigma_z = k z^2 (Khoshelham and
@@ -119,8 +123,6 @@ class PlausibilityConfig:
     below_table_m: float = 0.002
 
     def check(self) -> PlausibilityConfig:
-        from cadless.errors import ConfigError
-
         for f in ("max_hand_eye_translation_m", "view_min_disagreement_m", "view_noise_factor",
                   "max_table_tilt_deg", "below_table_m", "same_pose_translation_m", "same_pose_rotation_deg"):
             v = getattr(self, f)
@@ -154,8 +156,6 @@ class Plausibility:
         allowed = set(allowed)
         unknown = allowed - set(CHECKS) - {"all"}
         if unknown:
-            from cadless.errors import InputError
-
             raise InputError(f"--allow-implausible: unknown check(s) {sorted(unknown)}; expected some of "
                              f"{', '.join(CHECKS)} or all")
         self.allowed = set(CHECKS) if "all" in allowed else allowed
@@ -447,8 +447,7 @@ def _draw_points(z: np.ndarray, camera: Any, samples: int, rng: np.random.Genera
         u, v = u[keep], v[keep]
 
     def point(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d = z[vv, uu].astype(np.float64)
-        return np.column_stack([(uu - camera.cx) / camera.fx * d, (vv - camera.cy) / camera.fy * d, d])
+        return unproject(camera, uu, vv, z[vv, uu])
 
     nrm = np.cross(point(u + step, v) - point(u - step, v), point(u, v + step) - point(u, v - step)) @ cam2base[:3, :3].T
     axis = np.argmax(np.abs(nrm), axis=1)
@@ -476,14 +475,12 @@ def _point_to_plane(z: np.ndarray, camera: Any, q: np.ndarray, step: int
     q = q[front]
     if not len(q):
         return None
-    u = np.rint(q[:, 0] / q[:, 2] * camera.fx + camera.cx).astype(np.int64)
-    v = np.rint(q[:, 1] / q[:, 2] * camera.fy + camera.cy).astype(np.int64)
+    u, v = (np.rint(c).astype(np.int64) for c in project(camera, q))
     inside = (u >= step) & (u < w - step) & (v >= step) & (v < h - step)
     q, u, v = q[inside], u[inside], v[inside]
 
     def point(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d = z[vv, uu].astype(np.float64)
-        return np.column_stack([(uu - camera.cx) / camera.fx * d, (vv - camera.cy) / camera.fy * d, d])
+        return unproject(camera, uu, vv, z[vv, uu])
 
     p = point(u, v)
     du = point(u + step, v) - point(u - step, v)

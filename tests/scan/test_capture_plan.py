@@ -3,7 +3,6 @@ pyrealsense2 and ur_rtde (the fake arm goes where moveJ sends it and reports its
 
 from __future__ import annotations
 
-import argparse
 import math
 from types import SimpleNamespace
 
@@ -15,7 +14,7 @@ from cadless.errors import InputError, StageError, UnreachableError
 from cadless.geometry import make_transform, matrix_to_rotvec
 from cadless.robot.kinematics import UR5E
 from cadless.robot.ur_client import UrClientConfig, UrFlangeReader, ur_pose_to_matrix
-from cadless.scan.capture import CaptureConfig, capture_from_options, open_realsense
+from cadless.scan.capture import CaptureConfig, open_realsense
 from cadless.scan.capture_plan import PlanMoveConfig, capture_plan
 from cadless.scan.folder import read_scan
 from cadless.scan.plan import PlanView, ScanPlan, read_scan_plan, write_scan_plan
@@ -168,12 +167,15 @@ def test_capture_plan_stops_on_pose_mismatch_or_refused_move(tmp_path, box_plan)
         capture_plan(tmp_path / "scan", cam, robot, mover, box_plan, CFG, sleep=lambda s: None)
 
 
-def test_capture_cli_backend_with_plan(tmp_path, box_plan):
+def test_capture_backend_with_plan(tmp_path, box_plan):
+    from cadless.scan.capture import CaptureOptions, capture
+
     path = write_scan_plan(tmp_path / "plan.json", box_plan)
     rs, _ = fake_rs()
     recv, ctrl, state = fake_arm(box_plan.views[0].joints_rad)
-    args = argparse.Namespace(out=str(tmp_path / "scan"), mode="stop-and-go", resolution=f"{W}x{H}", fps=30,
-                              preset="high-accuracy", serial=None, views=8, frames=10, cam2flange=None,
-                              robot="ur", tcp_offset=",".join(map(str, TCP_OFFSET)), plan=str(path), table_z_mm=0.0)
-    out = capture_from_options(args, rs, recv, ctrl)
+    opts = CaptureOptions(tmp_path / "scan", CaptureConfig(width=W, height=H, warmup_frames=0, settle_s=0.0),
+                          "ur", tuple(TCP_OFFSET), plan=str(path))
+    out = capture(opts, rs, recv, ctrl)
     assert len(read_scan(out)) == len(box_plan.views) == len(state.moves)
+    with pytest.raises(InputError, match="needs --robot"):
+        capture(CaptureOptions(tmp_path / "scan2", plan=str(path)), rs, recv, ctrl)

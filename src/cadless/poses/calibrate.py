@@ -27,6 +27,8 @@ import numpy as np
 
 from cadless.errors import InputError, ScanFormatError, StageError
 from cadless.geometry import check_transform, rotation_angle_rad, rotvec_to_matrix
+from cadless.outdir import write_atomic
+from cadless.scan.folder import load_frame, read_scan
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +78,7 @@ class TargetConfig:
         return self
 
     def charuco_board(self) -> Any:
-        import cv2
+        import cv2  # start-up: OpenCV on first use
 
         name = self.dictionary if self.dictionary.startswith("DICT_") else f"DICT_{self.dictionary}"
         if not hasattr(cv2.aruco, name):
@@ -166,7 +168,7 @@ def calibrate_hand_eye(flange2base: np.ndarray, target2cam: np.ndarray, method: 
     CalibrationError
         The chosen method gives a non-finite result.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     f2b = np.asarray(flange2base, dtype=np.float64)
     t2c = np.asarray(target2cam, dtype=np.float64)
@@ -229,7 +231,7 @@ def detect_target(color_rgb: np.ndarray, target: TargetConfig, camera_matrix: np
     min_corners : int
         Fewer detected corners means not found.
     """
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     gray = cv2.cvtColor(np.ascontiguousarray(color_rgb), cv2.COLOR_RGB2GRAY)
     dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, dtype=np.float64)
@@ -284,8 +286,6 @@ def calibrate_scan_folder(folder: str | os.PathLike, target: TargetConfig, metho
         ``max_rms_mm`` / ``max_rms_deg`` (wrong target geometry, a moved target, TCP instead
         of flange poses); nothing is written then.
     """
-    from cadless.scan.folder import load_frame, read_scan
-
     target = target.check()
     scan = read_scan(folder)
     k = scan.camera.matrix()
@@ -331,8 +331,6 @@ def apply_cam2flange(scan_dir: str | os.PathLike, cam2flange: np.ndarray, source
     The previous value is kept as ``cam2flange_previous`` and ``hand_eye.source`` says where
     the new one came from.
     """
-    from cadless.scan.folder import read_scan
-
     scan = read_scan(scan_dir, check_images=False)
     path = scan.root / "scan.json"
     doc = json.loads(path.read_text())
@@ -345,19 +343,7 @@ def apply_cam2flange(scan_dir: str | os.PathLike, cam2flange: np.ndarray, source
 
 def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def calibrate_from_options(args: Any) -> str:
-    """Backend of ``cadless calibrate`` (millimetres at the CLI converted here)."""
-    target = TargetConfig(kind=args.target, squares_x=args.squares[0], squares_y=args.squares[1],
-                          square_m=args.square_mm * 1e-3,
-                          marker_m=None if args.marker_mm is None else args.marker_mm * 1e-3,
-                          dictionary=args.dictionary)
-    res = calibrate_scan_folder(args.folder, target, args.method.lower(), args.out, args.apply_to)
-    return res.summary()
+    write_atomic(path, text)
 
 
 def random_rotation(rng: np.random.Generator, angle_rad: float) -> np.ndarray:

@@ -228,30 +228,25 @@ class UrJointMover:
                 pass
 
 
-def capture_plan_from_options(args: Any, cfg: Any, rs: Any = None, rtde_receive: Any = None,
-                              rtde_control: Any = None) -> Path:
-    """``cadless capture --plan``: the plan read and checked first, then the devices (closed on every path)."""
+def capture_with_plan(opts: Any, rs: Any = None, rtde_receive: Any = None, rtde_control: Any = None) -> Path:
+    """``cadless capture --plan`` (a :class:`~cadless.scan.capture.CaptureOptions` with ``plan``): the plan
+    read and checked first, then the devices (closed on every path)."""
     from cadless.robot.ur_client import UrClientConfig, UrFlangeReader
-    from cadless.scan.capture import open_realsense, parse_tcp_offset
+    from cadless.scan.capture import open_realsense
     from cadless.scan.plan import read_scan_plan
 
-    plan = read_scan_plan(args.plan)
-    move = PlanMoveConfig(table_z_m=float(getattr(args, "table_z_mm", 0.0) or 0.0) * 1e-3).check()
-    given = None
-    if args.cam2flange:
-        from cadless.evaluate.distance import read_matrix_file
-
-        given = read_matrix_file(args.cam2flange)
-    hand_eye = plan_hand_eye(plan, given, move, str(args.plan))
-    check_plan(plan, None, move, str(args.plan), hand_eye)  # refuse a bad plan before connecting anything
-    robot = UrFlangeReader(UrClientConfig(args.robot, tcp_offset=parse_tcp_offset(args.tcp_offset)),
-                           rtde_receive, rtde_control)
+    plan = read_scan_plan(opts.plan)
+    move = PlanMoveConfig(table_z_m=float(opts.table_z_m)).check()
+    given = None if np.allclose(opts.cam2flange, np.eye(4)) else np.asarray(opts.cam2flange, dtype=np.float64)
+    hand_eye = plan_hand_eye(plan, given, move, str(opts.plan))
+    check_plan(plan, None, move, str(opts.plan), hand_eye)  # refuse a bad plan before connecting anything
+    robot = UrFlangeReader(UrClientConfig(opts.robot, tcp_offset=opts.tcp_offset), rtde_receive, rtde_control)
     try:
-        mover = UrJointMover(args.robot, rtde_control, move)
+        mover = UrJointMover(opts.robot, rtde_control, move)
         try:
-            cam = open_realsense(cfg, rs)
+            cam = open_realsense(opts.cfg, rs)
             try:
-                return capture_plan(args.out, cam, robot, mover, plan, cfg, move, given, str(args.plan))
+                return capture_plan(opts.out, cam, robot, mover, plan, opts.cfg, move, given, str(opts.plan))
             finally:
                 cam.close()
         finally:

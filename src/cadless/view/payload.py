@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from cadless.surface import Mesh, PointSet
+from cadless.trajectory import Trajectory
 
 MM_PER_M = 1000.0
 
@@ -48,17 +49,15 @@ def box(min_m: Any, max_m: Any) -> dict[str, Any]:
             "max_mm": [round(float(v) * MM_PER_M, 3) for v in max_m]}
 
 
-def trajectory(traj: Any) -> dict[str, Any]:
-    """A :class:`~cadless.toolpath.types.Trajectory`: every waypoint in order.
+def trajectory(traj: Trajectory) -> dict[str, Any]:
+    """A :class:`~cadless.trajectory.Trajectory`: every waypoint in order.
 
-    ``kind`` 0 contact, 1 approach, 2 retract (:mod:`cadless.toolpath.types`); the moves
+    ``kind`` 0 contact, 1 approach, 2 retract (:mod:`cadless.trajectory`); the moves
     between waypoints of different segments are free travel.
     """
-    w = traj.stacked()
-    labels = [s.label for s in traj.segments]
-    return {"positions_mm": array(w["positions_m"] * MM_PER_M, "f4"),
-            "speed_mm_s": array(w["speed_m_s"] * MM_PER_M, "f4"), "force_n": array(w["force_n"], "f4"),
-            "kind": array(w["kind"], "u1"), "segment": array(w["segment"], "u4"), "labels": labels}
+    return {"positions_mm": array(traj.positions_m * MM_PER_M, "f4"),
+            "speed_mm_s": array(traj.speed_m_s * MM_PER_M, "f4"), "force_n": array(traj.force_n, "f4"),
+            "kind": array(traj.kind, "u1"), "segment": array(traj.segment, "u4"), "labels": list(traj.labels)}
 
 
 def polylines(lines: list[np.ndarray]) -> list[dict[str, Any]]:
