@@ -1,7 +1,7 @@
 """Command-line parsing of the rescan commands (issue 15): ``rescan``, ``plan-scan``, ``scan-until``.
 
 Argument parsing only; the work is in :mod:`cadless.rescan`, :mod:`cadless.scan.plan_scan`
-and :mod:`cadless.scan.until`. Kept apart from :mod:`cadless.cli` so that the main parser
+and :mod:`cadless.scan_until`. Kept apart from :mod:`cadless.cli` so that the main parser
 only gains one call.
 """
 
@@ -77,8 +77,8 @@ def add_parsers(sub: Any) -> None:
 
 
 def cmd_rescan(args: argparse.Namespace) -> int:
-    from cadless.config import load_job
-    from cadless.rescan import rescan
+    from cadless.config import load_job  # deferred: a command loads its modules when it runs
+    from cadless.rescan import rescan  # deferred: a command loads its modules when it runs
 
     res = rescan(args.out, args.views, load_job(args.job) if args.job else None, args.out_file, args.overwrite)
     t = res.totals
@@ -92,7 +92,7 @@ def cmd_rescan(args: argparse.Namespace) -> int:
 
 
 def cmd_plan_scan(args: argparse.Namespace) -> int:
-    from cadless.scan.plan_scan import plan_scan_from_options
+    from cadless.scan.plan_scan import plan_scan_from_options  # deferred: a command loads its modules when it runs
 
     path, plan = plan_scan_from_options(args)
     print(f"plan written: {path}  ({len(plan.views)} views)")
@@ -100,7 +100,7 @@ def cmd_plan_scan(args: argparse.Namespace) -> int:
 
 
 def cmd_scan_until(args: argparse.Namespace) -> int:
-    from cadless.scan.until import scan_until_from_options
+    from cadless.scan_until import scan_until_from_options  # deferred: a command loads its modules when it runs
 
     if not 0.0 < args.coverage <= 1.0:
         raise InputError(f"--coverage: expected a share in (0, 1], got {args.coverage}")

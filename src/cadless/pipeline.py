@@ -23,6 +23,8 @@ import numpy as np
 from cadless import __version__
 from cadless.config import RunConfig
 from cadless.errors import InputError, ScanFormatError, StageError
+from cadless.gaps.stage import gap_stage, gap_warnings, replan_gaps, scan_context
+from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps
 from cadless.liberrors import library_errors
 from cadless.observe import NullObserver
 from cadless.outdir import atomic_output_dir, check_overwrite, clean_stale, link_tree
@@ -88,6 +90,11 @@ def check_depth_present(scan: Scan, depths: list[np.ndarray]) -> None:
         raise ScanFormatError(f"{scan.root}: no frame has any depth (all {len(depths)} depth images are 0)")
     if empty:
         log.warning("frames %s have no depth at all; they add nothing", empty)
+
+
+#: The stages of ``metrics.json`` ``timings_s``, in order.
+TIMING_ORDER = ("load", "poses", "plausibility", "working_volume", "fusion", "extraction", "gaps", "planning",
+                "export", "total")
 
 
 def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunConfig = RunConfig(),
@@ -232,11 +239,8 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
                         "it may extend beyond the area and be cut there (give a larger "
                         "cell.working_area in the job)")
     with timer.stage("gaps"):  # issue 15: what the scan missed, the job's work area first
-        from cadless.rescan import gap_stage, gap_warnings
-
         gaps = gap_stage(extraction.workpiece, model, depths, cam2base, scan, area, extraction.table, plan_job, cfg,
-                         poses.frames)
-        warnings.extend(gap_warnings(gaps))
+                         poses.frames, warnings)
     for w in warnings:
         log.info("warning: %s", w)
     with timer.stage("planning"):
@@ -261,11 +265,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
                                             poses.used, poses.per_frame, len(scan.frames)))
             (tmp / "config.yaml").write_text(cfg.to_yaml(_config_notes(choice, derived)))
             export_planning(tmp, planning, plan_job)
-            if gaps is not None:
-                from cadless.gaps.store import write_gaps
-                from cadless.rescan import scan_context
-
-                write_gaps(tmp, gaps, {"scan": scan_context(scan, cam2base)})
+            write_gaps(tmp, gaps, {"scan": scan_context(scan, cam2base)})
         wp = extraction.workpiece.points_m
         metrics = {
             "format": "cadless-metrics", "version": 1, "cadless": __version__,
@@ -292,9 +292,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         }
         timings = dict(timer.timings_s)
         timings["total"] = time.perf_counter() - timer._t0
-        order = ["load", "poses", "plausibility", "working_volume", "fusion", "extraction", "gaps", "planning",
-                 "export", "total"]
-        metrics["timings_s"] = {k: round(timings.get(k, 0.0), 4) for k in order}
+        metrics["timings_s"] = {k: round(timings.get(k, 0.0), 4) for k in TIMING_ORDER}
         metrics["timings_s"]["to_extraction"] = round(to_extraction_s, 4)
         # The whole process so far: interpreter start-up and imports (frames decode meanwhile,
         # so `load` overlaps it), then the stages. Interpreter exit is not included.
@@ -581,38 +579,40 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     planning = plan_workpiece(workpiece, plan_job, raise_errors=True)
-    plaus.enforce(_below_table(planning.trajectory, _table_from_metrics(metrics, folder), cfg))
-    from cadless.rescan import gap_warnings, replan_gaps  # issue 15: holes in the new job's work area
-
-    gaps = replan_gaps(folder, cfg)
+    table = _table_from_metrics(metrics, folder)
+    plaus.enforce(_below_table(planning.trajectory, table, cfg))
+    gaps = replan_gaps(folder, cfg, table)  # issue 15: holes in the new job's work area
     gap_warn = gap_warnings(gaps)
     with atomic_output_dir(folder, overwrite=True) as tmp:
-        link_tree(folder, tmp, skip=set(PLAN_FILES) | ({"gaps.json", "gaps-state.npz"} if gaps else set()))
+        link_tree(folder, tmp, skip=set(PLAN_FILES) | (set(GAP_FILES) if gaps else set()))
         export_planning(tmp, planning, plan_job)
-        if gaps is not None:
-            from cadless.gaps.store import read_gaps_json, write_gaps
-
-            write_gaps(tmp, gaps, {"scan": read_gaps_json(folder).get("scan")})
+        write_gaps(tmp, gaps, {"scan": read_gaps_json(folder).get("scan")} if gaps else None)
         (tmp / "config.yaml").write_text(cfg.to_yaml())
         if metrics is not None:
-            m = dict(metrics)
-            timings = m.get("timings_s") if isinstance(m.get("timings_s"), dict) else {}
-            m["timings_s"] = {**timings, "planning": planning.info["time_s"]}
-            m["planning"] = planning.info
-            m["plausibility"] = {**(m.get("plausibility") if isinstance(m.get("plausibility"), dict) else {}),
-                                 **plaus.to_json()}
-            warnings = m.get("warnings") if isinstance(m.get("warnings"), list) else []
-            m["warnings"] = [w for w in warnings if not str(w).startswith(("no trajectory planned",
-                                                                            "the job's work area"))] \
-                + gap_warn + plaus.warnings
-            if gaps is not None:
-                m["gaps"] = {"file": "gaps.json", **gaps.totals}
-            _set_aside_evaluation(m)
+            m = _replanned_metrics(metrics, planning, plaus, gap_warn, gaps)
             (tmp / "metrics.json").write_text(json.dumps(m, indent=1))
         from cadless.report import refresh_report  # the report shows the new path (issue 16)
 
         refresh_report(tmp)
     return Planning(planning.trajectory, planning.info, planning.warnings + gap_warn + plaus.warnings)
+
+
+def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_warn: list[str],
+                       gaps: Any) -> dict[str, Any]:
+    """``metrics.json`` after ``cadless plan``: the new planning, plausibility, warnings and gaps."""
+    m = dict(metrics)
+    timings = m.get("timings_s") if isinstance(m.get("timings_s"), dict) else {}
+    m["timings_s"] = {**timings, "planning": planning.info["time_s"]}
+    m["planning"] = planning.info
+    m["plausibility"] = {**(m.get("plausibility") if isinstance(m.get("plausibility"), dict) else {}),
+                         **plaus.to_json()}
+    warnings = m.get("warnings") if isinstance(m.get("warnings"), list) else []
+    m["warnings"] = [w for w in warnings if not str(w).startswith(("no trajectory planned", "the job's work area"))] \
+        + gap_warn + plaus.warnings
+    if gaps is not None:
+        m["gaps"] = {"file": "gaps.json", **gaps.totals}
+    _set_aside_evaluation(m)
+    return m
 
 
 def _check_workpiece(workpiece: Any, path: Path) -> Any:

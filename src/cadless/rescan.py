@@ -1,9 +1,9 @@
-"""Gaps and next best views around a run: the stage ``cadless run`` calls, and ``cadless rescan``.
+"""``cadless rescan``: the gap analysis of a finished run read back, and the views that see its gaps.
 
 ``cadless run`` analyses what the scan missed (:func:`gap_stage`) and writes
 ``gaps.json`` / ``gaps-state.npz``; a hole in the job's work area becomes a warning.
 ``cadless rescan OUT`` reads them back (no images needed; a run without them is analysed
-again from its scan folder), proposes up to K views (:mod:`cadless.scan.nbv`) and writes
+again from its scan folder), proposes up to K views (:mod:`cadless.gaps.nbv`) and writes
 a scan plan (contracts section 6), ``OUT/rescan-plan.json`` by default.
 """
 
@@ -20,80 +20,25 @@ from typing import Any
 
 import numpy as np
 
-from cadless.errors import InputError, StageError
+from cadless import o3d_adapter
+from cadless.config import load_run_config
+from cadless.errors import InputError, StageError, UnreachableError
+from cadless.gaps.analyse import assemble_gaps
+from cadless.gaps.job_area import job_area
+from cadless.gaps.nbv import ViewPlanConfig, propose_views, scene_obstacles
+from cadless.gaps.stage import gap_stage, scan_context
+from cadless.gaps.store import read_gap_state, read_gaps_json
+from cadless.geometry import AxisBox
+from cadless.jsonio import read_json
+from cadless.pipeline import _table_from_metrics
+from cadless.robot.clearance import ClearanceSpheres
+from cadless.scan.folder import CameraIntrinsics, load_depth, read_scan
+from cadless.scan.plan import write_scan_plan
+from cadless.scan.scanpath import plan_robot_poses
 
 log = logging.getLogger(__name__)
 
 PLAN_FILE = "rescan-plan.json"
-
-
-def fused_groups(groups: Sequence[int] | None, frames_used: Sequence[int]) -> list[int] | None:
-    """Frames per merged scan among the frames actually fused (the pose source may skip some)."""
-    if groups is None:
-        return None
-    bounds = np.cumsum([0, *groups])
-    used = np.asarray(frames_used)
-    return [int(((used >= bounds[k]) & (used < bounds[k + 1])).sum()) for k in range(len(groups))]
-
-
-def scan_context(scan: Any, cam2base: np.ndarray) -> dict[str, Any]:
-    """What ``cadless rescan`` needs of the scan, stored in ``gaps.json`` under ``scan``."""
-    from cadless.scan.sensor_range import sensor_range_m
-
-    lo, hi = sensor_range_m(scan.camera, scan.meta)
-    last = scan.frames[-1].flange2base
-    return {"root": str(scan.root), "camera": scan.camera.to_json(), "cam2flange": scan.cam2flange.tolist(),
-            "robot_model": scan.robot_model, "sensor_range_m": [lo, hi],
-            "last_flange2base": None if last is None else np.asarray(last).tolist(),
-            "last_cam2base": np.asarray(cam2base[-1]).tolist()}
-
-
-def gap_stage(workpiece: Any, model: Any, depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any,
-              volume: Any, table: Any, plan_job: Any, cfg: Any, frames_used: Sequence[int]) -> Any:
-    """The gap analysis of a run (None when ``gaps.enabled`` is off).
-
-    Parameters
-    ----------
-    workpiece, model : PointSet, Mesh
-    depths, cam2base : the fused frames' depth images and camera poses
-    scan : Scan
-    volume : AxisBox
-        The working volume.
-    table : Plane or None
-    plan_job : PlanJob
-        The job (its work area is checked first).
-    cfg : RunConfig
-    frames_used : sequence of int
-        Scan frame index of each fused frame.
-    """
-    from cadless.gaps.analyse import analyse_gaps
-    from cadless.gaps.job_area import job_area
-    from cadless.scan.merge import frame_groups
-
-    gc = cfg.gaps
-    if not gc.enabled:
-        return None
-    noise = cfg.fusion.noise_m_per_m2
-    if noise is not None:  # the run's own depth noise (derived from the scan)
-        gc = dataclasses.replace(gc, space=dataclasses.replace(gc.space, noise_m_per_m2=float(noise)))
-    job = job_area(workpiece, plan_job)
-    return analyse_gaps(workpiece, model, depths, cam2base, scan.camera, table, volume, gc, job,
-                        fused_groups(frame_groups(scan), frames_used), rng=cfg.seed)
-
-
-def gap_warnings(analysis: Any) -> list[str]:
-    """One warning per hole in the job's work area (``cadless run`` and ``cadless plan``)."""
-    if analysis is None:
-        return []
-    out = []
-    for p in analysis.job_holes():
-        out.append(f"the job's work area has a hole the scan did not see: {p.why} ({p.area_m2 * 1e6:.0f} mm^2 "
-                   f"around {[round(float(c) * 1e3) for c in p.centre_m]} mm); `cadless rescan` proposes views "
-                   "that see it")
-    if analysis.job.empty and analysis.job.labels:  # planning says so (it cannot plan an empty area)
-        log.info("the job's work area (%s) is not on the reconstruction; its gaps were not checked",
-                 ", ".join(analysis.job.labels))
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,13 +62,6 @@ def load_run_gaps(out: str | os.PathLike, job: Any = None) -> RunGaps:
     InputError
         Not a finished run folder, or its gap files are damaged and its scan folder is gone.
     """
-    from cadless import o3d_adapter
-    from cadless.config import load_run_config
-    from cadless.gaps.analyse import assemble_gaps
-    from cadless.gaps.job_area import job_area
-    from cadless.gaps.store import read_gap_state, read_gaps_json
-    from cadless.jsonio import read_json
-    from cadless.scan.folder import CameraIntrinsics
 
     folder = Path(out)
     for name in ("workpiece.ply", "config.yaml", "metrics.json", "poses.json"):
@@ -154,42 +92,13 @@ def load_run_gaps(out: str | os.PathLike, job: Any = None) -> RunGaps:
                    Path(ctx["root"]) if ctx.get("root") else None)
 
 
-def replan_gaps(folder: str | os.PathLike, cfg: Any) -> Any:
-    """The stored gap analysis of a run folder for ``cfg``'s job (``cadless plan``), or None
-    when the folder has no usable ``gaps-state.npz`` (nothing is analysed again)."""
-    from cadless import o3d_adapter
-    from cadless.gaps.analyse import assemble_gaps
-    from cadless.gaps.job_area import job_area
-    from cadless.gaps.store import read_gap_state
-    from cadless.jsonio import read_json
-
-    folder = Path(folder)
-    if not cfg.gaps.enabled or not (folder / "metrics.json").is_file():
-        return None
-    try:
-        metrics = read_json(folder / "metrics.json")
-        workpiece = o3d_adapter.read_points(folder / "workpiece.ply")
-        grid, views = read_gap_state(folder, len(workpiece))
-    except InputError as exc:
-        log.info("plan: the job's work area is not checked for holes (%s)", exc)
-        return None
-    g = metrics.get("gaps") if isinstance(metrics.get("gaps"), dict) else {}
-    return assemble_gaps(grid, workpiece, views, _table(metrics, folder), cfg.gaps,
-                         job_area(workpiece, cfg.job.plan_job()), g.get("groups"), rng=cfg.seed)
-
-
 def _table(metrics: dict[str, Any], folder: Path) -> Any:
-    from cadless.pipeline import _table_from_metrics
 
     return _table_from_metrics(metrics, folder)
 
 
 def _reanalyse(folder: Path, cfg: Any, metrics: dict[str, Any], workpiece: Any, table: Any) -> RunGaps:
     """The gaps analysed again from the run's scan folder and poses (a run without gap files)."""
-    from cadless import o3d_adapter
-    from cadless.geometry import AxisBox
-    from cadless.jsonio import read_json
-    from cadless.scan.folder import load_depth, read_scan
 
     scan_path = metrics.get("scan")
     if not isinstance(scan_path, str) or not Path(scan_path).is_dir():
@@ -231,9 +140,6 @@ def rescan(out: str | os.PathLike, views: int = 3, job: Any = None, out_file: st
     StageError
         No view is reachable that would add anything (the message says why; nothing is written).
     """
-    from cadless.robot.clearance import ClearanceSpheres
-    from cadless.scan.nbv import ViewPlanConfig, propose_views, scene_obstacles
-    from cadless.scan.plan import write_scan_plan
 
     t0 = time.perf_counter()
     target = Path(out_file) if out_file is not None else Path(out) / PLAN_FILE
@@ -257,8 +163,6 @@ def rescan(out: str | os.PathLike, views: int = 3, job: Any = None, out_file: st
 
 def _start_joints(flange2base: np.ndarray | None, clearance_m: float) -> np.ndarray | None:
     """The arm's joints at the scan's last view (best IK branch), or None."""
-    from cadless.errors import UnreachableError
-    from cadless.scan.scanpath import plan_robot_poses
 
     if flange2base is None:
         return None

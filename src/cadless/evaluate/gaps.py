@@ -34,6 +34,10 @@ import numpy as np
 from cadless.errors import UnreachableError
 from cadless.evaluate.distance import CameraView, load_cad, read_truth, visible_mask
 from cadless.geometry import look_at, make_transform, rotvec_to_matrix
+from cadless.gaps.space import UNKNOWN
+from cadless.robot.clearance import UR5E_BASE_RADIUS_M, distance_to_base_m
+from cadless.scan.scanpath import plan_robot_poses
+from cadless.spatial import KDTree
 
 
 @dataclass(frozen=True)
@@ -49,8 +53,6 @@ class ReachableViewConfig:
 
 def _through_base(eye: np.ndarray, target: np.ndarray) -> bool:
     """Whether the line of sight from ``eye`` to ``target`` passes through the robot's base."""
-    from cadless.robot.clearance import UR5E_BASE_RADIUS_M, distance_to_base_m
-
     pts = eye + np.linspace(0.0, 1.0, 50)[:, None] * (np.asarray(target) - eye)
     return bool((distance_to_base_m(pts) < UR5E_BASE_RADIUS_M).any())
 
@@ -64,8 +66,6 @@ def reachable_views(centre_m: np.ndarray, half_extent_m: float, camera: Any, cam
     collide, as view planning does; a view whose line of sight to the centre crosses the
     robot's own base is left out.
     """
-    from cadless.scan.scanpath import plan_robot_poses
-
     out = []
     for el in cfg.elevations_deg:
         for az in np.arange(0.0, 360.0, cfg.azimuth_step_deg):
@@ -120,8 +120,6 @@ def truth_surface(truth_dir: str | Path, reachable: list[CameraView] | None, spa
 
 def reachable_coverage(points_m: np.ndarray, surface: TruthSurface, threshold_m: float = 0.002) -> dict[str, float]:
     """Share of the reachable-visible (and of the observed) true surface within ``threshold_m``."""
-    from cadless.o3d_adapter import KDTree
-
     d, _ = KDTree(np.asarray(points_m, dtype=np.float64)).query(surface.points_m)
     near = d <= threshold_m
     return {"reachable_visible": float(near[surface.reachable].mean()) if surface.reachable.any() else float("nan"),
@@ -132,9 +130,6 @@ def reachable_coverage(points_m: np.ndarray, surface: TruthSurface, threshold_m:
 
 def gap_detection(analysis: Any, surface: TruthSurface) -> dict[str, float]:
     """Recall and false share of the ``unseen`` workpiece patches (see the module docstring)."""
-    from cadless.gaps.space import UNKNOWN
-    from cadless.o3d_adapter import KDTree
-
     ids = [p.element_ids for p in analysis.patches if p.kind == "unseen" and p.on == "workpiece"]
     unseen = surface.candidate & ~surface.observed
     out = {"unobserved_true_m2": float(unseen.sum() * surface.spacing_m ** 2), "reported_m2": 0.0}

@@ -32,6 +32,7 @@ from cadless.gaps.patches import GapPatch, frontier_patches, surface_patches
 from cadless.gaps.space import SpaceGrid, carve_space
 from cadless.geometry import AxisBox
 from cadless.surface import Mesh, PointSet
+from cadless.spatial import KDTree
 
 GAPS_FORMAT = "cadless-gaps"
 GAPS_VERSION = 1
@@ -104,8 +105,6 @@ def point_areas_m2(workpiece: PointSet, model: Mesh | None) -> np.ndarray:
     Without a mesh (or where a point is no mesh vertex) the median squared spacing of the
     points is used.
     """
-    from cadless.o3d_adapter import KDTree
-
     p = workpiece.points_m
     d2, _ = KDTree(p).query(p[:: max(1, len(p) // 2000)], k=2)
     fallback = float(np.median(d2[:, 1]) ** 2)

@@ -26,6 +26,10 @@ import numpy as np
 from cadless.errors import EmptyRegionError
 from cadless.geometry import AxisBox
 from cadless.surface import PointSet
+from cadless.select.regions import face_directions, top_mask
+from cadless.select.registry import select_regions
+from cadless.spatial import KDTree
+import math
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +76,6 @@ class JobArea:
 
     def contains(self, points_m: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
         """(N,) bool: which points lie in the work area (and face its way, when ``normals`` (N, 3) are given)."""
-        import math
-
         p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
         n = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         cos_max = math.cos(math.radians(self.max_normal_angle_deg))
@@ -82,8 +84,6 @@ class JobArea:
             d = self.box_dirs[k] if k < len(self.box_dirs) else None
             inside |= b.contains(p) & (True if n is None or d is None else n @ d >= cos_max)
         if len(self.points_m) and len(p):
-            from cadless.o3d_adapter import KDTree
-
             dist, idx = KDTree(self.points_m).query(p)
             near = dist <= self.radius_m
             if n is not None and self.point_normals is not None:
@@ -103,8 +103,6 @@ def no_job_area() -> JobArea:
 
 def job_area(workpiece: PointSet, plan_job: object, slab_m: float = DEFAULT_SLAB_M) -> JobArea:
     """The work area of every area of a :class:`~cadless.toolpath.job.PlanJob` on a workpiece."""
-    from cadless.select.regions import face_directions, select_regions, top_mask
-
     labels, boxes, dirs, points, normals = [], [], [], [], []
     for aj in plan_job.areas:  # type: ignore[attr-defined]
         spec = aj.area

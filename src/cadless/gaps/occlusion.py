@@ -70,7 +70,7 @@ class Occlusion:
     """
 
     def __init__(self, *meshes: BoundaryMesh | tuple[np.ndarray, np.ndarray]):
-        import open3d as o3d
+        import open3d as o3d  # deferred: Open3D's import is slow (start-up time)
 
         self._o3d = o3d
         self._scene = None

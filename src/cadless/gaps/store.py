@@ -20,15 +20,22 @@ from cadless.errors import InputError
 from cadless.gaps.analyse import GapAnalysis
 from cadless.gaps.observed import SurfaceViews
 from cadless.gaps.space import SpaceGrid
+from cadless.jsonio import read_json
 
 GAPS_FILE = "gaps.json"
 STATE_FILE = "gaps-state.npz"
+#: Both files, replaced together.
+GAP_FILES = (GAPS_FILE, STATE_FILE)
 STATE_FORMAT = "cadless-gaps-state"
 STATE_VERSION = 1
 
 
-def write_gaps(folder: str | os.PathLike, analysis: GapAnalysis, extra: dict[str, Any] | None = None) -> list[Path]:
-    """Write ``gaps.json`` (with ``extra`` top-level fields) and ``gaps-state.npz`` into ``folder``."""
+def write_gaps(folder: str | os.PathLike, analysis: GapAnalysis | None,
+               extra: dict[str, Any] | None = None) -> list[Path]:
+    """Write ``gaps.json`` (with ``extra`` top-level fields) and ``gaps-state.npz`` into ``folder``
+    (nothing for no analysis: ``gaps.enabled`` off)."""
+    if analysis is None:
+        return []
     folder = Path(folder)
     (folder / GAPS_FILE).write_text(json.dumps({**analysis.to_json(), **(extra or {})}, indent=1))
     g, v = analysis.grid, analysis.views
@@ -76,8 +83,6 @@ def read_gap_state(folder: str | os.PathLike, points: int) -> tuple[SpaceGrid, S
 
 def read_gaps_json(folder: str | os.PathLike) -> dict[str, Any]:
     """``gaps.json`` of a run folder, checked for its format."""
-    from cadless.jsonio import read_json
-
     path = Path(folder) / GAPS_FILE
     doc = read_json(path, "missing (written by `cadless run`)")
     if not isinstance(doc, dict) or doc.get("format") != "cadless-gaps":

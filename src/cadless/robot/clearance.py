@@ -27,6 +27,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from cadless.errors import InputError
+from cadless.robot.kinematics import UR5E
+from cadless.spatial import KDTree
 
 
 class CollisionChecker(Protocol):
@@ -117,9 +119,6 @@ class ClearanceSpheres:
 
     def __init__(self, obstacles_m: np.ndarray, table_normal: Any, table_offset_m: float | None,
                  cam2flange: np.ndarray, robot: Any = None, cfg: ClearanceConfig = ClearanceConfig()):
-        from cadless.o3d_adapter import KDTree
-        from cadless.robot.kinematics import UR5E
-
         self.cfg = cfg.check()
         self.robot = UR5E if robot is None else robot
         self.cam2flange = np.asarray(cam2flange, dtype=np.float64)

@@ -32,6 +32,15 @@ import numpy as np
 
 from cadless.errors import InputError, UnreachableError
 from cadless.geometry import rotation_angle_rad
+from cadless.errors import StageError
+from cadless.robot.clearance import ClearanceSpheres
+from cadless.robot.ur_client import RobotConnectionError, _import
+from cadless.robot.ur_client import UrClientConfig, UrFlangeReader
+from cadless.scan.capture import CaptureTimeoutError
+from cadless.scan.capture import _meta, _writer
+from cadless.scan.capture import open_realsense
+from cadless.scan.plan import read_scan_plan
+from cadless.scan.scanpath import plan_robot_poses
 
 log = logging.getLogger(__name__)
 
@@ -91,9 +100,6 @@ def plan_hand_eye(plan: Any, cam2flange: np.ndarray | None, cfg: PlanMoveConfig,
 def check_plan(plan: Any, start_joints: np.ndarray | None, cfg: PlanMoveConfig, where: str = "plan",
                cam2flange: np.ndarray | None = None) -> np.ndarray:
     """(N, 6) joints to move to, one IK branch from ``start_joints``; UnreachableError naming the view."""
-    from cadless.robot.clearance import ClearanceSpheres
-    from cadless.scan.scanpath import plan_robot_poses
-
     flanges = np.array([v.flange2base for v in plan.views])
     labels = [f"{where} view {k}" for k in range(len(flanges))]
     clearance = max(0.0, cfg.table_z_m + cfg.table_clearance_m)
@@ -116,8 +122,6 @@ def check_plan(plan: Any, start_joints: np.ndarray | None, cfg: PlanMoveConfig, 
 
 def _wait_still(robot: Any, cfg: Any, view: int, sleep: Callable[[float], None]) -> tuple[Any, float]:
     """The first robot sample after the flange has been still ``cfg.settle_s``, and when it stopped."""
-    from cadless.scan.capture import CaptureTimeoutError
-
     start, still_since = time.monotonic(), None
     while True:
         s = robot.read()
@@ -156,9 +160,6 @@ def capture_plan(out: str | os.PathLike, cam: Any, robot: Any, mover: Any, plan:
         The plan is refused (before anything moves).
     CaptureTimeoutError, CameraError, RobotConnectionError, StageError
     """
-    from cadless.errors import StageError
-    from cadless.scan.capture import _meta, _writer
-
     move = move.check()
     hand_eye = plan_hand_eye(plan, cam2flange, move, plan_name)
     first = robot.read()
@@ -205,8 +206,6 @@ class UrJointMover:
     """
 
     def __init__(self, host: str, rtde_control: Any = None, cfg: PlanMoveConfig = PlanMoveConfig()):
-        from cadless.robot.ur_client import RobotConnectionError, _import
-
         self.cfg = cfg
         mod = rtde_control or _import("rtde_control")
         try:
@@ -231,10 +230,6 @@ class UrJointMover:
 def capture_with_plan(opts: Any, rs: Any = None, rtde_receive: Any = None, rtde_control: Any = None) -> Path:
     """``cadless capture --plan`` (a :class:`~cadless.scan.capture.CaptureOptions` with ``plan``): the plan
     read and checked first, then the devices (closed on every path)."""
-    from cadless.robot.ur_client import UrClientConfig, UrFlangeReader
-    from cadless.scan.capture import open_realsense
-    from cadless.scan.plan import read_scan_plan
-
     plan = read_scan_plan(opts.plan)
     move = PlanMoveConfig(table_z_m=float(opts.table_z_m)).check()
     given = None if np.allclose(opts.cam2flange, np.eye(4)) else np.asarray(opts.cam2flange, dtype=np.float64)

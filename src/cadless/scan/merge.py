@@ -5,7 +5,7 @@ the same pose source. The scans must come from the same camera (intrinsics, dept
 scale) on the same robot with the same hand-eye calibration: a rescan taken after the
 first scan, typically through ``cadless rescan`` and ``cadless simulate|capture --plan``.
 Times of an added scan continue after the previous one's last frame. ``meta["merged"]``
-records the folders and their frame counts; ``acquisition.estimated_time_s`` is the sum.
+records the folders and their frame counts; ``acquisition.estimated_time_s`` is the sum (left to the run's own estimate when a scan has none).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def merge_scans(scans: Sequence[Scan]) -> Scan:
     if len(scans) == 1:
         return scans[0]
     first = scans[0]
-    frames, offset_s, index, acq = [], 0.0, 0, 0.0
+    frames, offset_s, index, acq = [], 0.0, 0, 0.0  # acq: None once a scan's time is unknown
     for s in scans:
         _check_compatible(first, s)
         times = [f.time_s for f in s.frames if f.time_s is not None]
@@ -67,11 +67,14 @@ def merge_scans(scans: Sequence[Scan]) -> Scan:
             frames.append(dataclasses.replace(f, index=index, time_s=t))
             index += 1
         offset_s += (max(times) if times else 0.0) + 1.0
-        acq += _estimated_time_s(s)
+        t_s = _estimated_time_s(s)
+        acq = None if acq is None or t_s is None else acq + t_s
     meta = dict(first.meta)
     meta["merged"] = {"scans": [str(s.root) for s in scans], "frames": [len(s.frames) for s in scans]}
-    meta["acquisition"] = {**(first.meta.get("acquisition") or {}), "estimated_time_s": acq,
-                           "scans": [s.meta.get("acquisition") for s in scans]}
+    meta["acquisition"] = {**(first.meta.get("acquisition") or {}), "scans": [s.meta.get("acquisition") for s in scans]}
+    meta["acquisition"].pop("estimated_time_s", None)
+    if acq is not None:
+        meta["acquisition"]["estimated_time_s"] = acq
     return dataclasses.replace(first, frames=tuple(frames), meta=meta)
 
 
@@ -83,10 +86,10 @@ def frame_groups(scan: Scan) -> list[int] | None:
     return [int(n) for n in merged["frames"]]
 
 
-def _estimated_time_s(scan: Scan) -> float:
-    from cadless.poses.robot import acquisition_time_s
-
+def _estimated_time_s(scan: Scan) -> float | None:
+    """The scan's recorded ``acquisition.estimated_time_s``, or None (then the run estimates
+    the merged scan's time from its robot poses, as for any scan)."""
     acq: Any = scan.meta.get("acquisition")
     if isinstance(acq, dict) and isinstance(acq.get("estimated_time_s"), (int, float)):
         return float(acq["estimated_time_s"])
-    return acquisition_time_s(scan) if scan.robot_model is not None else 0.0
+    return None

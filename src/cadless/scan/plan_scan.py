@@ -28,6 +28,12 @@ import numpy as np
 
 from cadless.errors import InputError, UnreachableError
 from cadless.scan.plan import PlanView, ScanPlan, write_scan_plan
+from cadless.jsonio import read_matrix_file
+from cadless.robot.clearance import ClearanceSpheres
+from cadless.scan.paths import PathOptions, ViewRequest, plan_views
+from cadless.scan.scanpath import ScanPathConfig, plan_robot_poses
+from cadless.scan.sensor import get_mode
+from cadless.scan.simulate import DEFAULT_CAM2FLANGE
 
 #: Path families a plan can be written for (stop-and-go).
 PLAN_SCAN_PATHS = ("half_rectangle", "ring", "two_rings")
@@ -104,11 +110,6 @@ def plan_scan(req: PlanScanRequest) -> ScanPlan:
     UnreachableError
         A view out of reach or not clear (naming it and why).
     """
-    from cadless.robot.clearance import ClearanceSpheres
-    from cadless.scan.paths import PathOptions, ViewRequest, plan_views
-    from cadless.scan.scanpath import ScanPathConfig, plan_robot_poses
-    from cadless.scan.sensor import get_mode
-
     req = req.check()
     lo, hi = np.asarray(req.box_min_m, float), np.asarray(req.box_max_m, float)
     mode = get_mode(req.resolution, req.sensor)
@@ -150,14 +151,10 @@ def _floats(text: str, n: int, what: str) -> list[float]:
 
 def request_from_options(args: Any) -> PlanScanRequest:
     """The request of ``cadless plan-scan``'s options (millimetres and degrees converted here)."""
-    from cadless.scan.simulate import DEFAULT_CAM2FLANGE
-
     text = args.workpiece_box if isinstance(args.workpiece_box, str) else ",".join(args.workpiece_box)
     box = np.array(_floats(text, 6, "--workpiece-box")) * 1e-3
     c2f = DEFAULT_CAM2FLANGE
     if args.cam2flange:
-        from cadless.evaluate.distance import read_matrix_file
-
         c2f = read_matrix_file(args.cam2flange)
     res = None
     if args.resolution:

@@ -33,6 +33,7 @@ from cadless.scan.simulate import (
     SimConfig,
 )
 from cadless.scan.textures import LightingConfig, TextureConfig
+from cadless.geometry import rotation_angle_rad
 
 #: The mounts ``--mount`` names without ``--randomize`` (with it, they are drawn):
 #: ``along`` the original cell's, ``tilted`` 30 deg toward the flange's +y, ``sideways``
@@ -139,8 +140,6 @@ def _true_mount(plan_cam2flange: np.ndarray) -> np.ndarray:
     mount, which stays the true one (the seed's hand-eye error applies again, so a rescan
     of a simulated scan has the same calibration); otherwise it is taken as the mount.
     """
-    from cadless.geometry import rotation_angle_rad
-
     c = np.asarray(plan_cam2flange, dtype=np.float64)
     for mount in MOUNT_PRESETS.values():
         if (np.linalg.norm(mount[:3, 3] - c[:3, 3]) <= CALIBRATION_OF_MOUNT_M

@@ -22,6 +22,14 @@ from pathlib import Path
 from typing import Any
 
 from cadless.errors import InputError, StageError
+from cadless.config import RunConfig, load_job
+from cadless.pipeline import run
+from cadless.rescan import rescan
+from cadless.scan.folder import read_scan
+from cadless.scan.merge import merge_scans
+from cadless.scan.sim_options import SimOptions
+from cadless.scan.sim_options import sim_config_from_options
+from cadless.scan.simulate import simulate
 
 log = logging.getLogger(__name__)
 
@@ -65,10 +73,6 @@ class Round:
 
 
 def _run(scans: list[Path], out: Path, run_cfg: Any) -> dict[str, Any]:
-    from cadless.pipeline import run
-    from cadless.scan.folder import read_scan
-    from cadless.scan.merge import merge_scans
-
     merged = merge_scans([read_scan(s) for s in scans])
     return run(merged, out, run_cfg, overwrite=True).metrics
 
@@ -94,10 +98,6 @@ def scan_until(out: str | os.PathLike, sim: Any, cfg: UntilConfig, run_cfg: Any,
     echo : callable
         Gets one line per round.
     """
-    from cadless.rescan import rescan
-    from cadless.scan.sim_options import sim_config_from_options
-    from cadless.scan.simulate import simulate
-
     cfg = cfg.check()
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
@@ -139,9 +139,6 @@ def scan_until(out: str | os.PathLike, sim: Any, cfg: UntilConfig, run_cfg: Any,
 
 def scan_until_from_options(args: Any, echo: Callable[[str], None]) -> list[Round]:
     """Backend of ``cadless scan-until`` (options as parsed by :mod:`cadless.cli_rescan`)."""
-    from cadless.config import RunConfig, load_job
-    from cadless.scan.sim_options import SimOptions
-
     folder = Path(args.out)
     if folder.exists() and any(folder.iterdir()):
         if not args.overwrite:

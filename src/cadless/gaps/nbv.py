@@ -41,6 +41,9 @@ from cadless.geometry import look_at, make_transform, rotvec_to_matrix
 from cadless.robot.clearance import ClearanceConfig, CollisionChecker, robot_base_mesh
 from cadless.scan.plan import PlanView, ScanPlan
 from cadless.scan.scanpath import distance_along, plan_robot_poses
+from cadless.gaps.space import UNKNOWN
+from cadless.robot.kinematics import UR5E
+import itertools
 
 log = logging.getLogger(__name__)
 
@@ -345,8 +348,6 @@ def scene_obstacles(analysis: GapAnalysis, scene_points_m: np.ndarray | None, ta
                     cell_m: float = 0.01) -> np.ndarray:
     """(K, 3) obstacle points for the clearance check: the scene above the table and the
     unseen space of the working volume, one per ``cell_m`` cell."""
-    from cadless.gaps.space import UNKNOWN
-
     g = analysis.grid
     unknown = g.centres_m(np.argwhere(g.states == UNKNOWN))
     pts = unknown if scene_points_m is None else np.vstack([unknown, np.asarray(scene_points_m).reshape(-1, 3)])
@@ -440,8 +441,6 @@ def _sequence(chosen: list[int], feas: _Feasibility, start_joints: np.ndarray | 
     branches (cheap: no IK), exhaustively up to 7 views (else nearest neighbour), and the
     first of them whose sequence solves (:func:`_solve_sequence`) kept; when none of the
     ``max_solves`` best does, the view whose removal solves is dropped, and so on."""
-    import itertools
-
     q_of = {k: np.asarray(feas.joints(k)) for k in chosen}
 
     def travel(seq: tuple[int, ...]) -> float:
@@ -526,8 +525,6 @@ def propose_views(analysis: GapAnalysis, camera: Any, cam2flange: np.ndarray, ra
     if dropped:
         stop += f"; dropped (joint move not clear): {'; '.join(dropped)}"
     views, covered = [], np.zeros(len(targets), dtype=bool)
-    from cadless.robot.kinematics import UR5E
-
     for k, q in zip(kept, joints):
         new = (vis[k] > 0) & ~covered
         covered |= vis[k] > 0
