@@ -13,7 +13,8 @@ from test_capture import TCP_OFFSET, H, W, fake_rs
 from cadless.errors import InputError, StageError, UnreachableError
 from cadless.geometry import make_transform, matrix_to_rotvec
 from cadless.robot.kinematics import UR5E
-from cadless.robot.ur_client import UrClientConfig, UrFlangeReader, ur_pose_to_matrix
+from cadless.robot.frames import ur_to_matrix as ur_pose_to_matrix
+from cadless.robot.ur_client import UrClientConfig, UrFlangeReader
 from cadless.scan.capture import CaptureConfig, open_realsense
 from cadless.scan.capture_plan import PlanMoveConfig, capture_plan
 from cadless.scan.folder import read_scan
