@@ -5,7 +5,8 @@ the same pose source. The scans must come from the same camera (intrinsics, dept
 scale) on the same robot with the same hand-eye calibration: a rescan taken after the
 first scan, typically through ``cadless rescan`` and ``cadless simulate|capture --plan``.
 Times of an added scan continue after the previous one's last frame. ``meta["merged"]``
-records the folders and their frame counts; ``acquisition.estimated_time_s`` is the sum (left to the run's own estimate when a scan has none).
+records the folders and their frame counts; ``acquisition.estimated_time_s`` is the sum
+(left to the run's own estimate when a scan has none).
 """
 
 from __future__ import annotations
