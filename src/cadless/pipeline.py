@@ -40,13 +40,17 @@ VOLUME_MAX_VIEWS = 16
 
 @dataclass
 class StageTimer:
-    """Wall-clock seconds per stage, in the order the stages ran."""
+    """Wall-clock seconds per stage, in the order the stages ran, and since the run began."""
 
     timings_s: dict[str, float] = field(default_factory=dict)
-    _t0: float = field(default_factory=time.perf_counter)
+    started: float = field(default_factory=time.perf_counter)
 
     def stage(self, name: str) -> _Stage:
         return _Stage(self, name)
+
+    def elapsed_s(self) -> float:
+        """Seconds since the timer was made (the start of the run)."""
+        return time.perf_counter() - self.started
 
 
 class _Stage:
@@ -90,10 +94,130 @@ def check_depth_present(scan: Scan, depths: list[np.ndarray]) -> None:
         log.warning("frames %s have no depth at all; they add nothing", empty)
 
 
+# ------------------------------------------------------------------------------ stage results
+
+
+class RunContext:
+    """What the stages of one run share: the configuration, the checks, the observer, the clock.
+
+    ``cfg`` is replaced once the fusion defaults are derived from the scan (the resolved
+    configuration is what ``config.yaml`` records).
+    """
+
+    def __init__(self, cfg: RunConfig, allow: tuple[str, ...] = (), observer: Any = None):
+        self.cfg = cfg
+        self.plan_job = cfg.job.plan_job()  # planning sections validated before any work
+        self.plaus = Plausibility(allow)
+        self.observer = observer if observer is not None else NullObserver()
+        self.timer = StageTimer()
+        self.rng = np.random.default_rng(cfg.seed)
+        self.volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
+
+
+@dataclass(frozen=True, eq=False)
+class PosedFrames:
+    """The pose stage's result: the frames the fusion uses and their camera poses.
+
+    Attributes
+    ----------
+    scan : Scan
+        The scan, with the intrinsics the pose source corrected (if it did).
+    poses : cadless.poses.source.PoseResult
+    colors, depths : list of (H, W, 3) uint8 and (H, W) uint16
+        The images of the frames in ``poses.frames``, in that order.
+    """
+
+    scan: Scan
+    poses: Any
+    colors: list[np.ndarray]
+    depths: list[np.ndarray]
+
+    @property
+    def cam2base(self) -> np.ndarray:
+        """(N, 4, 4) float64: camera optical frame -> base frame of each frame used."""
+        return self.poses.cam2base
+
+
+@dataclass(frozen=True, eq=False)
+class VolumeDecision:
+    """Where fusion happens and how: the working volume, the extraction mode, the fusion defaults.
+
+    Attributes
+    ----------
+    area : AxisBox
+        The working volume, base frame, metres.
+    source : str
+        Where it came from (``job``, ``inferred (object)``, ...).
+    choice : cadless.segment.mode.ModeChoice
+        ``table`` or ``scene`` (or ``auto`` in a job's working area), with the reason.
+    fusion : FusionConfig
+        Every field resolved (:func:`cadless.fuse.defaults.derive_fusion_config`).
+    derived : list of cadless.fuse.defaults.Derived
+        What was derived from the scan, and why.
+    views : int
+        How many frames the decision was made from (all of them in a batch run; the first
+        ones in a live run, :mod:`cadless.live`).
+    """
+
+    area: Any
+    source: str
+    choice: Any
+    fusion: Any
+    derived: list[Any]
+    views: int
+
+
+class FrameFusion:
+    """The TSDF being filled frame by frame under one :class:`VolumeDecision` (batch and live alike).
+
+    Parameters
+    ----------
+    camera : CameraIntrinsics
+    decision : VolumeDecision
+    observer : cadless.observe.RunObserver
+    """
+
+    def __init__(self, camera: Any, decision: VolumeDecision, observer: Any):
+        from cadless.fuse.tsdf import TSDFVolume
+
+        self.camera, self.decision, self.observer = camera, decision, observer
+        self.volume = TSDFVolume(camera, decision.fusion, decision.area)
+        self.added = 0
+
+    def add(self, index: int, color: np.ndarray, depth: np.ndarray, cam2base: np.ndarray) -> None:
+        """Fuse one frame ((H, W, 3) uint8, (H, W) uint16 scan units, (4, 4) cam2base)."""
+        self.observer.frame(index, color, depth, cam2base, self.camera)
+        _integrate(self.volume, depth, color, cam2base, index)
+        self.added += 1
+
+    def extract(self) -> Any:
+        """The fused model (:class:`~cadless.surface.Mesh`, base frame)."""
+        return self.volume.extract_mesh()
+
+
+@dataclass(frozen=True, eq=False)
+class Extraction:
+    """The extraction stage's result: the workpiece, the mode that found it, the run's warnings so far."""
+
+    result: Any
+    choice: Any
+    to_extraction_s: float
+    warnings: list[str]
+
+
+# ------------------------------------------------------------------------------ the run
+
+
 def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunConfig = RunConfig(),
         loader: FrameLoader | None = None, overwrite: bool = False, allow: tuple[str, ...] = (),
         observer: Any = None) -> RunResult:
     """Reconstruct the workpiece of a scan and write the run folder (contracts section 3).
+
+    The stages, in order: load, poses (:func:`pose_stage`), the working volume and fusion
+    defaults (:func:`decide_volume`), TSDF fusion frame by frame (:class:`FrameFusion`),
+    then :func:`finish_run` (extraction, planning, the outputs). A live scan
+    (:mod:`cadless.live`) fuses its frames as they arrive and ends with the same
+    :func:`finish_run`.
 
     Parameters
     ----------
@@ -105,7 +229,8 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     cfg : RunConfig
     loader : FrameLoader, optional
         Frames already decoding in the background (the CLI starts it before the heavy
-        imports so decoding overlaps them); by default one is started here.
+        imports so decoding overlaps them), or any object with its interface (frames
+        already in memory); by default one is started here.
     overwrite : bool
         Replace an existing non-empty ``out`` (``--overwrite``); otherwise it is refused
         before any work. A run whose planning fails never replaces a folder that holds a
@@ -128,91 +253,164 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     """
     cfg = cfg.check()
     check_overwrite(out, overwrite)  # cleans what killed runs left beside it first
-    plan_job = cfg.job.plan_job()  # planning sections validated before any work
-    plaus = Plausibility(allow)
-    observer = observer if observer is not None else NullObserver()
-    timer = StageTimer()
-    rng = np.random.default_rng(cfg.seed)
-    volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
-    with timer.stage("load"):
+    ctx = RunContext(cfg, allow, observer)
+    loader = load_stage(ctx, scan_path, loader)
+    early_volume = _start_early_volume(ctx, loader)
+    import_stages()
+    posed = pose_stage(ctx, loader)
+    decision = decide_volume(ctx, posed, early_volume)
+    with ctx.timer.stage("fusion"), _fusion_errors():
+        fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
+        for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
+            fusion.add(i, posed.colors[i], posed.depths[i], posed.cam2base[i])
+        model = fusion.extract()
+    return finish_run(ctx, out, overwrite, posed, decision, fusion.volume, model)
+
+
+def load_stage(ctx: RunContext, scan_path: str | os.PathLike | Scan, loader: Any) -> Any:
+    """Read ``scan.json`` and start decoding the frames (unless ``loader`` already does); refuse
+    an implausible scan header before any work."""
+    cfg = ctx.cfg
+    with ctx.timer.stage("load"):
         if loader is None:
             scan = scan_path if isinstance(scan_path, Scan) else read_scan(scan_path)
             loader = FrameLoader(scan, cfg.load_threads, depth_first=cfg.early_working_volume)
-        scan = loader.scan
-        observer.scan(scan)
-        plaus.enforce(check_scan(scan, cfg.plausibility))  # scan.json alone, before any work
-        # Frames keep decoding in the background: each stage waits only for the frames it
-        # asks for (odometry walks them in order while the rest decode on the other core).
-        colors, depths = loader.lazy()
-    early_volume = None
-    if cfg.early_working_volume:
-        # Robot poses and the working volume need numpy only: infer the volume on the
-        # other core while Open3D is imported below.
-        from concurrent.futures import ThreadPoolExecutor
+        ctx.observer.scan(loader.scan)
+        ctx.plaus.enforce(check_scan(loader.scan, cfg.plausibility))  # scan.json alone, before any work
+    return loader
 
-        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-volume")
-        early_volume = pool.submit(_robot_working_volume, loader, cfg, volume_rng)
-        pool.shutdown(wait=False)
 
-    # Deferred imports: the CLI imports this module for every command.
-    from cadless import o3d_adapter
-    from cadless.fuse.tsdf import TSDFVolume
-    from cadless.poses.io import poses_document, write_poses
-    from cadless.poses.robot import acquisition_time_s
-    from cadless.poses.source import camera_poses
-    from cadless.segment.workpiece import extract_workpiece
-    from cadless.surface import PointSet
+def _start_early_volume(ctx: RunContext, loader: Any) -> Any:
+    """Infer the working volume from robot poses on the other core while Open3D is imported
+    (robot poses and the volume need numpy only); a future, or None."""
+    if not ctx.cfg.early_working_volume:
+        return None
+    from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs that use it
 
-    with timer.stage("poses"), library_errors("poses", f"the {cfg.poses} pose source",
-                                              "try another --poses source or check the frames"):
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-volume")
+    future = pool.submit(_robot_working_volume, loader, ctx.cfg, ctx.volume_rng)
+    pool.shutdown(wait=False)
+    return future
+
+
+def import_stages() -> None:
+    """Import the stages' modules (Open3D among them) now, while the frames decode and the
+    early working volume is inferred on the other core; deferred because the CLI imports
+    this module for every command (start-up time)."""
+    from cadless import o3d_adapter  # noqa: F401
+    from cadless.fuse import tsdf  # noqa: F401
+    from cadless.poses import io, robot, source  # noqa: F401
+    from cadless.segment import workpiece  # noqa: F401
+    from cadless import surface  # noqa: F401
+
+
+def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
+    """Camera poses from ``cfg.poses``, the frames they belong to, and the view checks.
+
+    Frames keep decoding in the background: each stage waits only for the frames it asks
+    for (odometry walks them in order while the rest decode on the other core).
+    """
+    from cadless.poses.source import camera_poses  # deferred: the CLI imports this module for every command
+
+    cfg = ctx.cfg
+    scan = loader.scan
+    colors, depths = loader.lazy()
+    with ctx.timer.stage("poses"), library_errors("poses", f"the {cfg.poses} pose source",
+                                                  "try another --poses source or check the frames"):
         poses = camera_poses(cfg.poses, scan, colors, depths, cfg)
         colors, depths = loader.result()  # every frame decoded by now
         check_depth_present(scan, depths)
-        cam2base = poses.cam2base
         if len(poses.frames) != len(scan.frames):  # the source skipped frames
             colors = [colors[i] for i in poses.frames]
             depths = [depths[i] for i in poses.frames]
         if poses.camera is not None:  # the source corrected the intrinsics (e.g. depth scale)
             scan = dataclasses.replace(scan, camera=poses.camera)
-    with timer.stage("plausibility"):
-        _check_views(plaus, cam2base, scan, depths, poses.frames, cfg)
+    with ctx.timer.stage("plausibility"):
+        _check_views(ctx.plaus, poses.cam2base, scan, depths, poses.frames, cfg)
     # Decoding ran in the background from the loader's start (overlapping start-up imports
     # and, for odometry, the pose stage); report its own duration.
-    timer.timings_s["load"] = max(timer.timings_s["load"], loader.elapsed_s or 0.0)
-    with timer.stage("working_volume"):
+    ctx.timer.timings_s["load"] = max(ctx.timer.timings_s.get("load", 0.0), loader.elapsed_s or 0.0)
+    return PosedFrames(scan, poses, list(colors), list(depths))
+
+
+def decide_volume(ctx: RunContext, posed: PosedFrames, early_volume: Any = None) -> VolumeDecision:
+    """The working volume, the extraction mode and the fusion defaults from the posed frames.
+
+    ``early_volume`` is the background inference of :func:`_start_early_volume` (used when
+    the volume is inferred in table mode from robot poses). ``ctx.cfg`` becomes the
+    resolved configuration.
+    """
+    cfg, scan, cam2base, depths = ctx.cfg, posed.scan, posed.cam2base, posed.depths
+    with ctx.timer.stage("working_volume"):
         if early_volume is not None and not _early_ok(early_volume):
             early_volume = None        # a frame without a robot pose: inferred from the poses found
-        area, area_source, choice = _working_volume(scan, cam2base, depths, cfg, early_volume, volume_rng)
-    if early_volume is not None and choice.mode == "table" and area_source.startswith("inferred ("):
-        timer.timings_s["working_volume"] = early_volume.result()[1]
+        area, area_source, choice = _working_volume(scan, cam2base, depths, cfg, early_volume, ctx.volume_rng)
+    inferred = area_source.startswith("inferred (") and choice.mode == "table"
+    if early_volume is not None and inferred:
+        ctx.timer.timings_s["working_volume"] = early_volume.result()[1]
     log.info("working volume (%s): %s", area_source, area)
-    observer.working_volume(area, area_source)
+    ctx.observer.working_volume(area, area_source)
     log.info("extraction: %s mode (%s)", choice.mode, choice.reason)
-    with timer.stage("fusion"), library_errors("fusion", hint="check the depth images and poses, or set "
-                                                              "fusion.voxel_size_m / fusion.depth_max_m"):
+    with ctx.timer.stage("fusion"), _fusion_errors():
         from cadless.fuse.defaults import derive_fusion_config
 
-        early = early_volume.result()[2] if early_volume is not None and area_source.startswith("inferred (") \
-            and choice.mode == "table" and poses.camera is None else None
+        early = early_volume.result()[2] if early_volume is not None and inferred and posed.poses.camera is None \
+            else None
         if isinstance(early, Exception):
             raise early
         # Derived on the other core alongside the imports (robot poses, the same volume), else here.
         fusion_cfg, derived = early or derive_fusion_config(cfg.fusion, scan.camera, depths, cam2base, area,
                                                             scan.meta, str(scan.root / "scan.json"))
-        cfg = dataclasses.replace(cfg, fusion=fusion_cfg,
+    ctx.cfg = dataclasses.replace(cfg, fusion=fusion_cfg,
                                   extraction=dataclasses.replace(cfg.extraction, mode=choice.mode))
-        for d in derived:
-            log.info("fusion default %s = %s: %s", d.field, d.value, d.reason)
-        volume = TSDFVolume(scan.camera, cfg.fusion, area)
-        for i in progress(range(len(depths)), "fuse", len(depths)):
-            observer.frame(i, colors[i], depths[i], cam2base[i], scan.camera)
-            _integrate(volume, depths[i], colors[i], cam2base[i], i)
-        model = volume.extract_mesh()
-    observer.model(model)
-    with timer.stage("extraction"), library_errors("extraction", hint="try --extract scene or a job's "
-                                                                      "cell.working_area"):
+    for d in derived:
+        log.info("fusion default %s = %s: %s", d.field, d.value, d.reason)
+    return VolumeDecision(area, area_source, choice, fusion_cfg, list(derived), len(depths))
+
+
+def _fusion_errors() -> Any:
+    return library_errors("fusion", hint="check the depth images and poses, or set "
+                                         "fusion.voxel_size_m / fusion.depth_max_m")
+
+
+def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: PosedFrames,
+               decision: VolumeDecision, volume: Any, model: Any, live: dict[str, Any] | None = None) -> RunResult:
+    """After fusion: extract the workpiece, plan, write the run folder atomically.
+
+    Parameters
+    ----------
+    volume : cadless.fuse.tsdf.TSDFVolume
+        The filled volume (for the model figures in ``metrics.json``).
+    model : cadless.surface.Mesh
+        The fused model, base frame.
+    live : dict, optional
+        A live run's figures (``metrics.json`` ``live``).
+    """
+    ctx.observer.model(model)
+    ext = extraction_stage(ctx, posed, decision, model)
+    planning = planning_stage(ctx, posed.scan, ext)
+    warnings = ext.warnings + planning.warnings + ctx.plaus.warnings
+    _keep_previous_program(out, planning)
+    with atomic_output_dir(out, overwrite=overwrite) as tmp:
+        _export(ctx, tmp, posed, decision, ext, model, planning)
+        metrics = RunMetrics.collect(ctx, posed, decision, volume, model, ext, planning, warnings, live)
+        (tmp / "metrics.json").write_text(json.dumps(metrics.to_json(), indent=1))
+        from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
+
+        write_report(tmp)
+    return RunResult(Path(out), metrics.to_json())
+
+
+def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, model: Any) -> Extraction:
+    """The workpiece from the model (table removed, cropped to the volume, largest cluster)."""
+    from cadless.segment.workpiece import extract_workpiece
+    from cadless.surface import PointSet
+
+    cfg, choice = ctx.cfg, decision.choice
+    with ctx.timer.stage("extraction"), library_errors("extraction", hint="try --extract scene or a job's "
+                                                                          "cell.working_area"):
         scene = PointSet(model.vertices_m, model.normals, model.colors)
-        extraction = extract_workpiece(scene, area, cfg.extraction, rng, cam2base[:, :3, 3],
+        extraction = extract_workpiece(scene, decision.area, cfg.extraction, ctx.rng, posed.cam2base[:, :3, 3],
                                        cfg.fusion.voxel_size_m)
     if choice.mode == "auto":  # the job's working area: the extraction found out
         from cadless.segment.mode import ModeChoice
@@ -223,79 +421,134 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     # Wall time of the stages up to the workpiece (load, poses, working volume, fusion,
     # extraction) as they overlap; frames that decoded during the start-up imports are
     # not in it (`cadless bench` also measures it warm, with nothing to hide behind).
-    to_extraction_s = time.perf_counter() - timer._t0
-    observer.workpiece(extraction.workpiece)
-    plaus.enforce(check_table(None if extraction.table is None else extraction.table.normal, cfg.plausibility))
-    warnings = pose_warnings(poses)
+    to_extraction_s = ctx.timer.elapsed_s()
+    ctx.observer.workpiece(extraction.workpiece)
+    ctx.plaus.enforce(check_table(None if extraction.table is None else extraction.table.normal, cfg.plausibility))
+    warnings = pose_warnings(posed.poses)
     if extraction.touches:
         warnings.append(f"the workpiece reaches the working area's {', '.join(extraction.touches)} side(s); "
                         "it may extend beyond the area and be cut there (give a larger "
                         "cell.working_area in the job)")
     for w in warnings:
         log.info("warning: %s", w)
-    with timer.stage("planning"):
+    return Extraction(extraction, choice, to_extraction_s, warnings)
+
+
+def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction) -> Planning:
+    """Tool paths on the workpiece (none for a scan that records no robot)."""
+    with ctx.timer.stage("planning"):
         if scan.robot_model is None:
             # An imported dataset: its poses are camera-to-world of an unknown rig, not a
             # robot's base frame, so a robot program would be meaningless.
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
                                        "has no robot.model); no tool path planned"}, [])
         else:
-            planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False)
+            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False)
         if planning.trajectory is not None:
-            plaus.enforce(_below_table(planning.trajectory, extraction.table, cfg))
-    warnings.extend(planning.warnings)
-    observer.trajectory(planning.trajectory)
-    warnings.extend(plaus.warnings)
-    _keep_previous_program(out, planning)
-    with atomic_output_dir(out, overwrite=overwrite) as tmp:
-        with timer.stage("export"):
-            o3d_adapter.write_mesh(tmp / "model.ply", model)
-            o3d_adapter.write_points(tmp / "workpiece.ply", extraction.workpiece)
-            write_poses(tmp, poses_document(cam2base, poses.frames, [f.time_s for f in scan.frames], cfg.poses,
-                                            poses.used, poses.per_frame, len(scan.frames)))
-            (tmp / "config.yaml").write_text(cfg.to_yaml(_config_notes(choice, derived)))
-            export_planning(tmp, planning, plan_job)
-        wp = extraction.workpiece.points_m
-        metrics = {
-            "format": "cadless-metrics", "version": 1, "cadless": __version__,
-            "scan": str(scan.root), "frames": len(scan.frames), "pose_source": cfg.poses,
-            "poses": {"frames_used": len(poses.frames), "used": poses.used, **poses.info},
-            # No robot recorded (an imported dataset): no robot time to estimate.
-            "timings_s": {}, "accuracy": None,
-            "acquisition_time_s": acquisition_time_s(scan) if scan.robot_model is not None else None,
-            "working_area": {"source": area_source, **area.to_json()},
-            "extraction": choice.to_json(),
-            "derived_defaults": {d.field: d.to_json() for d in derived},
-            "table_plane": extraction.table.to_json() if extraction.table is not None else None,
-            "points": extraction.counts,
-            "model": {"vertices": len(model), "triangles": int(len(model.triangles)),
-                      "voxel_size_m": cfg.fusion.voxel_size_m,
-                      "trunc_voxel_multiplier": cfg.fusion.trunc_voxel_multiplier,
-                      "weight_threshold": volume.weight_threshold(), "blocks": volume.block_count,
-                      "volume_memory_mb": round(volume.memory_bytes / 1e6, 1)},
-            "workpiece": {"points": len(wp), "bbox_min_m": wp.min(0).tolist(), "bbox_max_m": wp.max(0).tolist()},
-            "warnings": warnings,
-            "planning": planning.info,
-            "plausibility": plaus.to_json(),
-        }
-        timings = dict(timer.timings_s)
-        timings["total"] = time.perf_counter() - timer._t0
-        order = ["load", "poses", "plausibility", "working_volume", "fusion", "extraction", "planning", "export",
-                 "total"]
-        metrics["timings_s"] = {k: round(timings.get(k, 0.0), 4) for k in order}
-        metrics["timings_s"]["to_extraction"] = round(to_extraction_s, 4)
-        # The whole process so far: interpreter start-up and imports (frames decode meanwhile,
-        # so `load` overlaps it), then the stages. Interpreter exit is not included.
-        age = process_age_s()
-        if age is not None:
-            metrics["timings_s"]["startup"] = round(max(0.0, age - timings["total"]), 3)
-            metrics["timings_s"]["process"] = round(age, 3)
-        metrics["peak_memory_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
-        (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
-        from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
+            ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
+    ctx.observer.trajectory(planning.trajectory)
+    return planning
 
-        write_report(tmp)
-    return RunResult(Path(out), metrics)
+
+def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDecision, ext: Extraction,
+            model: Any, planning: Planning) -> None:
+    """model.ply, workpiece.ply, poses.tum/json, config.yaml, trajectory.json and program.script."""
+    from cadless import o3d_adapter
+    from cadless.poses.io import poses_document, write_poses
+
+    cfg, scan, poses = ctx.cfg, posed.scan, posed.poses
+    with ctx.timer.stage("export"):
+        o3d_adapter.write_mesh(tmp / "model.ply", model)
+        o3d_adapter.write_points(tmp / "workpiece.ply", ext.result.workpiece)
+        write_poses(tmp, poses_document(posed.cam2base, poses.frames, [f.time_s for f in scan.frames], cfg.poses,
+                                        poses.used, poses.per_frame, len(scan.frames)))
+        (tmp / "config.yaml").write_text(cfg.to_yaml(_config_notes(ext.choice, decision.derived)))
+        export_planning(tmp, planning, ctx.plan_job)
+
+
+#: The stages of ``metrics.json`` ``timings_s``, in order.
+TIMED_STAGES = ("load", "poses", "plausibility", "working_volume", "fusion", "extraction", "planning", "export",
+                "total")
+
+
+@dataclass(frozen=True, eq=False)
+class RunMetrics:
+    """``metrics.json`` of a run (contracts section 3; the keys are a contract), from the stage results."""
+
+    scan: str
+    frames: int
+    pose_source: str
+    poses: dict[str, Any]
+    timings_s: dict[str, float]
+    acquisition_time_s: float | None
+    working_area: dict[str, Any]
+    extraction: dict[str, str]
+    derived_defaults: dict[str, Any]
+    table_plane: dict[str, Any] | None
+    points: dict[str, Any]
+    model: dict[str, Any]
+    workpiece: dict[str, Any]
+    warnings: list[str]
+    planning: dict[str, Any]
+    plausibility: dict[str, Any]
+    peak_memory_mb: float
+    live: dict[str, Any] | None = None
+
+    @classmethod
+    def collect(cls, ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, volume: Any, model: Any,
+                ext: Extraction, planning: Planning, warnings: list[str],
+                live: dict[str, Any] | None = None) -> RunMetrics:
+        """The figures of a finished run (the timings up to now: call it last)."""
+        from cadless.poses.robot import acquisition_time_s
+
+        cfg, scan, poses, res = ctx.cfg, posed.scan, posed.poses, ext.result
+        wp = res.workpiece.points_m
+        return cls(
+            scan=str(scan.root), frames=len(scan.frames), pose_source=cfg.poses,
+            poses={"frames_used": len(poses.frames), "used": poses.used, **poses.info},
+            timings_s=_timings(ctx.timer, ext.to_extraction_s),
+            # No robot recorded (an imported dataset): no robot time to estimate.
+            acquisition_time_s=acquisition_time_s(scan) if scan.robot_model is not None else None,
+            working_area={"source": decision.source, **decision.area.to_json()},
+            extraction=ext.choice.to_json(),
+            derived_defaults={d.field: d.to_json() for d in decision.derived},
+            table_plane=res.table.to_json() if res.table is not None else None,
+            points=res.counts,
+            model={"vertices": len(model), "triangles": int(len(model.triangles)),
+                   "voxel_size_m": cfg.fusion.voxel_size_m, "trunc_voxel_multiplier": cfg.fusion.trunc_voxel_multiplier,
+                   "weight_threshold": volume.weight_threshold(), "blocks": volume.block_count,
+                   "volume_memory_mb": round(volume.memory_bytes / 1e6, 1)},
+            workpiece={"points": len(wp), "bbox_min_m": wp.min(0).tolist(), "bbox_max_m": wp.max(0).tolist()},
+            warnings=warnings, planning=planning.info, plausibility=ctx.plaus.to_json(),
+            peak_memory_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1), live=live)
+
+    def to_json(self) -> dict[str, Any]:
+        """The document, keys in the order ``metrics.json`` has always had them."""
+        doc: dict[str, Any] = {"format": "cadless-metrics", "version": 1, "cadless": __version__,
+                               "scan": self.scan, "frames": self.frames, "pose_source": self.pose_source,
+                               "poses": self.poses, "timings_s": self.timings_s, "accuracy": None,
+                               "acquisition_time_s": self.acquisition_time_s}
+        for f in ("working_area", "extraction", "derived_defaults", "table_plane", "points", "model", "workpiece",
+                  "warnings", "planning", "plausibility", "peak_memory_mb"):
+            doc[f] = getattr(self, f)
+        if self.live is not None:
+            doc["live"] = self.live
+        return doc
+
+
+def _timings(timer: StageTimer, to_extraction_s: float) -> dict[str, float]:
+    """``timings_s``: the stages, the total, the time to the workpiece and the whole process."""
+    timings = dict(timer.timings_s)
+    timings["total"] = timer.elapsed_s()
+    out = {k: round(timings.get(k, 0.0), 4) for k in TIMED_STAGES}
+    out["to_extraction"] = round(to_extraction_s, 4)
+    # The whole process so far: interpreter start-up and imports (frames decode meanwhile,
+    # so `load` overlaps it), then the stages. Interpreter exit is not included.
+    age = process_age_s()
+    if age is not None:
+        out["startup"] = round(max(0.0, age - timings["total"]), 3)
+        out["process"] = round(age, 3)
+    return out
 
 
 def pose_warnings(poses: Any) -> list[str]:
