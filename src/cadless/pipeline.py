@@ -255,6 +255,15 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
     check_overwrite(out, overwrite)  # cleans what killed runs left beside it first
     ctx = RunContext(cfg, allow, observer)
     loader = load_stage(ctx, scan_path, loader)
+    return run_stages(ctx, loader, out, overwrite)
+
+
+def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: bool, into: Path | None = None,
+               live: dict[str, Any] | None = None) -> RunResult:
+    """Every stage after loading, with all frames at hand (``loader``: a FrameLoader or frames in memory).
+
+    ``into`` and ``live``: see :func:`finish_run`.
+    """
     early_volume = _start_early_volume(ctx, loader)
     import_stages()
     posed = pose_stage(ctx, loader)
@@ -264,7 +273,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
         for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
             fusion.add(i, posed.colors[i], posed.depths[i], posed.cam2base[i])
         model = fusion.extract()
-    return finish_run(ctx, out, overwrite, posed, decision, fusion.volume, model)
+    return finish_run(ctx, out, overwrite, posed, decision, fusion.volume, model, live, into)
 
 
 def load_stage(ctx: RunContext, scan_path: str | os.PathLike | Scan, loader: Any) -> Any:
@@ -374,7 +383,8 @@ def _fusion_errors() -> Any:
 
 
 def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: PosedFrames,
-               decision: VolumeDecision, volume: Any, model: Any, live: dict[str, Any] | None = None) -> RunResult:
+               decision: VolumeDecision, volume: Any, model: Any, live: dict[str, Any] | None = None,
+               into: Path | None = None) -> RunResult:
     """After fusion: extract the workpiece, plan, write the run folder atomically.
 
     Parameters
@@ -385,19 +395,34 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
         The fused model, base frame.
     live : dict, optional
         A live run's figures (``metrics.json`` ``live``).
+    into : Path, optional
+        An open temporary folder (:func:`cadless.outdir.atomic_output_dir`) to write into;
+        the caller swaps it in. By default one is opened and swapped in here.
     """
     ctx.observer.model(model)
     ext = extraction_stage(ctx, posed, decision, model)
     planning = planning_stage(ctx, posed.scan, ext)
     warnings = ext.warnings + planning.warnings + ctx.plaus.warnings
     _keep_previous_program(out, planning)
+    if into is not None:
+        return _write_run(ctx, into, out, posed, decision, volume, model, ext, planning, warnings, live)
     with atomic_output_dir(out, overwrite=overwrite) as tmp:
-        _export(ctx, tmp, posed, decision, ext, model, planning)
-        metrics = RunMetrics.collect(ctx, posed, decision, volume, model, ext, planning, warnings, live)
-        (tmp / "metrics.json").write_text(json.dumps(metrics.to_json(), indent=1))
-        from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
+        return _write_run(ctx, tmp, out, posed, decision, volume, model, ext, planning, warnings, live)
 
-        write_report(tmp)
+
+def _write_run(ctx: RunContext, tmp: Path, out: str | os.PathLike, posed: PosedFrames, decision: VolumeDecision,
+               volume: Any, model: Any, ext: Extraction, planning: Planning, warnings: list[str],
+               live: dict[str, Any] | None) -> RunResult:
+    """Every file of the run folder into ``tmp``; metrics.json and the report last."""
+    _export(ctx, tmp, posed, decision, ext, model, planning)
+    if live is not None and "started_s" in live:  # a live run: the program is written now
+        live = {**{k: v for k, v in live.items() if k != "started_s"},
+                "program_after_last_frame_s": round(time.perf_counter() - live["started_s"], 4)}
+    metrics = RunMetrics.collect(ctx, posed, decision, volume, model, ext, planning, warnings, live)
+    (tmp / "metrics.json").write_text(json.dumps(metrics.to_json(), indent=1))
+    from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
+
+    write_report(tmp)
     return RunResult(Path(out), metrics.to_json())
 
 

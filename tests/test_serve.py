@@ -1,0 +1,167 @@
+"""``cadless serve`` through real HTTP: live scans fused as frames arrive, scan folders, errors, the queue."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import urllib.request
+
+import numpy as np
+import pytest
+
+from cadless.config import RunConfig
+from cadless.scan.simulate import SimConfig, simulate
+from cadless.serve.app import serve_in_thread
+from cadless.serve.client import ServeClient, ServeError
+from cadless.serve.jobs import ScanService
+from cadless.serve.watch import FolderWatch
+
+
+@pytest.fixture(scope="module")
+def box_scan(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serve") / "scan"
+    simulate(out, SimConfig(workpiece="box", views=6, image_scale=0.4, preset="d415", seed=5), progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def service():
+    svc = ScanService(RunConfig(poses="robot"))
+    server, url = serve_in_thread(svc)
+    yield svc, ServeClient(url, timeout_s=120)
+    server.shutdown()
+    svc.shutdown()
+
+
+def _frames(scan_dir):
+    doc = json.loads((scan_dir / "scan.json").read_text())
+    frames = doc.pop("frames")
+    return doc, [((scan_dir / f["color"]).read_bytes(), (scan_dir / f["depth"]).read_bytes(),
+                  {k: v for k, v in f.items() if k not in ("color", "depth")}) for f in frames]
+
+
+def _stream(client, scan_dir, out, **options):
+    header, frames = _frames(scan_dir)
+    scan_id = client.start_live(str(out), header, **options)
+    for i, (c, d, meta) in enumerate(frames):
+        assert client.post_frame(scan_id, c, d, meta) == i
+    assert client.status(scan_id)["status"] == "receiving"
+    client.finish(scan_id)
+    return scan_id, client.wait(scan_id)
+
+
+def _mean_distance_mm(a, b):
+    from scipy.spatial import cKDTree
+
+    return float(cKDTree(b).query(a)[0].mean() * 1e3)
+
+
+def test_health(service):
+    _, client = service
+    h = client.health()
+    assert h["status"] == "ok" and h["memory_mb"] > 0 and set(h["scans"]) == {"receiving", "running", "done", "failed"}
+
+
+def test_live_scan_matches_the_batch_run(service, box_scan, tmp_path):
+    """The frames streamed one by one give the batch run's model within 0.01 mm and the same path."""
+    from cadless import o3d_adapter
+    from cadless.pipeline import run
+
+    _, client = service
+    scan_id, doc = _stream(client, box_scan, tmp_path / "live")
+    assert doc["status"] == "done", doc["error"]
+    live = tmp_path / "live"
+    assert (live / "program.script").is_file() and (live / "scan" / "scan.json").is_file()
+    assert client.program(scan_id).startswith((live / "program.script").read_text()[:40])
+    m = json.loads((live / "metrics.json").read_text())
+    assert m["live"]["incremental"] and m["live"]["frames"] == 6 and m["frames"] == 6
+    # The scan the service stored is the one it was sent: the batch run of it is the reference.
+    batch = run(live / "scan", tmp_path / "batch", RunConfig(poses="robot")).out
+    a = o3d_adapter.read_points(live / "workpiece.ply").points_m
+    b = o3d_adapter.read_points(batch / "workpiece.ply").points_m
+    assert _mean_distance_mm(a, b) < 0.01 and _mean_distance_mm(b, a) < 0.01
+    ta = json.loads((live / "trajectory.json").read_text())["waypoints"]
+    tb = json.loads((batch / "trajectory.json").read_text())["waypoints"]
+    assert abs(len(ta) - len(tb)) <= 2
+    pa = np.array([w["position_m"] for w in ta])
+    pb = np.array([w["position_m"] for w in tb])
+    assert _mean_distance_mm(pa, pb) < 0.1
+
+
+def test_exact_live_scan_is_the_batch_run_bitwise(box_scan, tmp_path):
+    from cadless.pipeline import run
+
+    svc = ScanService(RunConfig(poses="robot"), exact=True)
+    server, url = serve_in_thread(svc)
+    try:
+        _, doc = _stream(ServeClient(url, timeout_s=120), box_scan, tmp_path / "live")
+    finally:
+        server.shutdown()
+        svc.shutdown()
+    assert doc["status"] == "done", doc["error"]
+    batch = run(tmp_path / "live" / "scan", tmp_path / "batch", RunConfig(poses="robot")).out
+    for name in ("model.ply", "workpiece.ply", "trajectory.json", "program.script", "poses.tum"):
+        assert (tmp_path / "live" / name).read_bytes() == (batch / name).read_bytes(), name
+
+
+def test_scan_folder_and_folder_watch(service, box_scan, tmp_path):
+    svc, client = service
+    scan_id = client.start_folder(str(tmp_path / "run"), str(box_scan))
+    doc = client.wait(scan_id)
+    assert doc["status"] == "done" and (tmp_path / "run" / "program.script").is_file()
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    shutil.copytree(box_scan, inbox / "part1")
+    (inbox / ".part2.tmp-1-x").mkdir()           # a scan still being written: skipped
+    watch = FolderWatch(svc, inbox, tmp_path / "runs")
+    ids = watch.poll()
+    assert len(ids) == 1 and watch.poll() == []
+    assert client.wait(ids[0])["status"] == "done" and (tmp_path / "runs" / "part1" / "program.script").is_file()
+
+
+def test_a_failing_scan_leaves_nothing_and_the_service_goes_on(service, box_scan, tmp_path):
+    _, client = service
+    header, frames = _frames(box_scan)
+    # Frames that show nothing (all depth zero): the run fails at fusion, cleanly.
+    import cv2
+
+    blank = cv2.imencode(".png", np.zeros((header["camera"]["height"], header["camera"]["width"]), np.uint16))[1]
+    scan_id = client.start_live(str(tmp_path / "bad"), header)
+    for c, _, meta in frames[:4]:
+        client.post_frame(scan_id, c, blank.tobytes(), meta)
+    client.finish(scan_id)
+    doc = client.wait(scan_id)
+    assert doc["status"] == "failed" and doc["error"] and "\n" not in doc["error"]
+    assert not (tmp_path / "bad").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".bad")]
+    assert client.health()["status"] == "ok"
+
+
+def test_bad_requests_answer_one_line_errors(service, box_scan, tmp_path):
+    _, client = service
+    header, frames = _frames(box_scan)
+    with pytest.raises(ServeError) as e:
+        client.start_folder(str(tmp_path / "x"), str(tmp_path / "nowhere"))
+    assert e.value.status == 400 and "not a scan folder" in str(e.value)
+    with pytest.raises(ServeError) as e:
+        client.status("0123456789ab")
+    assert e.value.status == 404
+    scan_id = client.start_live(str(tmp_path / "live"), header)
+    c, d, meta = frames[0]
+    with pytest.raises(ServeError) as e:
+        client.post_frame(scan_id, d, c, meta)          # colour and depth swapped
+    assert e.value.status == 400 and "frame 0" in str(e.value)
+    with pytest.raises(ServeError) as e:
+        client.post_frame(scan_id, c, d, {"time_s": 0.0})   # robot poses need flange2base
+    assert e.value.status == 400 and "flange2base" in str(e.value)
+    with pytest.raises(ServeError) as e:
+        client.post_frame(scan_id, c, d, {**meta, "flange2base": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0],
+                                                                    [0, 0, 0, 1]]})
+    assert e.value.status == 400
+    req = urllib.request.Request(client.url + "/scans", data=b"{not json", method="POST")
+    with pytest.raises(urllib.error.HTTPError) as he:
+        urllib.request.urlopen(req, timeout=30)
+    assert he.value.code == 400
+    with pytest.raises(ServeError) as e:
+        client.start_live(str(tmp_path / "live"), header)   # the same out is being written
+    assert e.value.status == 409
