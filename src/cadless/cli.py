@@ -582,6 +582,10 @@ def _device_parsers(sub: Any) -> None:
     _overwrite_arg(k, "replace an existing cam2flange file (--out)")
     k.set_defaults(func=_cmd_calibrate)
 
+    from cadless.cli_service import add_parsers  # serve and batch (issue 17)
+
+    add_parsers(sub, _allow_arg)
+
 
 def _cmd_import(args: argparse.Namespace) -> int:
     from cadless.scan.importers import ImportConfig, import_dataset
