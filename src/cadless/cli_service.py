@@ -75,9 +75,8 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from cadless.pipeline import import_stages
     from cadless.serve.app import make_server
-    from cadless.serve.jobs import ScanService
+    from cadless.serve.jobs import ScanService, warm_up
     from cadless.serve.watch import FolderWatch
 
     if args.watch and not args.out:
@@ -86,7 +85,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise InputError("serve --out: only with --watch IN")
     if not 0 <= args.port <= 65535:
         raise InputError(f"serve --port: expected 0-65535, got {args.port}")
-    import_stages()  # Open3D and the stages, once
+    warm_up()  # Open3D and the stages, once
     service = ScanService(_config(args), tuple(args.allow_implausible), exact=args.exact)
     try:
         server = make_server(service, args.host, args.port)

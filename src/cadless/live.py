@@ -30,6 +30,7 @@ import logging
 import queue
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,13 @@ log = logging.getLogger(__name__)
 
 #: Views the first decision of the working volume waits for.
 SETTLE_VIEWS = 3
+#: ... and the spread of their optical axes: views this far apart converge on the part
+#: (stop-and-go views of the papers' path are ~45 deg apart; a continuous sweep gets there
+#: after a tenth of its frames).
+SETTLE_ANGLE_DEG = 30.0
+#: A worker idle this long between frames (the robot moving to its next view) decides the
+#: volume again from the frames so far.
+IDLE_S = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +146,7 @@ class LiveRun:
         self.settle_views, self.exact = max(1, int(settle_views)), exact
         self.ctx = RunContext(self.cfg, allow)  # validates the job before any frame
         self.incremental = self.cfg.poses == "robot"
+        self.expected = _expected_frames(self.header)
         self.frames: list[LiveFrame] = []
         self._entries: list[dict[str, Any]] = []
         self._outdir = atomic_output_dir(self.out, overwrite=overwrite)
@@ -260,6 +269,17 @@ def _check_header(header: Any) -> dict[str, Any]:
     return dict(header)
 
 
+def _expected_frames(header: dict[str, Any]) -> int | None:
+    """The frames the scan will have, if its header says (``acquisition.views`` / ``frames``)."""
+    acq = header.get("acquisition")
+    if isinstance(acq, dict):
+        for key in ("views", "frames"):
+            v = acq.get(key)
+            if isinstance(v, int) and not isinstance(v, bool) and v > 0:
+                return v
+    return None
+
+
 def _frame_entry(meta: Any, i: int) -> dict[str, Any]:
     """The frame's ``scan.json`` entry from its ``meta`` (paths set here)."""
     if not isinstance(meta, dict):
@@ -299,27 +319,57 @@ class _Fuser:
 
     def _loop(self) -> None:
         while True:
-            i = self.jobs.get()
+            try:
+                i = self.jobs.get(timeout=IDLE_S if self._may_decide() else None)
+            except queue.Empty:      # no frame for IDLE_S: the robot is moving to its next view
+                self._guarded(self._redecide)
+                continue
             if i is None:
                 return
-            if self.error is not None:
-                continue
+            self._guarded(self._step)
+
+    def _guarded(self, fn: Any) -> None:
+        if self.error is None:
             try:
-                self._step()
+                fn()
             except BaseException as exc:  # noqa: BLE001 - kept and raised by finish()
                 self.error = exc
 
-    def _step(self) -> None:
-        """Fuse the frames received and not fused yet; when idle, decide the volume again."""
+    def _may_decide(self) -> bool:
+        """Whether a new decision could still help: frames since the last one, and not the last frame."""
         n = len(self.run.frames)
-        if self.fusion is None and n < self.run.settle_views:
-            return
+        return (self.fusion is not None and not self.finishing and n > self.decided_at
+                and (self.run.expected is None or n < self.run.expected))
+
+    def _step(self) -> None:
+        """Fuse the frames received and not fused yet (the first decision once the views spread)."""
+        n = len(self.run.frames)
         if self.fusion is None:
+            if not self._settled(n):
+                return
             self._decide(n)
         self._integrate_upto(n)
-        if self.jobs.empty() and not self.finishing and n > self.decided_at:
+        # A continuous sweep is never idle: decide again when the frames have doubled, in its first half.
+        half = self.run.expected is None or 2 * n <= self.run.expected
+        if self.jobs.empty() and half and n >= 2 * self.decided_at and self._may_decide():
+            self._redecide()
+
+    def _redecide(self) -> None:
+        if self._may_decide():
+            n = len(self.run.frames)
             self._decide(n)
             self._integrate_upto(n)
+
+    def _settled(self, n: int) -> bool:
+        """Enough views for a first decision: ``settle_views`` frames whose optical axes spread by
+        ``SETTLE_ANGLE_DEG`` (where they converge is then defined), or a quarter of the scan."""
+        run = self.run
+        if n < run.settle_views:
+            return False
+        if run.expected is not None and 4 * n >= run.expected:
+            return True
+        axes = self._cam2base(n)[:, :3, 2]
+        return float(np.degrees(np.arccos(np.clip((axes @ axes.T).min(), -1.0, 1.0)))) >= SETTLE_ANGLE_DEG
 
     def _cam2base(self, n: int) -> np.ndarray:
         return np.stack([f.flange2base for f in self.run.frames[:n]]) @ self.run.cam2flange
@@ -372,7 +422,7 @@ class _Fuser:
 
     def finish(self, scan: Scan, t0: float) -> Any:
         """After the last frame: wait for the worker, then the stages that remain."""
-        from cadless.pipeline import FrameFusion, _check_views, _fusion_errors, finish_run
+        from cadless.pipeline import FrameFusion, _fusion_errors, finish_run, view_findings
 
         run, ctx = self.run, self.run.ctx
         self.finishing = True
@@ -391,8 +441,11 @@ class _Fuser:
             self._integrate_upto(n)
             model = self.fusion.extract()
         posed = self._posed(scan, n)
-        with ctx.timer.stage("plausibility"):
-            _check_views(ctx.plaus, posed.cam2base, scan, posed.depths, posed.poses.frames, ctx.cfg)
+        # The view checks run on the other core while the workpiece is extracted and planned
+        # (Open3D and numpy release the GIL); they are enforced before anything is written.
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-live-checks")
+        checks = pool.submit(view_findings, posed.cam2base, scan, posed.depths, posed.poses.frames, ctx.cfg)
+        pool.shutdown(wait=False)
         # The TSDF holds every block of the last decision's volume (_covers); its volume crops the part.
         decision = self.latest
         ctx.cfg = dataclasses.replace(ctx.cfg, fusion=decision.fusion,
@@ -402,7 +455,8 @@ class _Fuser:
                 "fused_under_decision_from_frames": self.fusion.decision.views,
                 "decisions": self.decisions, "rebuilds": self.rebuilds, "exact": run.exact,
                 "wait_for_fusion_s": round(waited_s, 4), "started_s": t0}
-        return finish_run(ctx, run.out, True, posed, decision, self.fusion.volume, model, live, into=run.tmp)
+        return finish_run(ctx, run.out, True, posed, decision, self.fusion.volume, model, live, into=run.tmp,
+                          view_checks=checks)
 
 
 def _covers(current: Any, new: Any) -> bool:

@@ -384,7 +384,7 @@ def _fusion_errors() -> Any:
 
 def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: PosedFrames,
                decision: VolumeDecision, volume: Any, model: Any, live: dict[str, Any] | None = None,
-               into: Path | None = None) -> RunResult:
+               into: Path | None = None, view_checks: Any = None) -> RunResult:
     """After fusion: extract the workpiece, plan, write the run folder atomically.
 
     Parameters
@@ -398,10 +398,21 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     into : Path, optional
         An open temporary folder (:func:`cadless.outdir.atomic_output_dir`) to write into;
         the caller swaps it in. By default one is opened and swapped in here.
+    view_checks : concurrent.futures.Future, optional
+        The findings of :func:`view_findings`, still being computed (a live run); enforced
+        before anything is written.
     """
     ctx.observer.model(model)
-    ext = extraction_stage(ctx, posed, decision, model)
-    planning = planning_stage(ctx, posed.scan, ext)
+    try:
+        ext = extraction_stage(ctx, posed, decision, model)
+        planning = planning_stage(ctx, posed.scan, ext)
+    except StageError:
+        if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
+            ctx.plaus.enforce(view_checks.result())
+        raise
+    if view_checks is not None:
+        with ctx.timer.stage("plausibility"):
+            ctx.plaus.enforce(view_checks.result())
     warnings = ext.warnings + planning.warnings + ctx.plaus.warnings
     _keep_previous_program(out, planning)
     if into is not None:
@@ -620,9 +631,16 @@ def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.n
 def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray],
                  frames: Any, cfg: RunConfig) -> None:
     """Static-pose and view-agreement checks on the camera poses the fusion will use."""
+    plaus.enforce(view_findings(cam2base, scan, depths, frames, cfg))
+
+
+def view_findings(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,
+                  cfg: RunConfig) -> list[Any]:
+    """The static-pose and view-agreement findings (not enforced: a live run computes them
+    alongside the extraction)."""
     camera = scan.camera
-    plaus.enforce(check_static_poses(cam2base, camera, depths, cfg.plausibility, frames))
-    plaus.enforce(check_view_agreement(cam2base, camera, depths, cfg.plausibility, frames))
+    return [check_static_poses(cam2base, camera, depths, cfg.plausibility, frames),
+            check_view_agreement(cam2base, camera, depths, cfg.plausibility, frames)]
 
 
 def _below_table(traj: Any, table: Any, cfg: RunConfig) -> Any:

@@ -66,6 +66,18 @@ class ScanJob:
         return doc
 
 
+def warm_up() -> None:
+    """Import every stage a run needs (Open3D, planning, exporters, the report) once, at the
+    service's start, so that no scan pays for it after its last frame."""
+    from cadless.pipeline import import_stages
+
+    import_stages()
+    from cadless import plausibility, report  # noqa: F401
+    from cadless.report import html  # noqa: F401
+    from cadless.robot import exporters, frames, safety  # noqa: F401
+    from cadless.toolpath import plan  # noqa: F401
+
+
 def _rss_mb() -> float:
     """Resident memory of this process now (Linux /proc), else the peak."""
     try:
