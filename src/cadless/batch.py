@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from typing import Any
 
 from cadless.config import RunConfig
 from cadless.errors import InputError
+from cadless.outdir import check_overwrite, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -141,8 +141,6 @@ def run_batch(scans: Sequence[str | Path], out_dir: str | Path, cfg: RunConfig =
     out = Path(out_dir).absolute()
     pairs = _outputs(scans, out)
     if not options.overwrite:
-        from cadless.outdir import check_overwrite
-
         for _, o in pairs:
             check_overwrite(o, False, "run folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -151,9 +149,7 @@ def run_batch(scans: Sequence[str | Path], out_dir: str | Path, cfg: RunConfig =
     outcomes = runner(pairs, cfg, options)
     doc = {"format": BATCH_FORMAT, "version": 1, "workers": options.workers, "engine": options.ray or "local",
            "seconds": round(time.perf_counter() - t0, 3), "scans": [o.to_json() for o in outcomes]}
-    tmp = out / f".batch.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, out / "batch.json")
+    write_atomic(out / "batch.json", json.dumps(doc, indent=1))
     return outcomes
 
 

@@ -40,7 +40,8 @@ from cadless.config import RunConfig
 from cadless.errors import InputError, ScanFormatError
 from cadless.geometry import check_transform
 from cadless.outdir import atomic_output_dir, check_overwrite
-from cadless.scan.folder import FORMAT, VERSION, CameraIntrinsics, Scan, read_scan
+from cadless.camera import CameraIntrinsics
+from cadless.scan.folder import FORMAT, VERSION, Scan, read_scan
 
 log = logging.getLogger(__name__)
 

@@ -24,6 +24,7 @@ from cadless import __version__
 from cadless.config import RunConfig
 from cadless.errors import InputError, ScanFormatError, StageError
 from cadless.liberrors import library_errors
+from cadless.metrics import METRICS_FORMAT, METRICS_VERSION, write_metrics
 from cadless.observe import NullObserver
 from cadless.outdir import atomic_output_dir, check_overwrite, clean_stale, link_tree
 from cadless.plausibility import (Plausibility, check_contacts_above_table, check_scan, check_static_poses,
@@ -326,7 +327,7 @@ def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
     colors, depths = loader.lazy()
     with ctx.timer.stage("poses"), library_errors("poses", f"the {cfg.poses} pose source",
                                                   "try another --poses source or check the frames"):
-        poses = camera_poses(cfg.poses, scan, colors, depths, cfg)
+        poses = camera_poses(cfg.poses, scan, colors, depths, cfg.pose_options())
         colors, depths = loader.result()  # every frame decoded by now
         check_depth_present(scan, depths)
         if len(poses.frames) != len(scan.frames):  # the source skipped frames
@@ -430,7 +431,7 @@ def _write_run(ctx: RunContext, tmp: Path, out: str | os.PathLike, posed: PosedF
         live = {**{k: v for k, v in live.items() if k != "started_s"},
                 "program_after_last_frame_s": round(time.perf_counter() - live["started_s"], 4)}
     metrics = RunMetrics.collect(ctx, posed, decision, volume, model, ext, planning, warnings, live)
-    (tmp / "metrics.json").write_text(json.dumps(metrics.to_json(), indent=1))
+    write_metrics(tmp / "metrics.json", metrics.to_json())
     from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
 
     write_report(tmp)
@@ -560,7 +561,7 @@ class RunMetrics:
 
     def to_json(self) -> dict[str, Any]:
         """The document, keys in the order ``metrics.json`` has always had them."""
-        doc: dict[str, Any] = {"format": "cadless-metrics", "version": 1, "cadless": __version__,
+        doc: dict[str, Any] = {"format": METRICS_FORMAT, "version": METRICS_VERSION, "cadless": __version__,
                                "scan": self.scan, "frames": self.frames, "pose_source": self.pose_source,
                                "poses": self.poses, "timings_s": self.timings_s, "accuracy": None,
                                "acquisition_time_s": self.acquisition_time_s}
@@ -644,10 +645,7 @@ def view_findings(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], fr
 
 
 def _below_table(traj: Any, table: Any, cfg: RunConfig) -> Any:
-    from cadless.toolpath.types import CONTACT
-
-    w = traj.stacked()
-    pts = w["positions_m"][w["kind"] == CONTACT]
+    pts = traj.positions_m[traj.contact]
     if table is None:
         return check_contacts_above_table(pts, None, None, cfg.plausibility)
     return check_contacts_above_table(pts, table.normal, table.offset_m, cfg.plausibility)
@@ -790,9 +788,9 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
         msg = " ".join(str(exc).split())
         return Planning(None, {"ok": False, "error": msg}, [f"no trajectory planned: {msg} "
                                                             "(fix the job and run `cadless plan`)"])
-    info = {"ok": True, "segments": len(traj.segments), "waypoints": len(traj),
-            "contact_waypoints": int(sum(s.contact.sum() for s in traj.segments)),
-            "contact_length_m": round(sum(s.length_m() for s in traj.segments), 4),
+    info = {"ok": True, "segments": traj.n_segments, "waypoints": len(traj),
+            "contact_waypoints": int(traj.contact.sum()),
+            "contact_length_m": round(sum(traj.contact_length_m()), 4),
             "time_s": round(time.perf_counter() - t0, 4)}
     return Planning(traj, info, [])
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from cadless.errors import InputError, ScanFormatError, StageError
 from cadless.geometry import check_transform, rotation_angle_rad, rotvec_to_matrix
+from cadless.outdir import write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -345,19 +346,7 @@ def apply_cam2flange(scan_dir: str | os.PathLike, cam2flange: np.ndarray, source
 
 def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def calibrate_from_options(args: Any) -> str:
-    """Backend of ``cadless calibrate`` (millimetres at the CLI converted here)."""
-    target = TargetConfig(kind=args.target, squares_x=args.squares[0], squares_y=args.squares[1],
-                          square_m=args.square_mm * 1e-3,
-                          marker_m=None if args.marker_mm is None else args.marker_mm * 1e-3,
-                          dictionary=args.dictionary)
-    res = calibrate_scan_folder(args.folder, target, args.method.lower(), args.out, args.apply_to)
-    return res.summary()
+    write_atomic(path, text)
 
 
 def random_rotation(rng: np.random.Generator, angle_rad: float) -> np.ndarray:

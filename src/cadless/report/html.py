@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from cadless.outdir import write_atomic
 from cadless.report.figures import colour_bar, error_colors, hex_colors, histogram_plot, line_plot
 from cadless.report.poses import poses_section
 from cadless.report.viewer import VIEWER_JS
+from cadless.trajectory import CONTACT, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +166,7 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
     workpiece_points : (M, 3) float64, metres, optional
     trajectory_points : (K, 3) float64, metres, optional
         Waypoints in order (drawn as one line when ``trajectory`` is not given).
-    trajectory : cadless.toolpath.types.Trajectory, optional
+    trajectory : cadless.trajectory.Trajectory, optional
         The planned path: contact per segment, travel dashed, segment labels.
     cad_samples : (P, 3) float64, metres, optional
         CAD points for the colour map, with ``cad_sample_error_m`` (P,) metres (NaN: not
@@ -326,17 +328,14 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
     return "".join(parts)
 
 
-def _path_layers(traj: Any) -> list[dict[str, Any]]:
+def _path_layers(traj: Trajectory) -> list[dict[str, Any]]:
     """Contact polylines (one layer per segment), travel moves dashed, segment labels."""
-    from cadless.toolpath.types import CONTACT
-
     layers, travel, label_p, label_t = [], [], [], []
-    w = traj.stacked()
-    p, kind, seg = w["positions_m"], w["kind"], w["segment"]
+    p, kind, seg = traj.positions_m, traj.kind, traj.segment
     for k in range(1, len(p)):
         if not (kind[k] == CONTACT and kind[k - 1] == CONTACT and seg[k] == seg[k - 1]):
             travel += [p[k - 1], p[k]]
-    contact = [(i, s) for i, s in enumerate(traj.segments) if s.contact.any()]
+    contact = [(i, s) for i, s in enumerate(traj.split()) if s.contact.any()]
     for n, (i, s) in enumerate(contact):
         c = s.positions_m[s.contact]
         layers.append(_layer(f"segment {i}: {s.label or 'contact'}" if n < 12 else "", c, color="#e02020",
@@ -434,7 +433,7 @@ def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = 
     traj = None
     if (out / "trajectory.json").is_file():
         from cadless.errors import InputError
-        from cadless.robot.exporters import read_trajectory
+        from cadless.trajectory import read_trajectory
 
         try:
             traj = read_trajectory(out / "trajectory.json")
@@ -450,9 +449,7 @@ def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = 
                         trajectory=traj, cad_samples=cad_s, cad_sample_error_m=cad_e,
                         evaluation=evaluation, config_text=cfg_text, cfg=cfg)
     path = Path(target) if target is not None else out / "report.html"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomic(path, page)
     log.info("report: %s (%.1f MB)", path, path.stat().st_size / 1e6)
     return path
 
@@ -477,14 +474,15 @@ def refresh_report(out_dir: str | os.PathLike) -> Path:
 def _cad_colour_map(points_base: np.ndarray, truth_dir: Path,
                     accuracy: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Visible true-surface samples and the to-CAD error of their nearest reconstructed point."""
-    from cadless.evaluate.distance import NearestPoints, load_cad, read_truth, visible_surface_samples
+    from cadless.evaluate.distance import load_cad, read_truth, visible_surface_samples
     from cadless.geometry import transform_points
+    from cadless.spatial import KDTree
 
     truth = read_truth(truth_dir)
     cad = load_cad(truth.stl_path)
     samples = visible_surface_samples(cad, truth.views, 0.001, (truth.table,), 0)
     aligned = transform_points(np.asarray(accuracy.get("recon2cad", np.eye(4).tolist())), points_base)
     to_cad = cad.distance(aligned)
-    d, idx = NearestPoints(aligned).query(samples)
+    d, idx = KDTree.centred(aligned).query(samples)
     err = np.where(d <= 0.002, to_cad[idx], np.nan)
     return samples, err

@@ -42,7 +42,7 @@ from cadless import o3d_adapter
 from cadless.config import job_from_dict, load_job, load_run_config
 from cadless.errors import ConfigError, InputError
 from cadless.pipeline import plan_workpiece, replan
-from cadless.robot.exporters import read_trajectory
+from cadless.trajectory import read_trajectory
 from cadless.select.edges import edge_polylines_cached
 from cadless.select.regions import face_labels
 from cadless.toolpath.job import AreaSpec
