@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from cadless import __version__
-from cadless.errors import CadlessError, InputError
+from cadless.errors import CadlessError, InputError, StageError
 from cadless.liberrors import clean_library_message, library_errors
 from cadless.plausibility import CHECKS
 from cadless.safeio import bound_message
@@ -648,6 +648,11 @@ def _device_parsers(sub: Any) -> None:
     c.add_argument("--cam2flange", metavar="FILE",
                    help="hand-eye result (JSON/text 4x4, metres) to record (default: none; `cadless run` refuses "
                         "a robot scan without it: calibrate first)")
+    c.add_argument("--serve", metavar="URL",
+                   help="also stream every frame to a `cadless serve` at URL (e.g. http://127.0.0.1:8765), which "
+                        "fuses the scan while it is taken and writes --serve-out (default: no service)")
+    c.add_argument("--serve-out", metavar="DIR", help="with --serve: the run folder the service writes "
+                                                      "(default: OUT_SCAN-run)")
     _overwrite_arg(c, "replace an existing OUT_SCAN")
     c.set_defaults(func=_cmd_capture)
 
@@ -701,8 +706,20 @@ def _cmd_capture(args: argparse.Namespace) -> int:
     cfg = CaptureConfig(mode=args.mode, width=w, height=h, fps=args.fps, preset=args.preset, serial=args.serial,
                         views=args.views, frames=args.frames).check()
     cam2flange = read_matrix_file(args.cam2flange) if args.cam2flange else np.eye(4)
-    out = capture(CaptureOptions(args.out, cfg, args.robot, parse_tcp_offset(args.tcp_offset), cam2flange))
+    sink = None
+    if args.serve:  # the service fuses the frames as they come (issue 17)
+        from cadless.serve.client import LiveFeed, ServeClient
+
+        client = ServeClient(args.serve)
+        client.health()  # unreachable: one line now, not after the robot moved
+        sink = LiveFeed(client, str(Path(args.serve_out or f"{Path(args.out).absolute()}-run").absolute()))
+    out = capture(CaptureOptions(args.out, cfg, args.robot, parse_tcp_offset(args.tcp_offset), cam2flange, sink))
     print(f"scan written: {out}")
+    if sink is not None and sink.scan_id is not None:
+        doc = sink.client.wait(sink.scan_id)
+        if doc["status"] != "done":
+            raise StageError(f"the service's run of the scan failed: {doc['error']}")
+        print(f"run written by the service: {doc['out']}")
     return 0
 
 

@@ -308,3 +308,37 @@ def test_cli_backend_missing_robot_and_extras(tmp_path, monkeypatch):
         capture(dataclasses.replace(opts, robot="ur"))
     with pytest.raises(InputError, match="pyrealsense2 is not installed"):
         capture(dataclasses.replace(opts, cfg=dataclasses.replace(cfg, mode="free")))
+
+
+def test_stop_and_go_feeds_a_sink_frame_by_frame(tmp_path):
+    """``capture --serve``: every frame goes to the service as it is written, then finish once."""
+    class Sink:
+        def __init__(self):
+            self.header, self.frames, self.finished = None, [], 0
+
+        def start(self, header):
+            assert not self.frames
+            self.header = header
+
+        def frame(self, color_png, depth_png, meta):
+            self.frames.append((color_png, depth_png, meta))
+
+        def finish(self):
+            self.finished += 1
+
+    poses = stops()
+    rs, _ = fake_rs()
+    recv, ctrl, _ = fake_rtde(poses)
+    cam = open_realsense(CaptureConfig(width=W, height=H, warmup_frames=0), rs)
+    robot = UrFlangeReader(UrClientConfig("ur", tcp_offset=tuple(TCP_OFFSET)), recv, ctrl)
+    cfg = CaptureConfig(width=W, height=H, views=3, settle_s=0.0, poll_s=0.0)
+    sink = Sink()
+    out = capture_stop_and_go(tmp_path / "scan", cam, robot, cfg, robot_model="UR5e", sleep=lambda s: None,
+                              sink=sink)
+    scan = read_scan(out)
+    assert sink.finished == 1 and len(sink.frames) == 3
+    assert sink.header["camera"]["width"] == W and sink.header["acquisition"]["views"] == 3
+    assert sink.header["robot"] == {"model": "UR5e"} and "frames" not in sink.header
+    for f, (c, d, meta) in zip(scan.frames, sink.frames):
+        assert c == f.color_path.read_bytes() and d == f.depth_path.read_bytes()
+        assert np.allclose(meta["flange2base"], f.flange2base) and meta["time_s"] == f.time_s

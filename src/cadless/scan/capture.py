@@ -244,13 +244,52 @@ def interpolate_pose(times_s: np.ndarray, poses: np.ndarray, t: float, max_gap_s
     return out
 
 
-def _writer(out: str | os.PathLike, cam: Any, cam2flange: np.ndarray, robot_model: str | None) -> ScanWriter:
+def _writer(out: str | os.PathLike, cam: Any, cam2flange: np.ndarray, robot_model: str | None,
+            sink: Any = None, expected: dict[str, Any] | None = None) -> ScanWriter:
     if np.allclose(cam2flange, np.eye(4)) and robot_model:
         log.warning("capture: no hand-eye calibration; the scan is written without cam2flange (cadless run "
                     "refuses it): calibrate (cadless calibrate) and pass --cam2flange, or apply it later with "
                     "cadless calibrate --apply-to")
-        return ScanWriter(out, cam.camera, None, robot_model=robot_model)
+        cam2flange = None
+    if sink is not None:
+        return _SinkWriter(sink, expected or {}, out, cam.camera, cam2flange, robot_model=robot_model)
     return ScanWriter(out, cam.camera, cam2flange, robot_model=robot_model)
+
+
+class _SinkWriter(ScanWriter):
+    """A ScanWriter that also hands every frame, as written, to a sink (``cadless capture --serve``:
+    the service fuses the scan while it is taken).
+
+    The sink has ``start(header)`` (``scan.json`` without frames), ``frame(color_png, depth_png,
+    meta)`` (PNG bytes and the frame's entry) and ``finish()``; it is told to finish only
+    when the folder is complete.
+    """
+
+    def __init__(self, sink: Any, expected: dict[str, Any], *args: Any, **kw: Any):
+        super().__init__(*args, **kw)
+        self.sink, self.expected, self.started = sink, expected, False
+
+    def add_frame(self, color: np.ndarray, depth: np.ndarray, *args: Any, **kw: Any) -> int:
+        i = super().add_frame(color, depth, *args, **kw)
+        entry = self._frames[i]
+        if not self.started:
+            header: dict[str, Any] = {"format": "cadless-scan", "version": 1, "camera": self.camera.to_json(),
+                                      "acquisition": dict(self.expected)}
+            if self.cam2flange is not None:
+                header["cam2flange"] = self.cam2flange.tolist()
+            if self.robot_model:
+                header["robot"] = {"model": self.robot_model}
+            self.sink.start(header)
+            self.started = True
+        meta = {k: v for k, v in entry.items() if k not in ("color", "depth")}
+        self.sink.frame((self.path / entry["color"]).read_bytes(), (self.path / entry["depth"]).read_bytes(), meta)
+        return i
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
+        handled = super().__exit__(exc_type, exc, tb)
+        if exc_type is None and self.started:
+            self.sink.finish()
+        return handled
 
 
 def _meta(w: ScanWriter, cfg: CaptureConfig, cam: Any, robot: Any, times: list[float], extra: dict) -> None:
@@ -267,7 +306,7 @@ def _meta(w: ScanWriter, cfg: CaptureConfig, cam: Any, robot: Any, times: list[f
 
 def capture_stop_and_go(out: str | os.PathLike, cam: Any, robot: Any, cfg: CaptureConfig,
                         cam2flange: np.ndarray = np.eye(4), robot_model: str = "UR5e",
-                        sleep: Callable[[float], None] = time.sleep) -> Path:
+                        sleep: Callable[[float], None] = time.sleep, sink: Any = None) -> Path:
     """Take ``cfg.views`` views, one at each robot stop. See the module docstring.
 
     Parameters
@@ -281,6 +320,8 @@ def capture_stop_and_go(out: str | os.PathLike, cam: Any, robot: Any, cfg: Captu
     robot_model : str
     sleep : callable
         Waits between robot polls.
+    sink : optional
+        Also gets every frame as it is written (``--serve``; see ``_SinkWriter``).
 
     Raises
     ------
@@ -291,7 +332,7 @@ def capture_stop_and_go(out: str | os.PathLike, cam: Any, robot: Any, cfg: Captu
     """
     cfg = cfg.check()
     times: list[float] = []
-    with _writer(out, cam, cam2flange, robot_model) as w:
+    with _writer(out, cam, cam2flange, robot_model, sink, {"mode": cfg.mode, "views": cfg.views}) as w:
         last = None
         t_first = None
         while len(times) < cfg.views:
@@ -360,7 +401,7 @@ class _RobotSampler(threading.Thread):
 
 
 def capture_continuous(out: str | os.PathLike, cam: Any, robot: Any, cfg: CaptureConfig,
-                       cam2flange: np.ndarray = np.eye(4), robot_model: str = "UR5e") -> Path:
+                       cam2flange: np.ndarray = np.eye(4), robot_model: str = "UR5e", sink: Any = None) -> Path:
     """Stream ``cfg.frames`` frames while the robot moves; poses matched by timestamp.
 
     Raises
@@ -387,7 +428,7 @@ def capture_continuous(out: str | os.PathLike, cam: Any, robot: Any, cfg: Captur
     ts, ps = np.array(sampler.times), np.array(sampler.poses)
     times: list[float] = []
     dropped = []
-    with _writer(out, cam, cam2flange, robot_model) as w:
+    with _writer(out, cam, cam2flange, robot_model, sink, {"mode": cfg.mode, "frames": cfg.frames}) as w:
         t_first = None
         for k, (color, depth, t) in enumerate(grabbed):
             pose = interpolate_pose(ts, ps, t, cfg.max_pose_gap_s) if len(ts) else None
@@ -468,6 +509,9 @@ class CaptureOptions:
     robot: str | None = None
     tcp_offset: tuple[float, ...] | None = None
     cam2flange: np.ndarray = field(default_factory=lambda: np.eye(4))
+    #: Also hand every frame to this sink as it is written (``--serve``: a service client's
+    #: live feed, :class:`cadless.serve.client.LiveFeed`); None: the folder only.
+    sink: Any = None
 
 
 def capture(opts: CaptureOptions, rs: Any = None, rtde_receive: Any = None, rtde_control: Any = None) -> Path:
@@ -488,9 +532,9 @@ def capture(opts: CaptureOptions, rs: Any = None, rtde_receive: Any = None, rtde
         cam = open_realsense(cfg, rs)
         try:
             if cfg.mode == "stop-and-go":
-                return capture_stop_and_go(opts.out, cam, robot, cfg, opts.cam2flange)
+                return capture_stop_and_go(opts.out, cam, robot, cfg, opts.cam2flange, sink=opts.sink)
             if cfg.mode == "continuous":
-                return capture_continuous(opts.out, cam, robot, cfg, opts.cam2flange)
+                return capture_continuous(opts.out, cam, robot, cfg, opts.cam2flange, sink=opts.sink)
             return capture_free(opts.out, cam, cfg)
         finally:
             cam.close()

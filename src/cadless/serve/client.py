@@ -98,3 +98,31 @@ class ServeClient:
             if time.monotonic() > end:
                 raise StageError(f"scan {scan_id}: still {doc['status']} after {timeout_s:g} s")
             time.sleep(poll_s)
+
+
+class LiveFeed:
+    """Frames handed to a service as a capture writes them (``cadless capture --serve URL``).
+
+    Parameters
+    ----------
+    client : ServeClient
+    out : str
+        The run folder the service writes.
+    options : dict
+        More fields of ``POST /scans`` (``poses``, ``job``, ``overwrite``).
+    """
+
+    def __init__(self, client: ServeClient, out: str, **options: Any):
+        self.client, self.out, self.options = client, out, options
+        self.scan_id: str | None = None
+
+    def start(self, header: dict[str, Any]) -> None:
+        self.scan_id = self.client.start_live(self.out, header, **self.options)
+
+    def frame(self, color_png: bytes, depth_png: bytes, meta: dict[str, Any]) -> None:
+        assert self.scan_id is not None, "start() first"
+        self.client.post_frame(self.scan_id, color_png, depth_png, meta)
+
+    def finish(self) -> None:
+        assert self.scan_id is not None, "start() first"
+        self.client.finish(self.scan_id)
