@@ -165,3 +165,25 @@ def test_bad_requests_answer_one_line_errors(service, box_scan, tmp_path):
     with pytest.raises(ServeError) as e:
         client.start_live(str(tmp_path / "live"), header)   # the same out is being written
     assert e.value.status == 409
+
+
+def test_scans_queue_one_at_a_time_and_batch_sources_run_after_the_last_frame(box_scan, tmp_path):
+    """Two scan folders at once: the second waits; a live scan with pose source auto (hybrid:
+    a bundle adjustment over every frame) runs the batch pipeline after its last frame."""
+    svc = ScanService(RunConfig(poses="robot"))
+    server, url = serve_in_thread(svc)
+    client = ServeClient(url, timeout_s=120)
+    try:
+        a = client.start_folder(str(tmp_path / "a"), str(box_scan))
+        b = client.start_folder(str(tmp_path / "b"), str(box_scan))
+        assert client.status(b)["queued"] and client.status(b)["status"] == "running"
+        assert client.wait(a)["status"] == "done" and client.wait(b)["status"] == "done"
+        assert svc.metrics()["scans_done"] == 2
+        _, doc = _stream(client, box_scan, tmp_path / "auto", poses="auto")
+    finally:
+        server.shutdown()
+        svc.shutdown()
+    assert doc["status"] == "done", doc["error"]
+    m = json.loads((tmp_path / "auto" / "metrics.json").read_text())
+    assert m["live"]["incremental"] is False and m["pose_source"] == "auto"
+    assert m["poses"]["used"] in ("hybrid", "robot") and (tmp_path / "auto" / "program.script").is_file()
