@@ -78,6 +78,25 @@ def warm_up() -> None:
     from cadless.toolpath import plan  # noqa: F401
 
 
+def release_memory() -> None:
+    """Give the memory of a finished scan back to the system.
+
+    A scan's frames are decoded in the HTTP threads, fused in its worker and freed in the
+    runner: glibc keeps such memory in per-thread arenas, and a service fed over HTTP grew
+    by ~15 MB a scan (382 -> 1207 MB over 50 scans of 8 views at 1280x720) while the same
+    scans in one thread stayed flat. ``malloc_trim(0)`` returns the free pages of every
+    arena; elsewhere than glibc it is skipped.
+    """
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def _rss_mb() -> float:
     """Resident memory of this process now (Linux /proc), else the peak."""
     try:
@@ -252,6 +271,7 @@ class ScanService:
             if job.finish_requested_s is not None:
                 job.timings_s["after_finish"] = round(time.perf_counter() - job.finish_requested_s, 4)
             job.live = None  # its frames are freed
+            release_memory()
             log.info("scan %s %s: %s", job.id, job.status, job.error or job.out)
 
     def _run_folder(self, job: ScanJob, cfg: RunConfig, overwrite: bool) -> None:
