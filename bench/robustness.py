@@ -276,6 +276,9 @@ class Options:
     baseline: bool = True
     baseline_python: Path = ROOT / ".venv-o3d019" / "bin" / "python"
     only: tuple[str, ...] = ()
+    #: Run the scenes as tasks on this Ray cluster (``auto``, ``local`` or an address; the
+    #: work folder must be shared by its nodes); None: local processes (``jobs``).
+    ray: str | None = None
 
 
 def _ensure_scan(scene: Scene, cfg: SimConfig, work: Path, force: bool) -> Path:
@@ -421,6 +424,24 @@ def _scene_worker(args: tuple[Scene, Options, tuple[str, ...]]) -> list[dict[str
     return run_scene(*args)
 
 
+def _on_ray(jobs: list[tuple[Scene, Options, tuple[str, ...]]], opts: Options) -> Iterator[list[dict[str, Any]]]:
+    """The scenes as Ray tasks (``cadless batch`` runs scans the same way: src/cadless/batch.py),
+    yielded in order; a task whose worker dies is retried once by Ray."""
+    import ray  # the optional extra (pip install -e '.[ray]')
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(**({"num_cpus": max(1, opts.jobs)} if opts.ray == "local" else {"address": opts.ray}),
+                 include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=1)(_scene_worker)
+        for ref in [task.remote(job) for job in jobs]:
+            yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def run_matrix(opts: Options = Options(), say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the matrix (or the quick one); write ``OUT/robustness.json`` and the doc section.
 
@@ -439,7 +460,11 @@ def run_matrix(opts: Options = Options(), say: Callable[[str], None] | None = No
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     jobs = [(s, opts, sources) for s in scenes]
-    if opts.jobs > 1:
+    if opts.ray:
+        for scene_rows in _on_ray(jobs, opts):
+            rows += scene_rows
+            say(summary_line(scene_rows))
+    elif opts.jobs > 1:
         with ProcessPoolExecutor(opts.jobs) as pool:
             for scene_rows in pool.map(_scene_worker, jobs):
                 rows += scene_rows
@@ -685,6 +710,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--sources", nargs="+", metavar="POSES",
                     help="pose sources to run (default: robot hybrid odometry, plus auto when cadless run lists it)")
     ap.add_argument("--jobs", type=int, default=1, help="scenes run in parallel (default 1)")
+    ap.add_argument("--ray", metavar="auto|local|ADDRESS", default=None,
+                    help="run the scenes as tasks on a Ray cluster (local: one started here with --jobs CPUs; "
+                         "default: local processes)")
     ap.add_argument("--force", action="store_true", help="redo scenes and runs already done")
     ap.add_argument("--no-baseline", action="store_true", help="skip the legacy odometry chain on the sweeps")
     ap.add_argument("--only", nargs="*", default=[], metavar="SCENE", help="run only these scenes (keys)")
@@ -694,7 +722,8 @@ def options_from_args(args: argparse.Namespace) -> Options:
     out = Path(args.out)
     doc = Path(args.doc) if args.doc else (out / "benchmarks.md" if args.quick else DOC)
     return Options(out=out, doc=doc, quick=args.quick, sources=tuple(args.sources) if args.sources else None,
-                   jobs=max(1, args.jobs), force=args.force, baseline=not args.no_baseline, only=tuple(args.only))
+                   jobs=max(1, args.jobs), force=args.force, baseline=not args.no_baseline, only=tuple(args.only),
+                   ray=getattr(args, "ray", None))
 
 
 def main(argv: list[str] | None = None) -> int:

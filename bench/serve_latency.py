@@ -47,8 +47,8 @@ def _simulate(out: Path, args: argparse.Namespace) -> Path:
     return out
 
 
-def _start_service(port: int, extra: list[str]) -> subprocess.Popen:
-    proc = subprocess.Popen([CADLESS, "serve", "--port", str(port), "--poses", "robot", *extra],
+def _start_service(port: int, poses: str, extra: list[str]) -> subprocess.Popen:
+    proc = subprocess.Popen([CADLESS, "serve", "--port", str(port), "--poses", poses, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if "listening" not in line:
@@ -112,6 +112,7 @@ def main() -> int:
     p.add_argument("--pace", type=float, default=1.0, help="1: the robot's pace; 0: as fast as possible")
     p.add_argument("--repeat", type=int, default=1, help="scans streamed one after the other (memory check)")
     p.add_argument("--exact", action="store_true")
+    p.add_argument("--poses", default="robot", help="the service's pose source (robot: fused frame by frame)")
     p.add_argument("--port", type=int, default=8799)
     p.add_argument("--work", default=None)
     args = p.parse_args()
@@ -120,7 +121,7 @@ def main() -> int:
 
     work = Path(args.work or tempfile.mkdtemp(prefix="serve-bench-"))
     scan = _simulate(work / "scan", args)
-    proc = _start_service(args.port, ["--exact"] if args.exact else [])
+    proc = _start_service(args.port, args.poses, ["--exact"] if args.exact else [])
     client = ServeClient(f"http://127.0.0.1:{args.port}", timeout_s=600)
     results, memory = [], []
     try:
@@ -136,7 +137,7 @@ def main() -> int:
         proc.terminate()
         proc.wait(timeout=60)
     t0 = time.perf_counter()
-    subprocess.run([CADLESS, "run", str(work / "live0" / "scan"), "--out", str(work / "batch"), "--poses", "robot"],
+    subprocess.run([CADLESS, "run", str(work / "live0" / "scan"), "--out", str(work / "batch"), "--poses", args.poses],
                    check=True, capture_output=True)
     batch_s = time.perf_counter() - t0
     live_metrics = json.loads((work / "live0" / "metrics.json").read_text())
