@@ -28,14 +28,14 @@ LAYERS: dict[str, int] = {
     "cadless.config": 5,
     "cadless.configdoc": 6, "cadless.report": 6,
     "cadless.pipeline": 7, "cadless.export": 7, "cadless.benchmark": 7, "cadless.view": 7,
-    "cadless.cli": 8,
+    "cadless.live": 7, "cadless.batch": 7, "cadless.serve": 7,
+    "cadless.cli": 8, "cadless.cli_service": 8,
     "cadless.fuzz": 9,   # drives the command line
 }
 APP_LAYER = 7
 
 #: Functions over 80 lines today, with their length: split them (then drop the entry).
 KNOWN_LONG = {
-    "pipeline.py:run": 206,                                # issue 17 (helper serve) rebuilds the pipeline
     "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
     "poses/calibration.py:self_calibrate": 81,             # issue 12
 }
