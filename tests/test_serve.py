@@ -187,3 +187,21 @@ def test_scans_queue_one_at_a_time_and_batch_sources_run_after_the_last_frame(bo
     m = json.loads((tmp_path / "auto" / "metrics.json").read_text())
     assert m["live"]["incremental"] is False and m["pose_source"] == "auto"
     assert m["poses"]["used"] in ("hybrid", "robot") and (tmp_path / "auto" / "program.script").is_file()
+
+
+def test_a_live_result_depends_on_the_frames_not_on_their_timing(box_scan, tmp_path):
+    """The same frames streamed twice, once in a rush and once with pauses: the same files."""
+    import time
+
+    from cadless.live import LiveRun
+
+    header, frames = _frames(box_scan)
+    outs = []
+    for k, pause in enumerate((0.0, 0.3)):
+        lr = LiveRun(tmp_path / f"live{k}", header, RunConfig(poses="robot"))
+        for c, d, meta in frames:
+            lr.add_frame(c, d, meta)
+            time.sleep(pause)
+        outs.append(lr.finish().out)
+    for name in ("model.ply", "workpiece.ply", "trajectory.json", "program.script"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name

@@ -8,15 +8,16 @@ planning and the outputs remain (:func:`cadless.pipeline.finish_run`, the same c
 ``cadless run``).
 
 The working volume and the fusion defaults (:class:`cadless.pipeline.VolumeDecision`) are
-decided from the first views (``settle_views``, 3 by default: the top view and two sides of
-the papers' path already bound the part) and decided again from all frames so far whenever
-the worker is idle between frames. A new decision whose volume reaches beyond the one being
-fused, or whose voxel grid differs, rebuilds the TSDF from the frames received so far, during
-the acquisition; a smaller one keeps the larger volume (the extraction crops to the part
-anyway). On the 8-view box the model fused under the first three views' decision is within
-0.002 mm mean (99 % of the vertices identical) of the one fused under all eight
-(docs/serve.md); ``exact=True`` makes the last decision from all frames instead and
-re-fuses if it differs, which gives the batch run's files bitwise.
+decided from the first views: once ``settle_views`` (3) frames are in and their optical axes
+spread by ``SETTLE_ANGLE_DEG`` (or a quarter of the frames the header announces), and again
+each time the frames have doubled (not on the last frame announced, nor past the first half
+of a long sweep). A decision sees exactly the frames up to its point, never the ones that
+arrived meanwhile, so the result depends on the frames alone, not on timing. A new decision
+whose voxel blocks the TSDF already holds (same grid) keeps it; otherwise the TSDF is fused
+again from the frames so far, during the acquisition. On the 8-view box the model fused
+under an early decision is within 0.002 mm mean (99 % of the vertices identical) of the one
+fused under all eight (docs/serve.md); ``exact=True`` makes the last decision from all
+frames instead and re-fuses if it differs, which gives the batch run's files bitwise.
 
 Only robot poses are incremental: a scan whose pose source needs every frame at once
 (``odometry``, ``hybrid``, ``auto`` which picks hybrid on most robot scans) runs the batch
@@ -41,6 +42,7 @@ from cadless.errors import InputError, ScanFormatError
 from cadless.geometry import check_transform
 from cadless.outdir import atomic_output_dir, check_overwrite
 from cadless.camera import CameraIntrinsics
+from cadless.pipeline import VOLUME_MAX_VIEWS
 from cadless.scan.folder import FORMAT, VERSION, Scan, read_scan
 
 log = logging.getLogger(__name__)
@@ -51,9 +53,6 @@ SETTLE_VIEWS = 3
 #: (stop-and-go views of the papers' path are ~45 deg apart; a continuous sweep gets there
 #: after a tenth of its frames).
 SETTLE_ANGLE_DEG = 30.0
-#: A worker idle this long between frames (the robot moving to its next view) decides the
-#: volume again from the frames so far.
-IDLE_S = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -307,7 +306,6 @@ class _Fuser:
         self.rebuilds = 0
         self.decisions = 0
         self.latest: Any = None            # the last decision (its volume is the extraction's)
-        self.finishing = False
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._loop, name="cadless-live-fuse", daemon=True)
         self.thread.start()
@@ -320,46 +318,38 @@ class _Fuser:
 
     def _loop(self) -> None:
         while True:
-            try:
-                i = self.jobs.get(timeout=IDLE_S if self._may_decide() else None)
-            except queue.Empty:      # no frame for IDLE_S: the robot is moving to its next view
-                self._guarded(self._redecide)
-                continue
+            i = self.jobs.get()
             if i is None:
                 return
-            self._guarded(self._step)
+            if self.error is None:
+                try:
+                    self._handle(i + 1)
+                except BaseException as exc:  # noqa: BLE001 - kept and raised by finish()
+                    self.error = exc
 
-    def _guarded(self, fn: Any) -> None:
-        if self.error is None:
-            try:
-                fn()
-            except BaseException as exc:  # noqa: BLE001 - kept and raised by finish()
-                self.error = exc
-
-    def _may_decide(self) -> bool:
-        """Whether a new decision could still help: frames since the last one, and not the last frame."""
-        n = len(self.run.frames)
-        return (self.fusion is not None and not self.finishing and n > self.decided_at
-                and (self.run.expected is None or n < self.run.expected))
-
-    def _step(self) -> None:
-        """Fuse the frames received and not fused yet (the first decision once the views spread)."""
-        n = len(self.run.frames)
+    def _handle(self, n: int) -> None:
+        """Frame ``n - 1`` is in: decide on the first ``n`` frames if ``n`` is a decision point,
+        then fuse up to it. Only ``n`` counts, never how many frames have arrived meanwhile:
+        the result depends on the frames alone, not on timing."""
         if self.fusion is None:
-            if not self._settled(n):
-                return
+            if self._settled(n):
+                self._decide(n)
+                self._integrate_upto(n)
+            return
+        if self._decision_point(n):
             self._decide(n)
         self._integrate_upto(n)
-        # A continuous sweep is never idle: decide again when the frames have doubled, in its first half.
-        half = self.run.expected is None or 2 * n <= self.run.expected
-        if self.jobs.empty() and half and n >= 2 * self.decided_at and self._may_decide():
-            self._redecide()
 
-    def _redecide(self) -> None:
-        if self._may_decide():
-            n = len(self.run.frames)
-            self._decide(n)
-            self._integrate_upto(n)
+    def _decision_point(self, n: int) -> bool:
+        """Decide again when the frames have doubled since the last decision, unless it is the
+        last frame announced (nothing after it could use it), or past the first half of a
+        long sweep (a re-fusion there would still run after the last frame)."""
+        expected = self.run.expected
+        if n != 2 * self.decided_at:
+            return False
+        if expected is None:
+            return True
+        return n < expected and (n <= VOLUME_MAX_VIEWS or 2 * n <= expected)
 
     def _settled(self, n: int) -> bool:
         """Enough views for a first decision: ``settle_views`` frames whose optical axes spread by
@@ -426,7 +416,6 @@ class _Fuser:
         from cadless.pipeline import FrameFusion, _fusion_errors, finish_run, view_findings
 
         run, ctx = self.run, self.run.ctx
-        self.finishing = True
         self.stop()
         self.thread.join()
         if self.error is not None:
