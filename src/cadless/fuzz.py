@@ -37,9 +37,11 @@ import random
 import re
 import resource
 import shutil
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -48,6 +50,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cadless.geometry import rotvec_to_matrix
+from cadless.spatial import KDTree
 
 CLASSES = ("clean error", "success", "success, off the reconstructed surface", "success, off the true surface",
            "internal error", "traceback", "hang", "killed", "messy stderr", "leftovers", "unsafe program")
@@ -199,8 +204,6 @@ def pose_moved(doc, rng):
 
 @_edit
 def pose_rotated(doc, rng):
-    from cadless.geometry import rotvec_to_matrix
-
     f = rng.choice(doc["frames"])
     m = np.array(f["flange2base"], dtype=float)
     axis = np.array([rng.gauss(0, 1) for _ in range(3)])
@@ -340,7 +343,7 @@ def image_bytes(case: Case, rng: random.Random) -> None:
 
 def image_kind(case: Case, rng: random.Random) -> None:
     """Wrong-typed images: swapped colour/depth, 8-bit depth, grey colour, huge header, FIFO, folder."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     p = _image(case, rng)
     op = rng.choice(["swap", "8bit", "grey", "huge", "fifo", "dir", "symlink_loop", "jpeg"])
@@ -357,9 +360,6 @@ def image_kind(case: Case, rng: random.Random) -> None:
         if op == "jpeg":
             os.replace(str(p) + ".jpg", p)
     elif op == "huge":
-        import struct
-        import zlib
-
         ihdr = struct.pack(">IIBBBBB", 30000, 30000, 16, 0, 0, 0, 0)
         p.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
                       + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\x00" * 100)
@@ -376,7 +376,7 @@ def image_kind(case: Case, rng: random.Random) -> None:
 
 def depth_values(case: Case, rng: random.Random) -> None:
     """Depth content: all zero, scaled (units), noise, a constant, saturated."""
-    import cv2
+    import cv2  # start-up: OpenCV on first use
 
     files = sorted(p for p in (case.scan / "depth").iterdir() if p.is_file() and not p.is_symlink())
     op = rng.choice(["zero", "scale", "noise", "constant", "saturate", "one_frame_zero"])
@@ -572,8 +572,8 @@ def program_violations(out: Path) -> str:
     and every segment's approach and retract poses must lie at least the minimum
     clearance off their contact waypoint, reached at no more than the free-motion limit.
     """
-    from cadless.config import load_run_config
-    from cadless.robot.urscript_lint import lint_program
+    from cadless.config import load_run_config  # start-up: imports every stage's options
+    from cadless.robot.urscript_lint import lint_program  # start-up: this fuzz case only
 
     if not (out / "program.script").is_file():
         return ""
@@ -600,10 +600,8 @@ def _success_distances(case: Case) -> tuple[float, float] | None:
     traj = case.out / "trajectory.json"
     if not traj.is_file():
         return None
-    from cadless.o3d_adapter import read_mesh, read_points
-    from cadless.geometry import rotvec_to_matrix
-    from cadless.spatial import KDTree
-    from cadless.toolpath.accuracy import trajectory_errors
+    from cadless.o3d_adapter import read_mesh, read_points  # start-up: Open3D on first use
+    from cadless.toolpath.accuracy import trajectory_errors  # start-up: this fuzz case only
 
     wps = [w for w in json.loads(traj.read_text())["waypoints"] if w["force_n"] > 0]
     p = np.array([w["position_m"] for w in wps])
@@ -621,8 +619,8 @@ def _success_distances(case: Case) -> tuple[float, float] | None:
 
 def make_base(work: Path, seed: int = 3) -> tuple[Path, Path]:
     """A small good scan and its finished run folder (built once, reused by every case)."""
-    from cadless.cli import main
-    from cadless.scan.simulate import SimConfig, simulate
+    from cadless.cli import main  # the fuzzer drives the CLI, per case
+    from cadless.scan.simulate import SimConfig, simulate  # start-up: the renderer, for bench scans
 
     scan, run = work / "base-scan", work / "base-run"
     if not (scan / "scan.json").is_file():
