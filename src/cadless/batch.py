@@ -20,15 +20,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from cadless.config import RunConfig
-from cadless.errors import InputError
+from cadless.errors import CadlessError, InputError
 from cadless.outdir import check_overwrite, write_atomic
+from cadless.pipeline import run
 
 log = logging.getLogger(__name__)
 
@@ -94,9 +98,6 @@ def run_one(scan: str, out: str, cfg: RunConfig, overwrite: bool, allow: tuple[s
     A :class:`~cadless.errors.CadlessError` is returned as ``{"error": message}`` rather than
     raised: it is the scan's result, not a worker failure to retry.
     """
-    from cadless.errors import CadlessError
-    from cadless.pipeline import run
-
     t0 = time.perf_counter()
     try:
         res = run(scan, out, cfg, overwrite=overwrite, allow=allow)
@@ -164,10 +165,6 @@ def _outcome(scan: str, out: str, result: dict[str, Any] | None, attempts: int, 
 
 def _run_local(pairs: list[tuple[str, str]], cfg: RunConfig, options: BatchOptions) -> list[ScanOutcome]:
     """Spawned worker processes; a broken pool (a worker died) is replaced and its scans retried."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures.process import BrokenProcessPool
-
     done: dict[int, ScanOutcome] = {}
     attempts = {i: 0 for i in range(len(pairs))}
     pending = list(range(len(pairs)))

@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 def add_parsers(sub: Any, allow_arg: Any) -> None:
     """Add ``serve`` and ``batch`` to the CLI's sub-parsers (``allow_arg``: the CLI's
     ``--allow-implausible`` option adder)."""
-    from cadless.poses.source import POSE_SOURCES
+    from cadless.poses.source import POSE_SOURCES  # deferred, as in cli.py: start-up time of every command
 
     s = sub.add_parser("serve", help="a warm service for a robot cell: scans in over HTTP, run folders out",
                        description=(
@@ -64,7 +64,7 @@ def add_parsers(sub: Any, allow_arg: Any) -> None:
 
 
 def _config(args: argparse.Namespace) -> Any:
-    from cadless.config import RunConfig, load_job
+    from cadless.config import RunConfig, load_job  # deferred, as in cli.py: start-up time
 
     cfg = RunConfig()
     if args.poses:
@@ -75,6 +75,7 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    # Deferred, as in cli.py: only `cadless serve` loads the service (and Open3D).
     from cadless.serve.app import make_server
     from cadless.serve.jobs import ScanService, warm_up
     from cadless.serve.watch import FolderWatch
@@ -113,7 +114,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
-    from cadless.batch import BatchOptions, run_batch, summary_table
+    from cadless.batch import BatchOptions, run_batch, summary_table  # deferred: only `cadless batch`
 
     opts = BatchOptions(workers=args.workers, retries=args.retries, ray=args.ray, overwrite=args.overwrite,
                         allow=tuple(args.allow_implausible))

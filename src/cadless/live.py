@@ -27,6 +27,7 @@ pipeline on the frames in memory after the last frame (:func:`cadless.pipeline.r
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import queue
 import threading
@@ -42,8 +43,10 @@ from cadless.errors import InputError, ScanFormatError
 from cadless.geometry import check_transform
 from cadless.outdir import atomic_output_dir, check_overwrite
 from cadless.camera import CameraIntrinsics
-from cadless.pipeline import VOLUME_MAX_VIEWS
-from cadless.scan.folder import FORMAT, VERSION, Scan, read_scan
+from cadless.pipeline import (VOLUME_MAX_VIEWS, FrameFusion, PosedFrames, RunContext, _fusion_errors, decide_volume,
+                              finish_run, run_stages, view_findings)
+from cadless.poses.source import PoseResult
+from cadless.scan.folder import FORMAT, VERSION, Scan, ScanFrame, read_scan
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +93,7 @@ def decode_png(data: bytes, what: str, depth: bool) -> np.ndarray:
     InputError
         If ``data`` is not a PNG of that kind.
     """
-    import cv2
+    import cv2  # deferred: OpenCV's import is start-up time for every command that loads this module
 
     if not data.startswith(b"\x89PNG"):
         raise InputError(f"{what}: not a PNG image")
@@ -135,8 +138,6 @@ class LiveRun:
 
     def __init__(self, out: str | Any, header: dict[str, Any], cfg: RunConfig = RunConfig(), overwrite: bool = False,
                  allow: tuple[str, ...] = (), settle_views: int = SETTLE_VIEWS, exact: bool = False):
-        from cadless.pipeline import RunContext  # the pipeline imports this module's users lazily
-
         self.cfg = cfg.check()
         self.out = check_overwrite(Path(out).absolute(), overwrite)
         self.header = _check_header(header)
@@ -236,8 +237,6 @@ class LiveRun:
 
     def _write_scan(self) -> Scan:
         """``scan/scan.json`` of the frames received, read back as the batch run reads it."""
-        import json
-
         doc = {"format": FORMAT, "version": VERSION, **{k: v for k, v in self.header.items()
                                                          if k not in ("format", "version", "frames")}}
         doc["frames"] = self._entries
@@ -247,8 +246,6 @@ class LiveRun:
 
     def _batch(self, scan: Scan, t0: float) -> Any:
         """The batch pipeline on the frames in memory (pose sources that need them all)."""
-        from cadless.pipeline import run_stages
-
         loader = MemoryFrames(scan, [f.color for f in self.frames], [f.depth for f in self.frames])
         live = {"incremental": False, "reason": f"pose source {self.cfg.poses} needs every frame: the batch "
                 "pipeline ran after the last frame", "frames": len(self.frames), "started_s": t0}
@@ -366,16 +363,11 @@ class _Fuser:
         return np.stack([f.flange2base for f in self.run.frames[:n]]) @ self.run.cam2flange
 
     def _posed(self, scan: Scan, n: int) -> Any:
-        from cadless.pipeline import PosedFrames
-        from cadless.poses.source import PoseResult
-
         frames = self.run.frames[:n]
         poses = PoseResult(self._cam2base(n), tuple(range(n)), {}, used="robot")
         return PosedFrames(scan, poses, [f.color for f in frames], [f.depth for f in frames])
 
     def _partial_scan(self, n: int) -> Scan:
-        from cadless.scan.folder import ScanFrame
-
         run = self.run
         frames = tuple(ScanFrame(i, Path(), Path(), f.time_s, f.flange2base) for i, f in enumerate(run.frames[:n]))
         robot = run.header.get("robot")
@@ -387,8 +379,6 @@ class _Fuser:
     def _decide(self, n: int, exact: bool = False) -> None:
         """A volume decision from the first ``n`` frames; a new TSDF if it needs one (``exact``:
         unless it is the same decision)."""
-        from cadless.pipeline import FrameFusion, RunContext, decide_volume
-
         ctx = RunContext(self.run.cfg)  # a fresh one: the same frames decide as the batch run does
         decision = decide_volume(ctx, self._posed(self._partial_scan(n), n))
         self.decisions += 1
@@ -413,8 +403,6 @@ class _Fuser:
 
     def finish(self, scan: Scan, t0: float) -> Any:
         """After the last frame: wait for the worker, then the stages that remain."""
-        from cadless.pipeline import FrameFusion, _fusion_errors, finish_run, view_findings
-
         run, ctx = self.run, self.run.ctx
         self.stop()
         self.thread.join()

@@ -25,6 +25,8 @@ import json
 import logging
 import re
 import threading
+from email.parser import BytesParser
+from email.policy import HTTP
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
@@ -50,9 +52,6 @@ def parse_multipart(body: bytes, content_type: str) -> dict[str, bytes]:
     InputError
         If the body is not multipart/form-data.
     """
-    from email.parser import BytesParser
-    from email.policy import HTTP
-
     if not content_type.lower().startswith("multipart/form-data"):
         raise InputError(f"frames: expected multipart/form-data (color, depth, meta), got {content_type or 'no type'}")
     msg = BytesParser(policy=HTTP).parsebytes(b"Content-Type: " + content_type.encode("latin-1") + b"\r\n\r\n" + body)

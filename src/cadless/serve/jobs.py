@@ -11,8 +11,11 @@ swapped in only when complete, :mod:`cadless.outdir`), and the service goes on.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import gc
 import logging
+import os
 import queue
 import resource
 import threading
@@ -23,8 +26,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cadless import __version__
 from cadless.config import RunConfig, job_from_dict
 from cadless.errors import CadlessError, InputError
+from cadless.live import LiveRun
+from cadless.outdir import check_overwrite
+from cadless.pipeline import import_stages, run
 
 log = logging.getLogger(__name__)
 
@@ -69,9 +76,8 @@ class ScanJob:
 def warm_up() -> None:
     """Import every stage a run needs (Open3D, planning, exporters, the report) once, at the
     service's start, so that no scan pays for it after its last frame."""
-    from cadless.pipeline import import_stages
-
     import_stages()
+    # Imported here, not at the top, only to load them now rather than at the first scan's end.
     from cadless import plausibility, report  # noqa: F401
     from cadless.report import html  # noqa: F401
     from cadless.robot import exporters, frames, safety  # noqa: F401
@@ -87,9 +93,6 @@ def release_memory() -> None:
     scans in one thread stayed flat. ``malloc_trim(0)`` returns the free pages of every
     arena; elsewhere than glibc it is skipped.
     """
-    import ctypes
-    import gc
-
     gc.collect()
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
@@ -102,8 +105,6 @@ def _rss_mb() -> float:
     try:
         with open("/proc/self/statm") as fh:
             pages = int(fh.read().split()[1])
-        import os
-
         return round(pages * os.sysconf("SC_PAGE_SIZE") / 1e6, 1)
     except (OSError, ValueError, IndexError):
         return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
@@ -160,15 +161,11 @@ class ScanService:
             scan_dir = Path(str(request["scan_dir"])).absolute()
             if not (scan_dir / "scan.json").is_file():
                 raise InputError(f"POST /scans scan_dir: {scan_dir} is not a scan folder (no scan.json)")
-            from cadless.outdir import check_overwrite
-
             check_overwrite(out, overwrite)
             job = ScanJob(job_id, out, "folder", status="running", scan_dir=scan_dir)
             self._add(job)
             self._enqueue(job, lambda: self._run_folder(job, cfg, overwrite))
             return job
-        from cadless.live import LiveRun
-
         live = LiveRun(out, request["scan"], cfg, overwrite=overwrite, allow=self.allow, exact=self.exact)
         job = ScanJob(job_id, out, "live", live=live)
         self._add(job)
@@ -204,8 +201,6 @@ class ScanService:
 
     def health(self) -> dict[str, Any]:
         """``GET /health``."""
-        from cadless import __version__
-
         counts = {s: 0 for s in STATUSES}
         with self.lock:
             for j in self.jobs.values():
@@ -275,8 +270,6 @@ class ScanService:
             log.info("scan %s %s: %s", job.id, job.status, job.error or job.out)
 
     def _run_folder(self, job: ScanJob, cfg: RunConfig, overwrite: bool) -> None:
-        from cadless.pipeline import run
-
         res = run(job.scan_dir, job.out, cfg, overwrite=overwrite, allow=self.allow)
         job.frames = int(res.metrics.get("frames", 0))
         job.timings_s.update({f"pipeline_{k}": v for k, v in res.metrics["timings_s"].items()
