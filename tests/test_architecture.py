@@ -160,7 +160,7 @@ def test_leaf_modules_import_only_core(module):
 
 #: Files whose function-local imports need no comment each: cli.py defers every command's
 #: modules to when it runs (its module docstring says so); the others are owned elsewhere.
-UNCOMMENTED_IMPORTS_OK = ("cli.py", "pipeline.py",           # pipeline: issue 17 (helper serve)
+UNCOMMENTED_IMPORTS_OK = ("cli.py",
                           "robot/execution/")                  # issue 14 (helper collide)
 
 

@@ -179,7 +179,7 @@ class FrameFusion:
     """
 
     def __init__(self, camera: Any, decision: VolumeDecision, observer: Any):
-        from cadless.fuse.tsdf import TSDFVolume
+        from cadless.fuse.tsdf import TSDFVolume  # deferred: Open3D, only when a run fuses
 
         self.camera, self.decision, self.observer = camera, decision, observer
         self.volume = TSDFVolume(camera, decision.fusion, decision.area)
@@ -362,7 +362,7 @@ def decide_volume(ctx: RunContext, posed: PosedFrames, early_volume: Any = None)
     ctx.observer.working_volume(area, area_source)
     log.info("extraction: %s mode (%s)", choice.mode, choice.reason)
     with ctx.timer.stage("fusion"), _fusion_errors():
-        from cadless.fuse.defaults import derive_fusion_config
+        from cadless.fuse.defaults import derive_fusion_config  # deferred: start-up time of every command
 
         early = early_volume.result()[2] if early_volume is not None and inferred and posed.poses.camera is None \
             else None
@@ -440,6 +440,7 @@ def _write_run(ctx: RunContext, tmp: Path, out: str | os.PathLike, posed: PosedF
 
 def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, model: Any) -> Extraction:
     """The workpiece from the model (table removed, cropped to the volume, largest cluster)."""
+    # Deferred: the CLI imports this module for every command (start-up time).
     from cadless.segment.workpiece import extract_workpiece
     from cadless.surface import PointSet
 
@@ -490,7 +491,7 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction) -> Planning:
 def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDecision, ext: Extraction,
             model: Any, planning: Planning) -> None:
     """model.ply, workpiece.ply, poses.tum/json, config.yaml, trajectory.json and program.script."""
-    from cadless import o3d_adapter
+    from cadless import o3d_adapter  # deferred: start-up time of every command
     from cadless.poses.io import poses_document, write_poses
 
     cfg, scan, poses = ctx.cfg, posed.scan, posed.poses
@@ -536,7 +537,7 @@ class RunMetrics:
                 ext: Extraction, planning: Planning, warnings: list[str],
                 live: dict[str, Any] | None = None) -> RunMetrics:
         """The figures of a finished run (the timings up to now: call it last)."""
-        from cadless.poses.robot import acquisition_time_s
+        from cadless.poses.robot import acquisition_time_s  # deferred: start-up time of every command
 
         cfg, scan, poses, res = ctx.cfg, posed.scan, posed.poses, ext.result
         wp = res.workpiece.points_m
@@ -671,7 +672,7 @@ def _working_volume(scan: Scan, cam2base: np.ndarray, depths: Any, cfg: RunConfi
     choice : cadless.segment.mode.ModeChoice
         ``table`` or ``scene``, with the reason.
     """
-    from cadless.errors import EmptyRegionError
+    from cadless.errors import EmptyRegionError  # deferred: start-up time of every command
     from cadless.fuse.defaults import valid_depth_range_m
     from cadless.segment.mode import ModeChoice, mode_from_source, mode_from_volume
     from cadless.segment.workpiece import scene_volume
@@ -712,7 +713,7 @@ def _config_notes(choice: Any, derived: list[Any]) -> list[str]:
 def converging_volume(cam2base: np.ndarray, camera: Any, depths: Any, cfg: RunConfig,
                       rng: np.random.Generator) -> Any:
     """The working volume from where the views converge, on at most VOLUME_MAX_VIEWS views."""
-    from cadless.fuse.volume import infer_working_volume
+    from cadless.fuse.volume import infer_working_volume  # deferred: start-up time of every command
 
     # Where the views converge needs a few views, not all (the check is N^2).
     sub = np.unique(np.linspace(0, len(depths) - 1, min(len(depths), VOLUME_MAX_VIEWS)).round().astype(int))
@@ -725,7 +726,7 @@ def _robot_working_volume(loader: FrameLoader, cfg: RunConfig, rng: np.random.Ge
     Returns ``(volume, seconds, (fusion_cfg, derived) or the exception)``; the defaults are
     used when table mode keeps this volume (a derivation error is raised then, not here).
     """
-    from cadless.fuse.defaults import derive_fusion_config
+    from cadless.fuse.defaults import derive_fusion_config  # deferred: start-up time of every command
     from cadless.poses.robot import robot_camera_poses
 
     scan = loader.scan
@@ -772,7 +773,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
     CadlessError
         With ``raise_errors``: EmptyRegionError, UnreachableError, SafetyLimitError.
     """
-    from cadless.errors import StageError
+    from cadless.errors import StageError  # deferred: start-up time of every command
     from cadless.robot.frames import check_reachable_path
     from cadless.robot.safety import check_trajectory
     from cadless.toolpath.plan import plan_trajectory
@@ -797,7 +798,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
     """Write ``trajectory.json`` and ``program.script`` into ``folder`` (nothing if planning failed)."""
-    from cadless.robot.exporters import ExportContext, export
+    from cadless.robot.exporters import ExportContext, export  # deferred: start-up time of every command
 
     if planning.trajectory is None:
         return []
@@ -841,9 +842,7 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         Planning errors (empty selection, unreachable, refused by the safety limits or the
         plausibility checks).
     """
-    import dataclasses
-
-    from cadless import o3d_adapter
+    from cadless import o3d_adapter  # deferred: start-up time of every command
     from cadless.config import load_run_config
     from cadless.jsonio import read_json
 
@@ -906,7 +905,7 @@ def _check_workpiece(workpiece: Any, path: Path) -> Any:
 
 def _table_from_metrics(metrics: dict[str, Any] | None, folder: Path) -> Any:
     """The table plane a run recorded in ``metrics.json`` (``table_plane``), or None."""
-    from cadless.segment.table import Plane
+    from cadless.segment.table import Plane  # deferred: start-up time of every command
 
     t = (metrics or {}).get("table_plane")
     if not isinstance(t, dict):
