@@ -26,7 +26,7 @@ import numpy as np
 
 from cadless import __version__
 from cadless.cli_rescan import add_parsers as _rescan_parsers
-from cadless.errors import CadlessError, InputError
+from cadless.errors import CadlessError, InputError, StageError
 from cadless.liberrors import clean_library_message, library_errors
 from cadless.plausibility import CHECKS
 from cadless.safeio import bound_message
@@ -692,6 +692,11 @@ def _device_parsers(sub: Any) -> None:
                         "--mode and --views do not apply)")
     c.add_argument("--table-z-mm", type=float, default=0.0,
                    help="--plan: the table top's height in the base frame, mm (the clearance check; default 0)")
+    c.add_argument("--serve", metavar="URL",
+                   help="also stream every frame to a `cadless serve` at URL (e.g. http://127.0.0.1:8765), which "
+                        "fuses the scan while it is taken and writes --serve-out (default: no service)")
+    c.add_argument("--serve-out", metavar="DIR", help="with --serve: the run folder the service writes "
+                                                      "(default: OUT_SCAN-run)")
     _overwrite_arg(c, "replace an existing OUT_SCAN")
     c.set_defaults(func=_cmd_capture)
 
@@ -717,6 +722,10 @@ def _device_parsers(sub: Any) -> None:
     _overwrite_arg(k, "replace an existing cam2flange file (--out)")
     k.set_defaults(func=_cmd_calibrate)
 
+    from cadless.cli_service import add_parsers  # serve and batch (issue 17)
+
+    add_parsers(sub, _allow_arg)
+
 
 def _cmd_import(args: argparse.Namespace) -> int:
     from cadless.scan.importers import ImportConfig, import_dataset
@@ -741,9 +750,21 @@ def _cmd_capture(args: argparse.Namespace) -> int:
     cfg = CaptureConfig(mode=args.mode, width=w, height=h, fps=args.fps, preset=args.preset, serial=args.serial,
                         views=args.views, frames=args.frames).check()
     cam2flange = read_matrix_file(args.cam2flange) if args.cam2flange else np.eye(4)
-    out = capture(CaptureOptions(args.out, cfg, args.robot, parse_tcp_offset(args.tcp_offset), cam2flange,
-                                 args.plan, args.table_z_mm * 1e-3))
+    sink = None
+    if args.serve:  # the service fuses the frames as they come (issue 17)
+        from cadless.serve.client import LiveFeed, ServeClient
+
+        client = ServeClient(args.serve)
+        client.health()  # unreachable: one line now, not after the robot moved
+        sink = LiveFeed(client, str(Path(args.serve_out or f"{Path(args.out).absolute()}-run").absolute()))
+    out = capture(CaptureOptions(args.out, cfg, args.robot, parse_tcp_offset(args.tcp_offset), cam2flange, sink,
+                                 plan=args.plan, table_z_m=args.table_z_mm * 1e-3))
     print(f"scan written: {out}")
+    if sink is not None and sink.scan_id is not None:
+        doc = sink.client.wait(sink.scan_id)
+        if doc["status"] != "done":
+            raise StageError(f"the service's run of the scan failed: {doc['error']}")
+        print(f"run written by the service: {doc['out']}")
     return 0
 
 
