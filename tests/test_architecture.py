@@ -37,7 +37,7 @@ APP_LAYER = 7
 KNOWN_LONG = {
     "pipeline.py:run": 206,                                # issue 17 (helper serve) rebuilds the pipeline
     "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
-    "poses/calibration.py:self_calibrate": 81,             # issue 12
+    "poses/calibration.py:self_calibrate": 81,             # issue 12; left for the lead, who tunes calibration.py
 }
 MAX_FUNCTION_LINES = 80
 
