@@ -37,7 +37,6 @@ APP_LAYER = 7
 #: Functions over 80 lines today, with their length: split them (then drop the entry).
 KNOWN_LONG = {
     "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
-    "poses/calibration.py:self_calibrate": 81,             # issue 12; left for the lead, who tunes calibration.py
 }
 MAX_FUNCTION_LINES = 80
 

@@ -707,16 +707,20 @@ def self_calibrate(flange2base: np.ndarray, cam2flange: np.ndarray, views: list[
     if obs.n_observable == 0:
         return result(False, "no direction of the hand-eye or depth scale is observable from these views", obs)
     if np.linalg.norm(z) > cfg.prior_limit_sigmas:
-        x = state.cam2flange(cam2flange)
-        c = x @ invert_transform(cam2flange)
-        return result(False, f"the correction ({np.linalg.norm(c[:3, 3]) * 1e3:.2f} mm / "
-                             f"{math.degrees(np.linalg.norm(matrix_to_rotvec(c[:3, :3]))):.3f} deg, depth scale "
-                             f"{100 * (math.exp(-state.log_scale) - 1):+.2f} %) is {np.linalg.norm(z):.1f} sigma "
-                             "from the reported calibration: not credible", obs, state)
+        return result(False, _not_credible(state, cam2flange, float(np.linalg.norm(z))), obs, state)
     if not after <= before * (1.0 - cfg.min_improvement):
         return result(False, f"the correction does not make the views agree better (RMS {before * 1e3:.3f} -> "
                              f"{after * 1e3:.3f} mm)", obs, state)
     return result(True, "", obs, state)
+
+
+def _not_credible(state: _State, cam2flange: np.ndarray, sigmas: float) -> str:
+    """Why a correction this far from the reported calibration is refused."""
+    c = state.cam2flange(cam2flange) @ invert_transform(cam2flange)
+    return (f"the correction ({np.linalg.norm(c[:3, 3]) * 1e3:.2f} mm / "
+            f"{math.degrees(np.linalg.norm(matrix_to_rotvec(c[:3, :3]))):.3f} deg, depth scale "
+            f"{100 * (math.exp(-state.log_scale) - 1):+.2f} %) is {sigmas:.1f} sigma "
+            "from the reported calibration: not credible")
 
 
 def _frame_rms(frames: np.ndarray) -> dict[str, float]:
