@@ -1,0 +1,468 @@
+"""Collision model of the cell: the UR5e, its tool and camera as spheres; the scene as height maps.
+
+The robot is a set of spheres rigidly attached to the DH frames of
+:mod:`cadless.robot.kinematics` (the links' capsules from the DH table and the UR5e's
+published housing sizes, the tool cylinder of the job's ``tool:`` section, the camera box
+of ``cam2flange``), the scene a signed distance on height maps (the workpiece, and
+anything else the scan saw above the table) plus the table plane and keep-out boxes.
+
+Why spheres and height maps, and not MuJoCo's or coal's mesh collision (written here):
+planning checks tens of thousands of configurations (every interpolation step of every
+move of every candidate route), and the check must stay within a fraction of a second on
+2 cores. One MuJoCo ``mj_collision`` of the capsule arm against a height field or a few
+hundred boxes costs 0.7-7 ms once the tool is near the part (measured: the contacts of
+every cell within the margin), 20-200x too slow. A sphere model against a distance on a
+height map is the standard of fast arm planners (CHOMP, cuRobo: spheres against a
+Euclidean distance field) and vectorises over all configurations at once with numpy.
+The spheres lie inside the true shapes by at most :attr:`CellModel.model_error_m`, which
+the checker adds to the clearance asked for. A height map is exact for a part resting on
+the table without overhangs (what the scan of a part on a table sees); an overhang is
+filled down to the table, which errs on the safe side.
+
+:meth:`CellModel.robot_clearance` is the small API other stages use (scan-view
+planning): the clearance of whole-robot configurations, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cadless.errors import InputError
+from cadless.geometry import check_points, check_transform
+from cadless.robot.kinematics import UR5E, DHRobot
+
+#: Bodies of the sphere model (the index is ``Spheres.body``).
+BODIES = ("base", "shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3", "tool", "camera")
+TOOL_BODY = BODIES.index("tool")
+#: Objects of the scene (the index of :meth:`CellModel.clearance`'s ``obj``).
+OBJECTS = ("workpiece", "scene", "table", "keep-out box")
+PART, OTHER, TABLE, KEEPOUT = range(4)
+
+#: UR5e capsules per DH frame (frame ``k``: after joint ``k``), frame coordinates, metres:
+#: ``(frame, body, p0, p1, radius)``. From the DH table (a2 = -0.425, a3 = -0.3922,
+#: d4 = 0.1333, d5 = 0.0997, d6 = 0.0996) and the arm's offsets along the joint axes
+#: (shoulder 0.138 m, elbow -0.131 m: the upper arm lies 0.138 m, the forearm 0.007 m
+#: out along z1); radii of the housings (size-3 joints 60 mm, wrists 45 mm) and tubes.
+UR5E_CAPSULES = (
+    (1, "shoulder", (0.0, -0.07, 0.0), (0.0, 0.0, 0.0), 0.060),
+    (1, "shoulder", (0.0, 0.0, -0.06), (0.0, 0.0, 0.138), 0.060),
+    (2, "upper_arm", (0.425, 0.0, 0.138), (0.0, 0.0, 0.138), 0.050),
+    (2, "upper_arm", (0.0, 0.0, 0.138), (0.0, 0.0, 0.0), 0.050),
+    (3, "forearm", (0.3922, 0.0, 0.007), (0.0, 0.0, 0.007), 0.040),
+    (3, "wrist_1", (0.0, 0.0, 0.007), (0.0, 0.0, 0.1333), 0.045),
+    (4, "wrist_2", (0.0, 0.0, -0.03), (0.0, 0.0, 0.0997), 0.045),
+    (5, "wrist_3", (0.0, 0.0, -0.03), (0.0, 0.0, 0.0996 - 0.045), 0.045),
+)
+#: Camera housing (Intel RealSense D415: 99 x 23 x 20 mm), camera optical frame: the
+#: long side along x, the front glass at z = 0.
+CAMERA_HALF_SIZE_M = (0.0495, 0.0115, 0.010)
+
+
+@dataclass(frozen=True)
+class ToolGeometry:
+    """The tool as a cylinder along tool z behind the TCP (job ``tool:`` section).
+
+    Attributes
+    ----------
+    radius_m : float, metres
+        Cylinder radius (a round pad: the tool is symmetric about its axis).
+    length_m : float, metres
+        Length from the TCP back towards the flange; the rest up to the flange is a
+        shaft of ``shaft_radius_m``.
+    shaft_radius_m : float, metres
+    """
+
+    radius_m: float = 0.020
+    length_m: float = 0.100
+    shaft_radius_m: float = 0.015
+
+    def check(self) -> ToolGeometry:
+        for name in ("radius_m", "length_m", "shaft_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 < v < 1.0):
+                raise InputError(f"tool {name}: expected 0 < value < 1 m, got {v}")
+        return self
+
+
+@dataclass(frozen=True, eq=False)
+class Spheres:
+    """Spheres rigidly attached to the robot's frames.
+
+    Attributes
+    ----------
+    frame : (S,) int
+        DH frame each sphere moves with (0 base .. 6 flange).
+    centers_m : (S, 3) float64, metres, in that frame
+    radii_m : (S,) float64, metres
+    body : (S,) int
+        Index into :data:`BODIES`.
+    tip : (S,) bool
+        Spheres of the tool (they may touch the workpiece during a contact pass).
+    """
+
+    frame: np.ndarray
+    centers_m: np.ndarray
+    radii_m: np.ndarray
+    body: np.ndarray
+    tip: np.ndarray
+
+
+def capsule_spheres(p0: np.ndarray, p1: np.ndarray, radius_m: float, error_m: float) -> tuple[np.ndarray, float]:
+    """Spheres of one radius along a segment whose union lies within ``error_m`` of the capsule.
+
+    Returns the (K, 3) centres and the sphere radius (the capsule's).
+    """
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    length = float(np.linalg.norm(p1 - p0))
+    # Between two spheres spaced s apart the union dips by r - sqrt(r^2 - s^2 / 4).
+    spacing = 2 * math.sqrt(max(radius_m ** 2 - (radius_m - error_m) ** 2, 1e-12))
+    n = max(1, int(math.ceil(length / spacing))) + 1
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return p0 + t * (p1 - p0), radius_m
+
+
+def cylinder_spheres(radius_m: float, length_m: float, sphere_m: float) -> np.ndarray:
+    """(K, 4) centres and radii filling a cylinder along -z from z = 0 (the TCP) to -length.
+
+    Rings of spheres of radius ``sphere_m`` on the circle of radius ``radius - sphere_m``
+    and one sphere on the axis, spaced ``sphere_m`` apart along the axis; the union lies
+    within about ``0.41 sphere_m`` of the cylinder at its rims, ``0.14 sphere_m`` elsewhere.
+    """
+    rho = min(sphere_m, radius_m, length_m / 2)
+    ring = radius_m - rho
+    n_ring = max(1, int(math.ceil(2 * math.pi * ring / rho))) if ring > 1e-6 else 0
+    zs = -np.linspace(rho, length_m - rho, max(2, int(math.ceil((length_m - 2 * rho) / rho)) + 1))
+    ang = np.arange(n_ring) * 2 * math.pi / max(n_ring, 1)
+    rows = []
+    for z in zs:
+        rows.append((0.0, 0.0, z, rho))
+        rows += [(ring * math.cos(a), ring * math.sin(a), z, rho) for a in ang]
+    return np.array(rows)
+
+
+def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), cam2flange: np.ndarray | None = None,
+                  error_m: float = 0.002) -> tuple[Spheres, float]:
+    """The sphere model of the UR5e with its tool and camera, and the model's error bound.
+
+    Parameters
+    ----------
+    tcp2flange : (4, 4) float64
+    tool : ToolGeometry
+    cam2flange : (4, 4) float64, optional
+        Hand-eye calibration; None: no camera on the flange.
+    error_m : float, metres
+        How far inside the capsules the spheres may lie (sets their spacing).
+
+    Returns
+    -------
+    spheres : Spheres
+    model_error_m : float
+        The largest distance by which the spheres may lie inside the true shapes.
+    """
+    t = check_transform(tcp2flange, "tcp2flange")
+    tool = tool.check()
+    rows: list[tuple[int, float, float, float, float, int, bool]] = []
+    for frame, body, p0, p1, r in UR5E_CAPSULES:
+        c, rad = capsule_spheres(np.array(p0), np.array(p1), r, error_m)
+        rows += [(frame, *x, rad, BODIES.index(body), False) for x in c]
+    # The tool: a cylinder behind the TCP, then a shaft to the flange (flange frame).
+    sphere = min(0.008, tool.radius_m)
+    cyl = cylinder_spheres(tool.radius_m, tool.length_m, sphere)
+    pts = cyl[:, :3] @ t[:3, :3].T + t[:3, 3]
+    rows += [(6, *p, r, TOOL_BODY, True) for p, r in zip(pts, cyl[:, 3])]
+    back = t[:3, 3] - tool.length_m * t[:3, 2]
+    if np.linalg.norm(back) > tool.shaft_radius_m:
+        c, rad = capsule_spheres(np.zeros(3), back, tool.shaft_radius_m, error_m)
+        rows += [(6, *x, rad, TOOL_BODY, False) for x in c]
+    if cam2flange is not None:
+        cam = check_transform(cam2flange, "cam2flange")
+        hx, hy, hz = CAMERA_HALF_SIZE_M
+        xs = np.linspace(-hx + hy, hx - hy, max(2, int(math.ceil((2 * hx - 2 * hy) / hy)) + 1))
+        c_cam = np.stack([xs, np.zeros_like(xs), np.full_like(xs, -hz)], axis=1)
+        c_fl = c_cam @ cam[:3, :3].T + cam[:3, 3]
+        rows += [(6, *p, float(math.hypot(hy, hz)), BODIES.index("camera"), False) for p in c_fl]
+    a = np.array([r[:5] for r in rows])
+    sph = Spheres(a[:, 0].astype(int), a[:, 1:4], a[:, 4], np.array([r[5] for r in rows]),
+                  np.array([r[6] for r in rows], dtype=bool))
+    # Rims of the tool cylinder: sqrt(2) rho - rho; the camera's corners: its half height.
+    return sph, max(error_m, (math.sqrt(2) - 1) * sphere, 0.5 * CAMERA_HALF_SIZE_M[2])
+
+
+@dataclass(frozen=True, eq=False)
+class HeightMap:
+    """The highest surface point per cell of a regular xy grid (base frame); the solid is below it.
+
+    Attributes
+    ----------
+    heights_m : (rows, cols) float64, metres, base z; ``-inf`` where nothing was seen
+    origin_m : (2,) float64, metres
+        xy of the centre of cell ``[0, 0]``; cell ``[r, c]`` is at ``origin + cell * (c, r)``.
+    cell_m : float, metres
+    """
+
+    heights_m: np.ndarray
+    origin_m: np.ndarray
+    cell_m: float
+
+    @property
+    def top_m(self) -> float:
+        """Highest point, metres (``-inf`` for an empty map)."""
+        return float(self.heights_m.max()) if self.heights_m.size else -math.inf
+
+
+def heightmap_from_points(points_base: np.ndarray, cell_m: float, origin_m: np.ndarray, shape: tuple[int, int],
+                          floor_z_m: float) -> HeightMap:
+    """The height map of points above ``floor_z_m`` on a grid; cells without points but
+    between seen cells (a hole of one cell in the reconstruction) take their neighbours' height."""
+    from scipy import ndimage  # local: scipy.ndimage costs start-up time only the planner needs
+
+    h = np.full(shape, -np.inf)
+    p = np.asarray(points_base, float).reshape(-1, 3)
+    p = p[p[:, 2] > floor_z_m]
+    if len(p):
+        ij = np.round((p[:, :2] - origin_m) / cell_m).astype(int)
+        keep = (ij[:, 0] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < shape[0])
+        np.maximum.at(h, (ij[keep, 1], ij[keep, 0]), p[keep, 2])
+        seen = np.isfinite(h)
+        filled = ndimage.grey_dilation(np.where(seen, h, -1e9), size=3)
+        inside = ~seen & (ndimage.binary_dilation(seen, np.ones((3, 1)))
+                          & ndimage.binary_dilation(seen, np.ones((1, 3))))
+        h = np.where(inside & (filled > -1e8), filled, h)
+    return HeightMap(h, np.asarray(origin_m, float), float(cell_m))
+
+
+@dataclass(frozen=True, eq=False)
+class CellModel:
+    """The robot's sphere model and the scene, ready for :meth:`clearance` queries.
+
+    Attributes
+    ----------
+    spheres : Spheres
+    model_error_m : float, metres
+        How far the spheres may lie inside the true shapes (added to clearances asked for).
+    maps : tuple of HeightMap
+        ``maps[PART]`` the workpiece, ``maps[OTHER]`` the rest of the scene above the table.
+    table_plane : (4,) float64 or None
+        ``n . p + d = 0`` with the unit normal ``n`` pointing up (base frame); below is solid.
+    keepout_boxes_m : (K, 2, 3) float64, metres, base frame
+        Axis-aligned boxes nothing may enter (min corner, max corner).
+    robot : DHRobot
+    cutoff_m : float, metres
+        Clearances are computed exactly up to this distance; farther is reported as it.
+    layers : tuple of (L, rows, cols) float32
+        :func:`layered_distance` of each map.
+    """
+
+    spheres: Spheres
+    model_error_m: float
+    maps: tuple[HeightMap, HeightMap]
+    table_plane: np.ndarray | None
+    keepout_boxes_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3)))
+    robot: DHRobot = UR5E
+    cutoff_m: float = 0.05
+    layers: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0, 0)), np.zeros((0, 0, 0)))
+
+    @property
+    def top_m(self) -> float:
+        """Highest point of the scene, metres (base z)."""
+        tops = [m.top_m for m in self.maps]
+        if len(self.keepout_boxes_m):
+            tops.append(float(self.keepout_boxes_m[:, 1, 2].max()))
+        if self.table_plane is not None:
+            tops.append(-float(self.table_plane[3]) / max(float(self.table_plane[2]), 1e-6))
+        return max(tops)
+
+    def sphere_centers(self, joints_rad: np.ndarray) -> np.ndarray:
+        """(N, S, 3) sphere centres in the base frame for (N, 6) configurations."""
+        q = np.atleast_2d(np.asarray(joints_rad, float))
+        frames = self.robot.link_frames(q)                       # (N, 7, 4, 4)
+        out = np.empty((len(q), len(self.spheres.radii_m), 3))
+        for k in np.unique(self.spheres.frame):
+            sel = np.flatnonzero(self.spheres.frame == k)
+            rotated = np.tensordot(self.spheres.centers_m[sel], frames[:, k, :3, :3], axes=([1], [2]))  # (s, N, 3)
+            out[:, sel] = rotated.transpose(1, 0, 2) + frames[:, k, None, :3, 3]
+        return out
+
+    def clearance(self, joints_rad: np.ndarray, tool_may_touch_part: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Clearance of each configuration to the scene, and which body and object are closest.
+
+        Parameters
+        ----------
+        joints_rad : (N, 6) float, radians
+        tool_may_touch_part : (N,) bool, optional
+            Configurations in a contact pass: the tool's spheres are not measured against
+            the workpiece there (only the tool may touch the part; links and camera may not).
+
+        Returns
+        -------
+        clearance_m : (N,) float64, metres
+            Smallest surface-to-surface distance (negative: penetration), at most
+            ``cutoff_m``; the sphere model's error is not added.
+        body : (N,) int
+            Index into :data:`BODIES` of the closest body.
+        obj : (N,) int
+            Index into :data:`OBJECTS` of the closest object.
+        """
+        c = self.sphere_centers(joints_rad)
+        n, s = c.shape[:2]
+        r = self.spheres.radii_m
+        per_obj = np.full((4, n, s), self.cutoff_m)
+        flat = c.reshape(-1, 3)
+        reach = self.cutoff_m + float(r.max())
+        for k in (PART, OTHER):
+            per_obj[k] = _heightmap_distance(self.maps[k], self.layers[k], flat, reach).reshape(n, s) - r
+        if self.table_plane is not None:
+            per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
+            per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
+        if len(self.keepout_boxes_m):
+            per_obj[KEEPOUT] = _box_distance(self.keepout_boxes_m, flat).reshape(n, s) - r
+        if tool_may_touch_part is not None:
+            mask = np.asarray(tool_may_touch_part, bool)[:, None] & self.spheres.tip[None, :]
+            per_obj[PART][mask] = self.cutoff_m
+        per_obj = np.minimum(per_obj, self.cutoff_m)
+        flat_idx = per_obj.transpose(1, 0, 2).reshape(n, -1).argmin(axis=1)
+        obj, sph = np.divmod(flat_idx, s)
+        clear = per_obj[obj, np.arange(n), sph]
+        return clear, self.spheres.body[sph], obj
+
+    def robot_clearance(self, joints_rad: np.ndarray) -> np.ndarray:
+        """(N,) metres: clearance of whole-robot configurations (tool included) to the scene,
+        less the sphere model's error (a value >= 0 is a configuration free of collision)."""
+        return self.clearance(joints_rad)[0] - self.model_error_m
+
+
+def layered_distance(hm: HeightMap, cutoff_m: float) -> np.ndarray:
+    """(L, rows, cols) float32: per height level ``z_k = floor + k cell`` (``floor`` the
+    lowest seen height), the xy distance (metres) from each cell to the map's cross-section
+    at that level (the cells at least that high), less half a cell diagonal (so it never
+    exceeds the distance to the cells' squares); capped at ``cutoff_m``."""
+    from scipy import ndimage  # local: scipy.ndimage costs start-up time only the planner needs
+
+    h = hm.heights_m
+    seen = np.isfinite(h)
+    if not seen.any():
+        return np.zeros((0,) + h.shape, np.float32)
+    floor = float(h[seen].min())
+    n_levels = int(math.ceil((hm.top_m - floor) / hm.cell_m)) + 1
+    out = np.empty((n_levels,) + h.shape, np.float32)
+    for k in range(n_levels):
+        solid = seen & (h >= floor + k * hm.cell_m - 1e-9)
+        if not solid.any():
+            out[k] = cutoff_m
+            continue
+        d = ndimage.distance_transform_edt(~solid, sampling=hm.cell_m)
+        out[k] = np.minimum(np.maximum(d - 0.7072 * hm.cell_m, 0.0), cutoff_m)
+    return out
+
+
+def _heightmap_distance(hm: HeightMap, layers: np.ndarray, points: np.ndarray, cutoff_m: float) -> np.ndarray:
+    """Distance (metres, negative inside) from points to the solid below a height map,
+    capped at ``cutoff_m``: the smallest ``sqrt(d_xy(level)^2 + dz^2)`` over the levels
+    below the point within the cutoff (:func:`layered_distance`)."""
+    out = np.full(len(points), cutoff_m)
+    if not len(layers) or not len(points):
+        return out
+    rows, cols = hm.heights_m.shape
+    floor = hm.top_m - (len(layers) - 1) * hm.cell_m
+    idx = np.flatnonzero(points[:, 2] < hm.top_m + cutoff_m)
+    ij = np.round((points[idx, :2] - hm.origin_m) / hm.cell_m).astype(int)
+    inside_grid = (ij[:, 0] >= 0) & (ij[:, 0] < cols) & (ij[:, 1] >= 0) & (ij[:, 1] < rows)
+    idx, ij = idx[inside_grid], ij[inside_grid]
+    near = layers[0][ij[:, 1], ij[:, 0]] < cutoff_m
+    idx, ij = idx[near], ij[near]
+    if not len(idx):
+        return out
+    r, c, z = ij[:, 1], ij[:, 0], points[idx, 2]
+    top_level = np.clip(np.floor((z - floor) / hm.cell_m).astype(int), -1, len(layers) - 1)
+    span = int(math.ceil(cutoff_m / hm.cell_m)) + 1
+    best = np.full(len(idx), cutoff_m)
+    for back in range(span):
+        k = top_level - back
+        ok = k >= 0
+        if not ok.any():
+            break
+        dz = z[ok] - (floor + k[ok] * hm.cell_m)
+        d = np.sqrt(layers[k[ok], r[ok], c[ok]].astype(np.float64) ** 2 + dz ** 2)
+        best[ok] = np.minimum(best[ok], d)
+    h = hm.heights_m[r, c]
+    inside = np.isfinite(h) & (z < h)
+    best[inside] = z[inside] - h[inside]
+    out[idx] = np.minimum(best, cutoff_m)
+    return out
+
+
+def _box_distance(boxes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Signed distance (metres) from points to the nearest of axis-aligned boxes."""
+    lo, hi = boxes[:, 0][None], boxes[:, 1][None]
+    p = points[:, None, :]
+    q = np.maximum(lo - p, p - hi)                               # > 0 outside along an axis
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=2)
+    inside = np.minimum(q.max(axis=2), 0.0)
+    return (outside + inside).min(axis=1)
+
+
+def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_points_m: np.ndarray | None = None,
+               table_plane: np.ndarray | None = None, cam2flange: np.ndarray | None = None,
+               tool: ToolGeometry = ToolGeometry(), keepout_boxes_m: np.ndarray | None = None,
+               robot: DHRobot = UR5E, margin_m: float = 0.25, cutoff_m: float = 0.05) -> CellModel:
+    """Build the :class:`CellModel` of a reconstructed cell.
+
+    Parameters
+    ----------
+    workpiece_points_m : (N, 3) float64, metres, base frame
+        The extracted workpiece (its surface points; the solid is below them).
+    tcp2flange : (4, 4) float64
+    scene_points_m : (M, 3) float64, metres, base frame, optional
+        The fused scene (``model.ply`` vertices): what stands on the table besides the
+        workpiece (points within 5 mm of the workpiece belong to it) becomes ``maps[OTHER]``.
+    table_plane : (4,) float64, optional
+        ``n . p + d = 0``, normal up; without it the table is the workpiece's lowest point.
+    cam2flange : (4, 4) float64, optional
+    tool : ToolGeometry
+    keepout_boxes_m : (K, 2, 3) float64, metres, base frame, optional
+    robot : DHRobot
+    margin_m : float, metres
+        How far around the workpiece the scene is mapped.
+    cutoff_m : float, metres
+
+    Raises
+    ------
+    InputError
+        If the workpiece is empty or an argument has the wrong shape.
+    """
+    wp = check_points(workpiece_points_m, "workpiece_points_m")
+    if not len(wp):
+        raise InputError("cell model: the workpiece has no points")
+    if table_plane is None:
+        table_plane = np.array([0.0, 0.0, 1.0, -float(wp[:, 2].min())])
+    plane = np.asarray(table_plane, float).reshape(4)
+    plane = plane / np.linalg.norm(plane[:3]) * (1 if plane[2] >= 0 else -1)
+    lo, hi = wp[:, :2].min(0) - margin_m, wp[:, :2].max(0) + margin_m
+    cell = float(np.clip((hi - lo).max() / 200, 0.002, 0.006))
+    shape = (int(math.ceil((hi[1] - lo[1]) / cell)) + 1, int(math.ceil((hi[0] - lo[0]) / cell)) + 1)
+    above = _height_above(plane, wp) > 0.001
+    part = heightmap_from_points(wp[above], cell, lo, shape, -np.inf)
+    other_pts = np.zeros((0, 3))
+    if scene_points_m is not None and len(scene_points_m):
+        from scipy.spatial import cKDTree  # local: only planning with a scene needs it
+
+        sp = check_points(scene_points_m, "scene_points_m")
+        inside = np.all((sp[:, :2] >= lo) & (sp[:, :2] <= hi), axis=1) & (_height_above(plane, sp) > 0.005)
+        sp = sp[inside]
+        if len(sp):
+            dist, _ = cKDTree(wp).query(sp, distance_upper_bound=0.005)
+            other_pts = sp[~np.isfinite(dist)]
+    other = heightmap_from_points(other_pts, cell, lo, shape, -np.inf)
+    spheres, err = robot_spheres(tcp2flange, tool, cam2flange)
+    boxes = np.zeros((0, 2, 3)) if keepout_boxes_m is None else np.asarray(keepout_boxes_m, float).reshape(-1, 2, 3)
+    reach = cutoff_m + float(spheres.radii_m.max())
+    layers = (layered_distance(part, reach), layered_distance(other, reach))
+    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers)
+
+
+def _height_above(plane: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ plane[:3] + plane[3]

@@ -1,0 +1,567 @@
+"""Collision-checked motion: every move of the program against the cell model, travel re-routed.
+
+A program's moves, as the URScript executes them (:mod:`cadless.robot.urscript`):
+
+* ``contact``: between two contact waypoints (``movep`` under force control), and the
+  touch-stop down to the first and the retract from the last one (along tool z). The
+  tool may touch the workpiece here; links, camera, and the tool against the table or
+  anything else may not (clearance at least ``contact_clearance_m``).
+* ``free``: approach, retract and travel (``movel``, Cartesian: positions linear,
+  orientation slerped) and the moves from and to the safe home (``movej``: joints
+  linear). Nothing may come closer than ``min_clearance_m`` to the scene.
+
+Each move is sampled at a step derived from the clearance asked for (half of it, for the
+fastest-moving point of the arm, ``lever_m`` from a joint), not at a fixed count; every
+sample's inverse kinematics is the solution nearest to the previous one, as the
+controller's would be. All samples of all moves are measured in one batched call of
+:meth:`cadless.robot.cellmodel.CellModel.clearance`.
+
+:func:`check_and_repair` re-routes a colliding travel: up to a height clear of the
+scene's top, over, and down (the integrator's usual way), at increasing heights; only when
+no route is found the job is refused with :class:`CollisionError` naming the segment,
+the move and the body.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cadless.errors import StageError
+from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
+from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel
+from cadless.robot.frames import HOME_JOINTS_RAD, flange2base_from_tcp, tcp2base_matrices
+
+CONTACT, APPROACH, RETRACT = 0, 1, 2
+
+
+class CollisionError(StageError):
+    """No collision-free motion was found (names the segment, the move and the body)."""
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    """What the motion check asks for (SI units).
+
+    Attributes
+    ----------
+    min_clearance_m : float, metres
+        Clearance of every free move (approach, retract, travel, home), whole robot.
+    contact_clearance_m : float, metres
+        Clearance of links, camera, and the tool against anything but the workpiece,
+        during contact passes.
+    lever_m : float, metres
+        Distance of the farthest robot point from a joint axis (bounds how far any point
+        moves per radian): the UR5e's reach plus the tool.
+    lift_extra_m : tuple of float, metres
+        Extra heights tried, in order, above the lowest clear travel height.
+    home_joints_rad : (6,) float, radians, or None
+        The safe home the program starts and ends at (``movej``); None: no home moves.
+    """
+
+    min_clearance_m: float = 0.010
+    contact_clearance_m: float = 0.002
+    lever_m: float = 1.0
+    lift_extra_m: tuple[float, ...] = (0.0, 0.05, 0.10, 0.20)
+    home_joints_rad: tuple[float, ...] | None = HOME_JOINTS_RAD
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """Waypoints as flat arrays (base frame) and the joints of each.
+
+    Attributes
+    ----------
+    positions_m : (N, 3) float64, metres
+    rotations : (N, 3, 3) float64, ``tcp2base``
+    kind : (N,) int8 (contact, approach, retract)
+    segment : (N,) int64
+    joints_rad : (N, 6) float64, radians
+    """
+
+    positions_m: np.ndarray
+    rotations: np.ndarray
+    kind: np.ndarray
+    segment: np.ndarray
+    joints_rad: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class MoveReport:
+    """The clearance of every move of a program.
+
+    Attributes
+    ----------
+    clearance_m : (N + 1,) float64, metres
+        Smallest clearance (sphere model, its error already subtracted) along the move
+        that ends at waypoint ``i`` (``[0]``: from home to the first waypoint); for the
+        move back home: ``[N]``.
+    body, obj : (N + 1,) int
+        The closest body (:data:`BODIES`) and object (:data:`OBJECTS`) of each move.
+    contact_move : (N + 1,) bool
+        Whether the move is a contact move (its clearance excludes tool and workpiece).
+    closest_m : (N + 1, 3) float64, metres, base frame
+        TCP position at the sample of smallest clearance of each move.
+    """
+
+    clearance_m: np.ndarray
+    body: np.ndarray
+    obj: np.ndarray
+    contact_move: np.ndarray
+    closest_m: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    def worst(self, free: bool) -> int:
+        """Index of the move of smallest clearance among free (or contact) moves; -1 if none."""
+        sel = np.flatnonzero(self.contact_move != free)
+        return int(sel[np.argmin(self.clearance_m[sel])]) if len(sel) else -1
+
+    def to_json(self) -> dict:
+        """Summary for ``metrics.json`` (metres)."""
+        out: dict = {}
+        for name, free in (("free", True), ("contact", False)):
+            i = self.worst(free)
+            if i >= 0:
+                out[f"min_{name}_clearance_m"] = round(float(self.clearance_m[i]), 5)
+                out[f"closest_{name}"] = {"move": i, "body": BODIES[int(self.body[i])],
+                                          "object": OBJECTS[int(self.obj[i])],
+                                          "tcp_m": [round(float(v), 5) for v in self.closest_m[i]]}
+        return {**out, **self.extra}
+
+
+def _slerp(r0: np.ndarray, r1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    rv = matrix_to_rotvec(r0.T @ r1)
+    return np.array([r0 @ rotvec_to_matrix(ti * rv) for ti in t]).reshape(-1, 3, 3)
+
+
+def sample_movel(p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray, step_m: float,
+                 tool_reach_m: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of a Cartesian move (excluding its start, including its end).
+
+    The count makes the TCP move at most ``step_m`` per sample, and a point
+    ``tool_reach_m`` from the TCP at most ``step_m`` for the rotation.
+    """
+    angle = float(np.linalg.norm(matrix_to_rotvec(r0.T @ r1)))
+    n = max(1, int(math.ceil(max(float(np.linalg.norm(p1 - p0)), angle * tool_reach_m) / step_m)))
+    t = np.arange(1, n + 1) / n
+    return p0 + t[:, None] * (p1 - p0), _slerp(r0, r1, t)
+
+
+def _ik_chain(cell: CellModel, positions_m: np.ndarray, rotations: np.ndarray, tcp2flange: np.ndarray,
+              near_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(joints (K, 6), ok (K,)) along poses, each nearest to the previous solution."""
+    if not len(positions_m):
+        return np.zeros((0, 6)), np.zeros(0, bool)
+    flange2base = flange2base_from_tcp(tcp2base_matrices(positions_m, rotations), tcp2flange)
+    res = cell.robot.check_reachable_chain(flange2base, near_rad)
+    ok = np.array([r.ok for r in res])
+    q = np.array([r.joints_rad if r.ok else np.full(6, np.nan) for r in res])
+    return q, ok
+
+
+def _densify_joints(q0: np.ndarray, q: np.ndarray, step_rad: float) -> np.ndarray:
+    """Joint samples from ``q0`` through ``q`` (K, 6), linear in joint space between them,
+    at most ``step_rad`` on any joint per sample (excluding ``q0``)."""
+    pts = np.vstack([q0, q])
+    out = []
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(1, int(math.ceil(float(np.nanmax(np.abs(b - a))) / step_rad))) if np.isfinite(b).all() else 1
+        t = np.arange(1, n + 1) / n
+        out.append(a + t[:, None] * (b - a))
+    return np.vstack(out)
+
+
+class MoveSampler:
+    """Collects the samples of many moves, measures them in one call, and gives each move's worst.
+
+    Attributes
+    ----------
+    cell : CellModel
+    tcp2flange : (4, 4) float64
+    cfg : CollisionConfig
+    """
+
+    def __init__(self, cell: CellModel, tcp2flange: np.ndarray, cfg: CollisionConfig) -> None:
+        self.cell, self.tcp2flange, self.cfg = cell, tcp2flange, cfg
+        self.joints: list[np.ndarray] = []
+        self.tcp: list[np.ndarray] = []
+        self.contact: list[np.ndarray] = []
+        self.owner: list[np.ndarray] = []
+        self.unreachable: set[int] = set()
+
+    def step_m(self, contact: bool) -> float:
+        need = self.cfg.contact_clearance_m if contact else self.cfg.min_clearance_m
+        return max(need, 0.002) / 2
+
+    def add_movel(self, move: int, p0: np.ndarray, r0: np.ndarray, q0: np.ndarray, p1: np.ndarray,
+                  r1: np.ndarray, contact: bool) -> np.ndarray:
+        """Add a Cartesian move; returns the joints at its end (NaN if unreachable)."""
+        step = self.step_m(contact)
+        ps, rs = sample_movel(p0, r0, p1, r1, step)
+        q, ok = _ik_chain(self.cell, ps, rs, self.tcp2flange, q0)
+        if not ok.all():
+            self.unreachable.add(move)
+            q = q[ok] if ok.any() else np.zeros((0, 6))
+            ps = ps[ok]
+        if len(q):
+            dense = _densify_joints(q0, q, step / self.cfg.lever_m)
+            self._add(move, dense, contact)
+        return q[-1] if len(q) and ok[-1] else np.full(6, np.nan)
+
+    def add_movej(self, move: int, q0: np.ndarray, q1: np.ndarray) -> None:
+        """Add a joint-space move."""
+        self._add(move, _densify_joints(q0, q1[None], self.step_m(False) / self.cfg.lever_m), False)
+
+    def add_configs(self, move: int, q: np.ndarray, contact: bool) -> None:
+        """Add configurations as they are (contact waypoints, already closely spaced)."""
+        self._add(move, np.atleast_2d(q), contact)
+
+    def _add(self, move: int, q: np.ndarray, contact: bool) -> None:
+        self.joints.append(q)
+        self.contact.append(np.full(len(q), contact))
+        self.owner.append(np.full(len(q), move))
+
+    def measure(self, n_moves: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(clearance, body, obj, closest TCP) per move; clearance -inf for an unreachable move."""
+        clear = np.full(n_moves, np.inf)
+        body = np.zeros(n_moves, int)
+        obj = np.zeros(n_moves, int)
+        closest = np.full((n_moves, 3), np.nan)
+        if self.joints:
+            q = np.vstack(self.joints)
+            owner = np.concatenate(self.owner)
+            c, b, o = self.cell.clearance(q, np.concatenate(self.contact))
+            c = c - self.cell.model_error_m
+            order = np.lexsort((c, owner))
+            first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
+            mv = owner[first]
+            clear[mv], body[mv], obj[mv] = c[first], b[first], o[first]
+            fl = self.cell.robot.forward(q[first])
+            closest[mv] = (fl @ self.tcp2flange)[:, :3, 3]
+        for m in self.unreachable:
+            clear[m] = -np.inf
+        return clear, body, obj, closest
+
+
+def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
+                 cfg: CollisionConfig = CollisionConfig()) -> MoveReport:
+    """Measure every move of a program (see the module docstring).
+
+    Parameters
+    ----------
+    motion : Motion
+        The waypoints in execution order with their joints.
+    cell : CellModel
+    tcp2flange : (4, 4) float64
+    cfg : CollisionConfig
+
+    Returns
+    -------
+    MoveReport
+        Move ``i`` ends at waypoint ``i`` (move 0 from home, move ``N`` back home).
+    """
+    n = len(motion.positions_m)
+    sampler = MoveSampler(cell, tcp2flange, cfg)
+    kind, seg = motion.kind, motion.segment
+    is_contact_move = np.zeros(n + 1, bool)
+    home = None if cfg.home_joints_rad is None else np.asarray(cfg.home_joints_rad, float)
+    if n and home is not None:
+        sampler.add_movej(0, home, motion.joints_rad[0])
+    for i in range(1, n):
+        a, b = kind[i - 1], kind[i]
+        same = seg[i] == seg[i - 1]
+        contact = same and (b == CONTACT or a == CONTACT)
+        is_contact_move[i] = contact
+        if contact and a == CONTACT and b == CONTACT:
+            sampler.add_configs(i, motion.joints_rad[i], True)
+        else:
+            sampler.add_movel(i, motion.positions_m[i - 1], motion.rotations[i - 1], motion.joints_rad[i - 1],
+                              motion.positions_m[i], motion.rotations[i], contact)
+    if n and home is not None:
+        sampler.add_movej(n, motion.joints_rad[-1], home)
+    clear, body, obj, closest = sampler.measure(n + 1)
+    clear[~np.isfinite(clear) & (clear > 0)] = cell.cutoff_m
+    return MoveReport(clear, body, obj, is_contact_move, closest)
+
+
+@dataclass(frozen=True, eq=False)
+class Waypoints:
+    """A program as flat arrays (base frame): what the repair reads and writes.
+
+    Attributes
+    ----------
+    positions_m : (N, 3) float64, metres
+    rotations : (N, 3, 3) float64
+    speed_m_s : (N,) float64
+    force_n : (N,) float64
+    kind : (N,) int8
+    segment : (N,) int64, non-decreasing from 0
+    labels : tuple of str, one per segment
+    """
+
+    positions_m: np.ndarray
+    rotations: np.ndarray
+    speed_m_s: np.ndarray
+    force_n: np.ndarray
+    kind: np.ndarray
+    segment: np.ndarray
+    labels: tuple[str, ...]
+
+    def take(self, index: np.ndarray) -> Waypoints:
+        return Waypoints(self.positions_m[index], self.rotations[index], self.speed_m_s[index],
+                         self.force_n[index], self.kind[index], self.segment[index], self.labels)
+
+
+def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
+    n = len(w.positions_m)
+    body, obj = BODIES[int(report.body[move])], OBJECTS[int(report.obj[move])]
+    if move == 0:
+        where = "the move from home to the first pass"
+    elif move >= n:
+        where = "the move from the last pass back home"
+    else:
+        s0, s1 = int(w.segment[move - 1]), int(w.segment[move])
+        l0, l1 = w.labels[s0] or f"segment {s0}", w.labels[s1] or f"segment {s1}"
+        where = (f"the travel from segment {s0} ({l0}) to segment {s1} ({l1})" if s0 != s1
+                 else f"segment {s1} ({l1}), waypoint {move}")
+    c = report.clearance_m[move]
+    what = "is not reachable by the robot" if not np.isfinite(c) else \
+        f"brings the {body} within {1e3 * c:.1f} mm of the {obj}"
+    return f"{where} {what}"
+
+
+def _failing(report: MoveReport, cfg: CollisionConfig) -> np.ndarray:
+    need = np.where(report.contact_move, cfg.contact_clearance_m, cfg.min_clearance_m)
+    return np.flatnonzero(report.clearance_m < need - 1e-9)
+
+
+def _lift_height(cell: CellModel, q: np.ndarray, p_tcp: np.ndarray, cfg: CollisionConfig) -> float:
+    """TCP height at which the robot in configuration ``q`` (same orientation) clears the
+    scene's top by the clearance: how far the robot reaches below its TCP, above the top."""
+    c = cell.sphere_centers(q[None])[0]
+    below = float(p_tcp[2] - (c[:, 2] - cell.spheres.radii_m).min())
+    return cell.top_m + cfg.min_clearance_m + cell.model_error_m + max(below, 0.0)
+
+
+def _with_lifts(base: Waypoints, levels: dict[int, int], tcp2flange: np.ndarray, cell: CellModel,
+                cfg: CollisionConfig) -> tuple[Waypoints, np.ndarray, np.ndarray]:
+    """``base`` with the travel into base waypoint ``j`` lifted for every ``j`` in ``levels``:
+    up from ``j - 1`` (same orientation), over at one height, down to ``j`` (gap 0: only the
+    descent to the first waypoint; gap N: only the rise from the last one), at the lowest
+    clear height plus ``cfg.lift_extra_m[level]``.
+
+    Returns the waypoints, and per waypoint its base index (-1 if inserted) and its gap
+    (-1 if a base waypoint).
+    """
+    n = len(base.positions_m)
+    joints = _joints(cell, base, tcp2flange, cfg) if levels else np.zeros((n, 6))
+    order: list[tuple[int, int, np.ndarray | None, int]] = []   # (base index, gap, position, kind)
+    for j in range(n + 1):
+        if j in levels:
+            ends = [i for i in (j - 1, j) if 0 <= i < n]
+            z = max(_lift_height(cell, joints[i], base.positions_m[i], cfg) for i in ends) + cfg.lift_extra_m[levels[j]]
+            if j - 1 >= 0 and z > base.positions_m[j - 1, 2] + 1e-6:
+                order.append((j - 1, j, np.r_[base.positions_m[j - 1, :2], z], RETRACT))
+            if j < n and z > base.positions_m[j, 2] + 1e-6:
+                order.append((j, j, np.r_[base.positions_m[j, :2], z], APPROACH))
+        if j < n:
+            order.append((j, -1, None, int(base.kind[j])))
+    src = np.array([o[0] for o in order], int)
+    gap = np.array([o[1] for o in order], int)
+    pos = np.array([o[2] if o[2] is not None else base.positions_m[o[0]] for o in order]).reshape(-1, 3)
+    travel = np.array([base.speed_m_s[min(o[1], n - 1)] if o[1] >= 0 else base.speed_m_s[o[0]] for o in order])
+    built = Waypoints(pos, base.rotations[src], travel, np.where(gap >= 0, 0.0, base.force_n[src]),
+                      np.array([o[3] for o in order], np.int8), base.segment[src], base.labels)
+    return built, np.where(gap >= 0, -1, src), gap
+
+
+def _gap_of_move(i: int, base_of: np.ndarray, gap_of: np.ndarray, n_base: int) -> int:
+    """The base gap (travel into base waypoint ``j``) that a free move ending at ``i`` belongs to."""
+    n = len(base_of)
+    if i >= n:
+        return int(gap_of[n - 1]) if n and gap_of[n - 1] >= 0 else n_base
+    if gap_of[i] >= 0:
+        return int(gap_of[i])
+    if i > 0 and gap_of[i - 1] >= 0:
+        return int(gap_of[i - 1])
+    return int(base_of[i])
+
+
+def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, list[str]]:
+    """The passes with the contact waypoints not kept removed: a pass split by removed ones
+    becomes several passes, each with its approach and retract at the original distance."""
+    rows: list[tuple] = []
+    labels: list[str] = []
+    notes: list[str] = []
+    for s in range(len(w.labels)):
+        idx = np.flatnonzero(w.segment == s)
+        c = idx[w.kind[idx] == CONTACT]
+        if not len(c):
+            continue
+        a = idx[w.kind[idx] == APPROACH]
+        r = idx[w.kind[idx] == RETRACT]
+        d_app = float(np.linalg.norm(w.positions_m[a[-1]] - w.positions_m[c[0]])) if len(a) else 0.02
+        d_ret = float(np.linalg.norm(w.positions_m[r[0]] - w.positions_m[c[-1]])) if len(r) else 0.02
+        v_app = float(w.speed_m_s[a[-1]]) if len(a) else float(w.speed_m_s[c[0]])
+        v_ret = float(w.speed_m_s[r[0]]) if len(r) else v_app
+        v_touch = float(w.speed_m_s[c[0]])
+        kept = keep_contact[c]
+        label = w.labels[s]
+        if not kept.all():
+            notes.append(f"segment {s} ({label or 'pass'}): {int((~kept).sum())} of {len(c)} contact waypoints "
+                         "dropped where the robot would meet the scene")
+        runs = np.split(c[kept], np.flatnonzero(np.diff(np.flatnonzero(kept)) > 1) + 1) if kept.any() else []
+        runs = [run for run in runs if len(run) >= 2]
+        for k, run in enumerate(runs):
+            seg = len(labels)
+            labels.append(label if len(runs) == 1 else f"{label}/{k}")
+            z0, z1 = w.rotations[run[0]][:, 2], w.rotations[run[-1]][:, 2]
+            rows.append((w.positions_m[run[0]] - d_app * z0, w.rotations[run[0]], v_app, 0.0, APPROACH, seg))
+            for j, i in enumerate(run):
+                speed = v_touch if j == 0 else float(w.speed_m_s[i])
+                rows.append((w.positions_m[i], w.rotations[i], speed, float(w.force_n[i]), CONTACT, seg))
+            rows.append((w.positions_m[run[-1]] - d_ret * z1, w.rotations[run[-1]], v_ret, 0.0, RETRACT, seg))
+    if not rows:
+        return Waypoints(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0), np.zeros(0, np.int8),
+                         np.zeros(0, np.int64), ()), notes
+    cols = list(zip(*rows))
+    return Waypoints(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]),
+                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels)), notes
+
+
+@dataclass(frozen=True, eq=False)
+class Repaired:
+    """The outcome of :func:`check_and_repair`.
+
+    Attributes
+    ----------
+    waypoints : Waypoints
+        The program with re-routed travel (and trimmed passes).
+    joints_rad : (N, 6) float64, radians
+    report : MoveReport
+        Clearance of every move of ``waypoints``.
+    notes : list of str
+        What was changed, one line each (warnings for the user).
+    """
+
+    waypoints: Waypoints
+    joints_rad: np.ndarray
+    report: MoveReport
+    notes: list[str]
+
+
+def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: CollisionConfig) -> np.ndarray:
+    start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
+    q, ok = _ik_chain(cell, w.positions_m, w.rotations, tcp2flange, start)
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise CollisionError(f"collision check: waypoint {i} (segment {int(w.segment[i])}, "
+                             f"{w.labels[int(w.segment[i])] or 'pass'}) is not reachable by the {cell.robot.name}")
+    return q
+
+
+def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
+                     cfg: CollisionConfig = CollisionConfig(), max_rounds: int = 8) -> Repaired:
+    """Check every move of a program and repair what collides (see the module docstring).
+
+    Contact waypoints where anything but the tool on the workpiece would meet the scene
+    (a pad reaching the table at the foot of a side face) are dropped and their pass
+    split; a travel, home or approach move that comes too close is lifted over the scene
+    at the lowest clear height (then 50, 100, 200 mm higher).
+
+    Parameters
+    ----------
+    w : Waypoints
+    tcp2flange : (4, 4) float64
+    cell : CellModel
+    cfg : CollisionConfig
+    max_rounds : int
+        Check-and-repair rounds before giving up.
+
+    Returns
+    -------
+    Repaired
+
+    Raises
+    ------
+    CollisionError
+        When no route is found, naming the segment(s), the move and the body; or when no
+        contact waypoint is left.
+    """
+    notes: list[str] = []
+    base = w
+    levels: dict[int, int] = {}
+    for _ in range(max_rounds):
+        built, base_of, gap_of = _with_lifts(base, levels, tcp2flange, cell, cfg)
+        joints = _joints(cell, built, tcp2flange, cfg)
+        report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints),
+                              cell, tcp2flange, cfg)
+        bad = _failing(report, cfg)
+        if not len(bad):
+            if levels:
+                notes.append(f"{len(levels)} travel move(s) re-routed over the scene")
+            return Repaired(built, joints, report, notes)
+        in_contact = [int(i) for i in bad if report.contact_move[i]]
+        if in_contact:
+            keep = np.ones(len(base.positions_m), bool)
+            for i in in_contact:
+                k = i if built.kind[i] == CONTACT else i - 1    # the contact end of the move
+                keep[base_of[k]] = False
+            base, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
+            notes += more
+            if not len(base.positions_m):
+                raise CollisionError("collision check: " + _describe(built, report, in_contact[0])
+                                     + "; no contact waypoint is left clear of the scene")
+            levels = {}
+            continue
+        for i in sorted({_gap_of_move(int(i), base_of, gap_of, len(base.positions_m)) for i in bad}):
+            levels[i] = levels.get(i, -1) + 1
+            if levels[i] >= len(cfg.lift_extra_m):
+                worst = int(bad[np.argmin(report.clearance_m[bad])])
+                raise CollisionError("collision check: " + _describe(built, report, worst)
+                                     + ", and no route over the scene was found "
+                                     f"(lifted up to {1e3 * cfg.lift_extra_m[-1]:.0f} mm above the clear height)")
+    raise CollisionError(f"collision check: no collision-free program after {max_rounds} rounds of repair")
+
+
+@dataclass(frozen=True, eq=False)
+class CellScene:
+    """What the run knows of the cell besides the workpiece (all optional).
+
+    Attributes
+    ----------
+    table_plane : (4,) float64 or None
+        ``n . p + d = 0`` in the base frame (``metrics.json`` ``table_plane``).
+    scene_points_m : (M, 3) float64, metres, base frame, or None
+        The fused model's vertices (``model.ply``).
+    cam2flange : (4, 4) float64 or None
+    keepout_boxes_m : (K, 2, 3) float64, metres, base frame, or None
+    """
+
+    table_plane: np.ndarray | None = None
+    scene_points_m: np.ndarray | None = None
+    cam2flange: np.ndarray | None = None
+    keepout_boxes_m: np.ndarray | None = None
+
+
+def waypoints_of(traj) -> Waypoints:
+    """The flat :class:`Waypoints` of a planned trajectory."""
+    w = traj.stacked()
+    return Waypoints(w["positions_m"], w["rotations"], w["speed_m_s"], w["force_n"], w["kind"].astype(np.int8),
+                     w["segment"].astype(np.int64), tuple(s.label for s in traj.segments))
+
+
+def trajectory_of(w: Waypoints, like):
+    """A trajectory of the planner's type with the waypoints of ``w`` (tcp2flange etc. of ``like``)."""
+    from dataclasses import replace
+
+    from cadless.toolpath.types import ToolPath
+
+    segs = []
+    for s, label in enumerate(w.labels):
+        idx = np.flatnonzero(w.segment == s)
+        segs.append(ToolPath(w.positions_m[idx], -w.rotations[idx][:, :, 2], w.speed_m_s[idx], w.force_n[idx],
+                             w.kind[idx], w.rotations[idx], label))
+    return replace(like, segments=tuple(segs))
