@@ -240,7 +240,8 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
                                        "has no robot.model); no tool path planned"}, [])
         else:
-            planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False)
+            planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False,
+                                      scene=_cell_scene(extraction.table, model.vertices_m, scan.cam2flange))
         if planning.trajectory is not None:
             plaus.enforce(_below_table(planning.trajectory, extraction.table, cfg))
     warnings.extend(planning.warnings)
@@ -460,7 +461,7 @@ class Planning:
     warnings: list[str]
 
 
-def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> Planning:
+def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None) -> Planning:
     """Select, plan, and check (safety limits, UR5e reachability) the job on a workpiece.
 
     Parameters
@@ -472,6 +473,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
         If False, a planning stage error (empty selection, unreachable, refused by the
         limits) becomes a warning and ``trajectory`` is None, so ``cadless run`` keeps the
         reconstruction (re-plan it with ``cadless plan``).
+    scene : cadless.robot.collision.CellScene, optional
+        Table, fused scene and camera for the collision check of every move (issue 14).
 
     Raises
     ------
@@ -479,6 +482,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
         With ``raise_errors``: EmptyRegionError, UnreachableError, SafetyLimitError.
     """
     from cadless.errors import StageError
+    from cadless.robot.collision import repair_trajectory
     from cadless.robot.frames import check_reachable_path
     from cadless.robot.safety import check_trajectory
     from cadless.toolpath.plan import plan_trajectory
@@ -486,6 +490,9 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
     t0 = time.perf_counter()
     try:
         traj = plan_trajectory(workpiece, plan_job)
+        check_trajectory(traj, plan_job.limits)
+        check_reachable_path(traj)
+        traj, motion = repair_trajectory(traj, workpiece.points_m, scene)  # issue 14: collision-checked motion
         check_trajectory(traj, plan_job.limits)
         check_reachable_path(traj)
     except StageError as exc:
@@ -497,8 +504,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
     info = {"ok": True, "segments": len(traj.segments), "waypoints": len(traj),
             "contact_waypoints": int(sum(s.contact.sum() for s in traj.segments)),
             "contact_length_m": round(sum(s.length_m() for s in traj.segments), 4),
-            "time_s": round(time.perf_counter() - t0, 4)}
-    return Planning(traj, info, [])
+            "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json()}
+    return Planning(traj, info, list(motion.notes))
 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
@@ -571,8 +578,9 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
     if metrics is not None and not isinstance(metrics, dict):
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
-    planning = plan_workpiece(workpiece, plan_job, raise_errors=True)
-    plaus.enforce(_below_table(planning.trajectory, _table_from_metrics(metrics, folder), cfg))
+    table = _table_from_metrics(metrics, folder)
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics))
+    plaus.enforce(_below_table(planning.trajectory, table, cfg))
     with atomic_output_dir(folder, overwrite=True) as tmp:
         link_tree(folder, tmp, skip=set(PLAN_FILES))
         export_planning(tmp, planning, plan_job)
@@ -592,6 +600,34 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
 
         refresh_report(tmp)
     return Planning(planning.trajectory, planning.info, planning.warnings + plaus.warnings)
+
+
+def _cell_scene(table: Any, scene_points_m: Any, cam2flange: Any) -> Any:
+    """The collision scene of planning (issue 14): table plane, fused model, camera."""
+    from cadless.robot.collision import CellScene
+
+    plane = None if table is None else np.r_[table.normal, table.offset_m]
+    return CellScene(plane, None if scene_points_m is None else np.asarray(scene_points_m), cam2flange)
+
+
+def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> Any:
+    """The collision scene of a finished run: its table, ``model.ply`` and the scan's camera."""
+    from cadless import o3d_adapter
+    from cadless.errors import CadlessError
+    from cadless.geometry import check_transform
+    from cadless.jsonio import read_json
+
+    points = None
+    if (folder / "model.ply").is_file():
+        points = o3d_adapter.read_points(folder / "model.ply").points_m
+    cam2flange = None
+    scan_json = Path(str((metrics or {}).get("scan", ""))) / "scan.json"
+    if scan_json.is_file():
+        try:
+            cam2flange = check_transform(read_json(scan_json, "scan.json").get("cam2flange"), "cam2flange")
+        except (CadlessError, AttributeError):
+            cam2flange = None   # the scan moved or changed: plan without the camera
+    return _cell_scene(table, points, cam2flange)
 
 
 def _check_workpiece(workpiece: Any, path: Path) -> Any:

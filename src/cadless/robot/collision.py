@@ -509,6 +509,12 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
             for i in in_contact:
                 k = i if built.kind[i] == CONTACT else i - 1    # the contact end of the move
                 keep[base_of[k]] = False
+            for seg in np.unique(base.segment[~keep]):
+                c = (base.segment == seg) & (base.kind == CONTACT)
+                if (c & keep).sum() < 2:
+                    first = next(i for i in in_contact if built.segment[i] == seg)
+                    raise CollisionError("collision check: " + _describe(built, report, first)
+                                         + "; no part of this pass is clear of the scene (refused)")
             base, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
             notes += more
             if not len(base.positions_m):
@@ -565,3 +571,37 @@ def trajectory_of(w: Waypoints, like):
         segs.append(ToolPath(w.positions_m[idx], -w.rotations[idx][:, :, 2], w.speed_m_s[idx], w.force_n[idx],
                              w.kind[idx], w.rotations[idx], label))
     return replace(like, segments=tuple(segs))
+
+
+def repair_trajectory(traj, workpiece_points_m: np.ndarray, scene: CellScene | None = None,
+                      cfg: CollisionConfig = CollisionConfig()):
+    """Collision-check a planned trajectory and repair it (:func:`check_and_repair`).
+
+    Parameters
+    ----------
+    traj : the planner's trajectory (``tcp2flange``, segments of waypoints)
+    workpiece_points_m : (N, 3) float64, metres, base frame
+    scene : CellScene, optional
+        Table, fused scene, camera and keep-out boxes; without it the table is the
+        workpiece's lowest point and the scene is the workpiece alone.
+    cfg : CollisionConfig
+
+    Returns
+    -------
+    trajectory
+        Of the planner's type, with the repaired waypoints.
+    repaired : Repaired
+        Its joints, per-move clearance and the notes of what changed.
+
+    Raises
+    ------
+    CollisionError
+        Naming the segment, the move and the body, when no repair works.
+    """
+    from cadless.robot.cellmodel import cell_model
+
+    sc = scene or CellScene()
+    cell = cell_model(workpiece_points_m, traj.tcp2flange, scene_points_m=sc.scene_points_m,
+                      table_plane=sc.table_plane, cam2flange=sc.cam2flange, keepout_boxes_m=sc.keepout_boxes_m)
+    rep = check_and_repair(waypoints_of(traj), traj.tcp2flange, cell, cfg)
+    return trajectory_of(rep.waypoints, traj), rep

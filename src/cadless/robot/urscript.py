@@ -29,7 +29,7 @@ import numpy as np
 
 from cadless import __version__
 from cadless.geometry import matrix_to_rotvec
-from cadless.robot.frames import continuous_rotvecs
+from cadless.robot.frames import HOME_JOINTS_RAD, continuous_rotvecs
 from cadless.robot.safety import SafetyLimits
 from cadless.toolpath.types import APPROACH, CONTACT, RETRACT, Trajectory
 
@@ -54,6 +54,12 @@ class URScriptConfig:
         Force-mode deviation limit about the non-compliant rotation axes.
     retask_rad : float
         Re-issue ``force_mode`` with a new task frame when tool z has turned this much.
+    home_joints_rad : (6,) float, radians, or None
+        The safe home (``movej``) the program starts and ends at, and from which the first
+        approach is reached in joint space (the solution nearest to it), as the collision
+        check (:mod:`cadless.robot.collision`) measured; None: no home moves.
+    joint_speed_rad_s, joint_accel_rad_s2 : float
+        Speed and acceleration of the ``movej`` moves.
     """
 
     damping: float = 0.1
@@ -63,6 +69,9 @@ class URScriptConfig:
     max_blend_m: float = 0.002
     rotation_deviation_rad: float = 0.17
     retask_rad: float = math.radians(2.0)
+    home_joints_rad: tuple[float, ...] | None = HOME_JOINTS_RAD
+    joint_speed_rad_s: float = 0.5
+    joint_accel_rad_s2: float = 0.8
 
 
 def _f(x: float) -> str:
@@ -138,6 +147,12 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
            "    movel(get_forward_kin(get_actual_joint_positions_history(steps)), a=0.1, v=v)",
            "  end",
            ""]
+    home = None if cfg.home_joints_rad is None else "[" + ", ".join(_f(v) for v in cfg.home_joints_rad) + "]"
+    jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
+    if home is not None:
+        out += ["  # safe home: every move of this program was collision-checked from and back to it",
+                f"  movej({home}, {jv})"]
+    first_move = True
     for si, seg in enumerate(traj.segments):
         c = np.flatnonzero(seg.kind == CONTACT)
         if len(c) == 0:
@@ -150,11 +165,13 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
         first = c[0]
         out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
         out.append(f"  textmsg(\"cadless: segment {si}\")")
-        if len(a):
-            out.append(f"  movel({_pose(p[a[0]], rv=rvs[a[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[a[0]])})")
-            dist = float(np.linalg.norm(p[first] - p[a[0]]))
-        else:
-            dist = 0.02
+        for k in a:   # over the scene when the travel was re-routed, then above the first contact
+            if first_move and home is not None:
+                out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={home}), {jv})")
+            else:
+                out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
+            first_move = False
+        dist = float(np.linalg.norm(p[first] - p[a[-1]])) if len(a) else 0.02
         out.append("  sleep(0.2)")
         out.append("  zero_ftsensor()")
         z = rot[first][:, 2]
@@ -178,9 +195,11 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
             out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[i])}, "
                        f"r={_f(radii[k])})")
         out.append("  end_force_mode()")
-        if len(rt):
-            out.append(f"  movel({_pose(p[rt[0]], rv=rvs[rt[0]])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[rt[0]])})")
+        for k in rt:
+            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
         out.append("")
+    if home is not None:
+        out.append(f"  movej({home}, {jv})")
     out.append("  textmsg(\"cadless: done\")")
     out.append("end")
     return "\n".join(out) + "\n"
