@@ -57,12 +57,25 @@ AREAS = {
 }
 
 
+SIDE_FACES = ("front", "left", "right")
+
+
 @pytest.mark.parametrize("mode", list(AREAS))
 def test_every_area_mode_plans_an_ordered_reachable_path(finished_run, mode, tmp_path, capsys):
     scan, out = finished_run
     job = tmp_path / "job.yaml"
     job.write_text(AREAS[mode] + "\n")
-    assert main(["plan", str(out), "--job", str(job), "--overwrite"]) == 0, capsys.readouterr().err  # checks reachability
+    code = main(["plan", str(out), "--job", str(job), "--overwrite"])   # checks reachability and collisions
+    err = capsys.readouterr().err.strip()
+    if mode in SIDE_FACES and code == 1:
+        # These parts are 40 mm tall: with the tool square to a side face the UR5e's wrist
+        # (45 mm in radius about the tool axis) or the camera meets the table (issue 14).
+        assert len(err.splitlines()) == 1 and "collision check" in err and "of the table" in err, err
+        assert any(b in err for b in ("wrist", "camera", "forearm")), err
+        return
+    assert code == 0, err
+    motion = json.loads((out / "metrics.json").read_text())["planning"]["motion"]
+    assert motion["min_free_clearance_m"] >= 0.010 and motion["min_contact_clearance_m"] >= 0.002
     w = _waypoints(out)
     contact = [x for x in w if x["force_n"] > 0]
     assert len(contact) >= 10

@@ -169,7 +169,7 @@ def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), c
         c, rad = capsule_spheres(np.array(p0), np.array(p1), r, error_m)
         rows += [(frame, *x, rad, BODIES.index(body), False) for x in c]
     # The tool: a cylinder behind the TCP, then a shaft to the flange (flange frame).
-    sphere = min(0.008, tool.radius_m)
+    sphere = min(0.010, tool.radius_m)
     cyl = cylinder_spheres(tool.radius_m, tool.length_m, sphere)
     pts = cyl[:, :3] @ t[:3, :3].T + t[:3, 3]
     rows += [(6, *p, r, TOOL_BODY, True) for p, r in zip(pts, cyl[:, 3])]
@@ -313,16 +313,20 @@ class CellModel:
         per_obj = np.full((4, n, s), self.cutoff_m)
         flat = c.reshape(-1, 3)
         reach = self.cutoff_m + float(r.max())
+        touch = np.zeros((n, s), bool)
+        if tool_may_touch_part is not None:
+            touch = np.asarray(tool_may_touch_part, bool)[:, None] & self.spheres.tip[None, :]
         for k in (PART, OTHER):
-            per_obj[k] = _heightmap_distance(self.maps[k], self.layers[k], flat, reach).reshape(n, s) - r
+            rows = np.flatnonzero(~touch.ravel()) if k == PART else np.arange(n * s)
+            d = np.full(n * s, reach)
+            d[rows] = _heightmap_distance(self.maps[k], self.layers[k], flat[rows], reach)
+            per_obj[k] = d.reshape(n, s) - r
         if self.table_plane is not None:
             per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
             per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
         if len(self.keepout_boxes_m):
             per_obj[KEEPOUT] = _box_distance(self.keepout_boxes_m, flat).reshape(n, s) - r
-        if tool_may_touch_part is not None:
-            mask = np.asarray(tool_may_touch_part, bool)[:, None] & self.spheres.tip[None, :]
-            per_obj[PART][mask] = self.cutoff_m
+        per_obj[PART][touch] = self.cutoff_m
         per_obj = np.minimum(per_obj, self.cutoff_m)
         flat_idx = per_obj.transpose(1, 0, 2).reshape(n, -1).argmin(axis=1)
         obj, sph = np.divmod(flat_idx, s)
@@ -378,16 +382,13 @@ def _heightmap_distance(hm: HeightMap, layers: np.ndarray, points: np.ndarray, c
         return out
     r, c, z = ij[:, 1], ij[:, 0], points[idx, 2]
     top_level = np.clip(np.floor((z - floor) / hm.cell_m).astype(int), -1, len(layers) - 1)
-    span = int(math.ceil(cutoff_m / hm.cell_m)) + 1
-    best = np.full(len(idx), cutoff_m)
-    for back in range(span):
-        k = top_level - back
-        ok = k >= 0
-        if not ok.any():
-            break
-        dz = z[ok] - (floor + k[ok] * hm.cell_m)
-        d = np.sqrt(layers[k[ok], r[ok], c[ok]].astype(np.float64) ** 2 + dz ** 2)
-        best[ok] = np.minimum(best[ok], d)
+    span = min(int(math.ceil(cutoff_m / hm.cell_m)) + 1, len(layers))
+    k = top_level[:, None] - np.arange(span)[None, :]             # (P, span) levels below each point
+    valid = k >= 0
+    kk = np.maximum(k, 0)
+    dxy = layers[kk, r[:, None], c[:, None]].astype(np.float64)
+    dz = z[:, None] - (floor + kk * hm.cell_m)
+    best = np.where(valid, np.sqrt(dxy ** 2 + dz ** 2), cutoff_m).min(axis=1)
     h = hm.heights_m[r, c]
     inside = np.isfinite(h) & (z < h)
     best[inside] = z[inside] - h[inside]

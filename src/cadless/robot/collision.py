@@ -104,6 +104,10 @@ class MoveReport:
         Whether the move is a contact move (its clearance excludes tool and workpiece).
     closest_m : (N + 1, 3) float64, metres, base frame
         TCP position at the sample of smallest clearance of each move.
+    leg : (N + 1,) bool
+        Free moves along tool z next to the surface (into the pose above the first
+        contact, out of the pose above the last): held to the contact clearance, as
+        the pass itself (the wrist is as low there as over the surface).
     """
 
     clearance_m: np.ndarray
@@ -111,11 +115,13 @@ class MoveReport:
     obj: np.ndarray
     contact_move: np.ndarray
     closest_m: np.ndarray
+    leg: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def worst(self, free: bool) -> int:
         """Index of the move of smallest clearance among free (or contact) moves; -1 if none."""
-        sel = np.flatnonzero(self.contact_move != free)
+        near = self.contact_move | (self.leg if self.leg is not None else False)
+        sel = np.flatnonzero(near != free)
         return int(sel[np.argmin(self.clearance_m[sel])]) if len(sel) else -1
 
     def to_json(self) -> dict:
@@ -245,6 +251,13 @@ class MoveSampler:
         return clear, body, obj, closest
 
 
+def home_nearest(cell: CellModel, home_rad: np.ndarray, near_rad: np.ndarray) -> np.ndarray:
+    """The configuration of the home's flange pose nearest to ``near_rad`` (what the
+    program's last ``movej(get_inverse_kin(home pose, qnear=current joints))`` reaches)."""
+    sols = cell.robot.inverse(cell.robot.forward(home_rad), near_rad)
+    return sols[0] if len(sols) else np.asarray(home_rad, float)
+
+
 def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
                  cfg: CollisionConfig = CollisionConfig()) -> MoveReport:
     """Measure every move of a program (see the module docstring).
@@ -269,21 +282,26 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
     home = None if cfg.home_joints_rad is None else np.asarray(cfg.home_joints_rad, float)
     if n and home is not None:
         sampler.add_movej(0, home, motion.joints_rad[0])
+    leg = np.zeros(n + 1, bool)
     for i in range(1, n):
         a, b = kind[i - 1], kind[i]
         same = seg[i] == seg[i - 1]
         contact = same and (b == CONTACT or a == CONTACT)
         is_contact_move[i] = contact
+        # The legs along tool z next to the surface: into the pose above the first contact,
+        # out of the pose above the last one.
+        leg[i] = same and ((b == APPROACH and i + 1 < n and kind[i + 1] == CONTACT and seg[i + 1] == seg[i])
+                           or (a == RETRACT and i >= 2 and kind[i - 2] == CONTACT))
         if contact and a == CONTACT and b == CONTACT:
             sampler.add_configs(i, motion.joints_rad[i], True)
         else:
             sampler.add_movel(i, motion.positions_m[i - 1], motion.rotations[i - 1], motion.joints_rad[i - 1],
                               motion.positions_m[i], motion.rotations[i], contact)
     if n and home is not None:
-        sampler.add_movej(n, motion.joints_rad[-1], home)
+        sampler.add_movej(n, motion.joints_rad[-1], home_nearest(cell, home, motion.joints_rad[-1]))
     clear, body, obj, closest = sampler.measure(n + 1)
     clear[~np.isfinite(clear) & (clear > 0)] = cell.cutoff_m
-    return MoveReport(clear, body, obj, is_contact_move, closest)
+    return MoveReport(clear, body, obj, is_contact_move, closest, leg)
 
 
 @dataclass(frozen=True, eq=False)
@@ -333,7 +351,8 @@ def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
 
 
 def _failing(report: MoveReport, cfg: CollisionConfig) -> np.ndarray:
-    need = np.where(report.contact_move, cfg.contact_clearance_m, cfg.min_clearance_m)
+    near = report.contact_move | (report.leg if report.leg is not None else False)
+    need = np.where(near, cfg.contact_clearance_m, cfg.min_clearance_m)
     return np.flatnonzero(report.clearance_m < need - 1e-9)
 
 
@@ -389,6 +408,21 @@ def _gap_of_move(i: int, base_of: np.ndarray, gap_of: np.ndarray, n_base: int) -
     return int(base_of[i])
 
 
+def _area(label: str) -> str:
+    """The area a pass comes from: ``edges`` of ``edges[2]`` (``face front`` of ``face front/1``)."""
+    return label.split("[")[0].split("/")[0]
+
+
+def _area_keeps_a_pass(w: Waypoints, keep: np.ndarray, seg: int) -> bool:
+    """Whether another pass of the same area as ``seg`` keeps at least two contact waypoints."""
+    area = _area(w.labels[seg])
+    for other, label in enumerate(w.labels):
+        if other != seg and _area(label) == area:
+            if ((w.segment == other) & (w.kind == CONTACT) & keep).sum() >= 2:
+                return True
+    return False
+
+
 def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, list[str]]:
     """The passes with the contact waypoints not kept removed: a pass split by removed ones
     becomes several passes, each with its approach and retract at the original distance."""
@@ -429,6 +463,49 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
     cols = list(zip(*rows))
     return Waypoints(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]),
                      np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels)), notes
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+#: Turns of the tool about its own axis tried on a pass that meets the scene (a round pad
+#: works the same at any turn; the camera and the wrist move).
+TOOL_TURNS_RAD = tuple(math.radians(a) for a in (90, 180, 270, 45, 135, 225, 315))
+
+
+def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell: CellModel,
+                 cfg: CollisionConfig) -> tuple[Waypoints, list[str]]:
+    """Turn each of ``segments`` about tool z by the angle of :data:`TOOL_TURNS_RAD` that
+    leaves the fewest of its contact configurations too close to the scene (ties: the
+    largest clearance); a segment no turn improves is left as it is."""
+    rot = w.rotations.copy()
+    notes = []
+    start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
+    for seg in segments:
+        idx = np.flatnonzero(w.segment == seg)
+        prev = idx[0] - 1
+        near = start
+        if prev >= 0:
+            q_prev, ok = _ik_chain(cell, w.positions_m[:prev + 1], rot[:prev + 1], tcp2flange, start)
+            near = q_prev[-1] if ok[-1] else start
+        best = None
+        for angle in (0.0,) + TOOL_TURNS_RAD:
+            r = w.rotations[idx] @ _rz(angle)
+            q, ok = _ik_chain(cell, w.positions_m[idx], r, tcp2flange, near)
+            if not ok.all():
+                continue
+            c, _, _ = cell.clearance(q, w.kind[idx] == CONTACT)
+            c = c - cell.model_error_m
+            score = (int((c < cfg.contact_clearance_m).sum()), -float(c.min()))
+            if best is None or score < best[0]:
+                best = (score, angle, r)
+        if best is not None and best[1] != 0.0:
+            rot[idx] = best[2]
+            notes.append(f"segment {seg} ({w.labels[seg] or 'pass'}): tool turned {math.degrees(best[1]):.0f} deg "
+                         "about its axis to keep the robot clear of the scene")
+    return Waypoints(w.positions_m, rot, w.speed_m_s, w.force_n, w.kind, w.segment, w.labels), notes
 
 
 @dataclass(frozen=True, eq=False)
@@ -493,6 +570,7 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     notes: list[str] = []
     base = w
     levels: dict[int, int] = {}
+    turned: set[int] = set()
     for _ in range(max_rounds):
         built, base_of, gap_of = _with_lifts(base, levels, tcp2flange, cell, cfg)
         joints = _joints(cell, built, tcp2flange, cfg)
@@ -504,6 +582,13 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
                 notes.append(f"{len(levels)} travel move(s) re-routed over the scene")
             return Repaired(built, joints, report, notes)
         in_contact = [int(i) for i in bad if report.contact_move[i]]
+        segs = sorted({int(built.segment[i]) for i in in_contact} - turned)
+        if segs:
+            base, more = _turn_passes(base, segs, tcp2flange, cell, cfg)
+            notes += more
+            turned |= set(segs)
+            levels = {}
+            continue
         if in_contact:
             keep = np.ones(len(base.positions_m), bool)
             for i in in_contact:
@@ -513,10 +598,14 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
                 c = (base.segment == seg) & (base.kind == CONTACT)
                 if (c & keep).sum() < 2:
                     first = next(i for i in in_contact if built.segment[i] == seg)
-                    raise CollisionError("collision check: " + _describe(built, report, first)
-                                         + "; no part of this pass is clear of the scene (refused)")
+                    why = _describe(built, report, first)
+                    if not _area_keeps_a_pass(base, keep, int(seg)):
+                        raise CollisionError(f"collision check: {why}; no part of this pass is clear of the "
+                                             "scene (refused)")
+                    notes.append(f"{why}: the pass is left out (the area's other passes are clear)")
             base, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
             notes += more
+            turned = set(range(len(base.labels)))   # the pieces keep their pass's turn
             if not len(base.positions_m):
                 raise CollisionError("collision check: " + _describe(built, report, in_contact[0])
                                      + "; no contact waypoint is left clear of the scene")

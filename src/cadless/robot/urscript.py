@@ -198,8 +198,8 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
         for k in rt:
             out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
         out.append("")
-    if home is not None:
-        out.append(f"  movej({home}, {jv})")
+    if home is not None:   # the home pose, in the configuration nearest to where the program ended
+        out.append(f"  movej(get_inverse_kin(get_forward_kin({home}), qnear=get_actual_joint_positions()), {jv})")
     out.append("  textmsg(\"cadless: done\")")
     out.append("end")
     return "\n".join(out) + "\n"

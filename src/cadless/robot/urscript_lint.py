@@ -49,6 +49,7 @@ KNOWN: dict[str, tuple[int, int, tuple[str, ...]]] = {
     "get_inverse_kin": (1, 7, ("x", "qnear", "maxPositionError", "maxOrientationError", "tcp")),
     "get_actual_joint_positions_history": (0, 1, ("steps",)),
     "get_actual_tcp_pose": (0, 0, ()),
+    "get_actual_joint_positions": (0, 0, ()),
     "pose_trans": (2, 2, ()),
     "sync": (0, 0, ()),
 }
