@@ -1,7 +1,13 @@
 """Command-line interface: argument parsing only; the work happens in the stages.
 
-Commands (contracts section 4): ``demo``, ``simulate``, ``run``, ``evaluate``.
-Every command prints a one-line error and exits non-zero on bad input.
+Commands (contracts section 4): ``demo``, ``simulate``, ``run``, ``evaluate``, ``plan``,
+``bench``, ``import``, ``capture``, ``calibrate``. Every command prints a one-line error and
+exits non-zero on bad input (2 bad input, 1 a stage failed, 3 a bug).
+
+The choices of ``--poses``, ``--format``, ``--extract``, ``--align``, ``--cad-unit``,
+``--sensor``, the textures, ``--mount``, ``--mode`` and ``--depth-encoding`` come from the
+registries (:class:`_Choices`). A command's modules are imported when it runs (start-up:
+``cadless run`` starts decoding frames before it imports Open3D).
 """
 
 from __future__ import annotations
@@ -12,15 +18,17 @@ import json
 import logging
 import sys
 import threading
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cadless import __version__
 from cadless.errors import CadlessError, InputError
-from cadless.plausibility import CHECKS
-from cadless.poses.source import POSE_SOURCES
-from cadless.safeio import bound_message
 from cadless.liberrors import clean_library_message, library_errors
+from cadless.plausibility import CHECKS
+from cadless.safeio import bound_message
 
 log = logging.getLogger("cadless")
 
@@ -115,6 +123,98 @@ def _one_line(exc: BaseException) -> str:
     return bound_message(text)
 
 
+class _Choices(Sequence[str]):
+    """``choices`` of an option read from a registry when first needed (argparse checks a value
+    or prints the usage), so that a command imports only the registries it uses."""
+
+    def __init__(self, names: Callable[[], Iterable[str]]):
+        self._names, self._list = names, None
+
+    def _get(self) -> list[str]:
+        if self._list is None:
+            self._list = list(self._names())
+        return self._list
+
+    def __getitem__(self, i):  # noqa: ANN001, ANN204 - Sequence protocol
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._get())
+
+    def __contains__(self, value: object) -> bool:
+        return value in self._get()
+
+
+# The registries behind the choices (start-up: each is imported when its option is used).
+def _pose_sources() -> Iterable[str]:
+    from cadless.poses.source import POSE_SOURCES
+
+    return POSE_SOURCES
+
+
+def _formats() -> Iterable[str]:
+    from cadless.scan.importers import READERS
+
+    return READERS
+
+
+def _extraction_modes() -> Iterable[str]:
+    from cadless.segment.workpiece import EXTRACTION_MODES
+
+    return EXTRACTION_MODES
+
+
+def _alignments() -> Iterable[str]:
+    from cadless.evaluate.distance import ALIGN_METHODS
+
+    return ("auto", *ALIGN_METHODS)
+
+
+def _cad_units() -> Iterable[str]:
+    from cadless.evaluate.units import CAD_UNIT_CHOICES
+
+    return CAD_UNIT_CHOICES
+
+
+def _sensors() -> Iterable[str]:
+    from cadless.scan.sensor import SENSORS
+
+    return SENSORS
+
+
+def _textures() -> Iterable[str]:
+    from cadless.scan.textures import TEXTURE_KINDS
+
+    return TEXTURE_KINDS
+
+
+def _mounts() -> Iterable[str]:
+    from cadless.scan.randomize import MOUNTS
+
+    return MOUNTS
+
+
+def _capture_modes() -> Iterable[str]:
+    from cadless.scan.capture import MODES
+
+    return MODES
+
+
+def _export_formats() -> Iterable[str]:
+    from cadless.robot.exporters import EXPORT_FORMATS
+
+    return EXPORT_FORMATS
+
+
+def _depth_encodings() -> Iterable[str]:
+    from cadless.scan.importers.frame_folder import DEPTH_ENCODINGS
+
+    return DEPTH_ENCODINGS
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cadless", description=(
         "From an RGB-D scan on a robot to a force-controlled robot program, with no CAD model: scan (or "
@@ -127,7 +227,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="log more on stderr: -v progress and warnings, -vv debug (default: errors only)")
     p.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     sub = p.add_subparsers(title="commands", metavar="COMMAND")
+    for add in (_demo_parser, _simulate_parser, _run_parser, _evaluate_parser, _bench_parser, _plan_parser,
+                _view_parsers, _device_parsers):
+        add(sub)
+    return p
 
+
+def _demo_parser(sub: Any) -> None:
     d = sub.add_parser("demo", help="the whole job on the built-in simulated cell", description=(
         "Simulate the papers' 127 x 99 x 40 mm box on a table scanned by a UR5e with a RealSense D415 "
         "(stop-and-go views, realistic sensor and robot errors), reconstruct it from the robot poses, plan a "
@@ -145,6 +251,8 @@ def _parser() -> argparse.ArgumentParser:
     _overwrite_arg(d, "replace an existing DIR and DIR-scan")
     d.set_defaults(func=_cmd_demo)
 
+
+def _simulate_parser(sub: Any) -> None:
     s = sub.add_parser("simulate", help="write a scan folder from the simulated cell", description=(
         "Render a scan folder (contracts section 1: scan.json, colour and depth PNGs) of a simulated UR5e + "
         "RGB-D camera cell, with the ground truth in OUT_SCAN/truth/ (the true surface and every simulated "
@@ -153,6 +261,8 @@ def _parser() -> argparse.ArgumentParser:
     _simulate_args(s)
     s.set_defaults(func=_cmd_simulate)
 
+
+def _run_parser(sub: Any) -> None:
     r = sub.add_parser("run", help="reconstruct a scan and plan the program: model, workpiece, trajectory, report",
                        description=(
         "Fuse the scan's frames into a coloured mesh (camera poses from the robot, odometry or both), find the "
@@ -165,7 +275,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--job", metavar="JOB.yaml",
                    help="job file: areas, path, process, tool, limits (docs/jobs.md; default: the centre of the "
                         "top face, 60 x 40 mm, zigzag 5 mm stepover, 20 mm/s, 10 N)")
-    r.add_argument("--poses", default=None, choices=list(POSE_SOURCES),
+    r.add_argument("--poses", default=None, choices=_Choices(_pose_sources),
                    help="camera pose source (default: auto: hybrid where every frame has a robot pose and the "
                         "images pin the calibration down, else robot; odometry when only frame 0 has a pose)")
     r.add_argument("--config", metavar="CONFIG.yaml",
@@ -174,7 +284,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--voxel-mm", type=float, help="TSDF voxel size in mm (default: derived from the scan's range, "
                                                    "noise and sample spacing; 1.3 for the D415 in the papers' cell)")
     r.add_argument("--seed", type=int, help="seed of RANSAC and the subsampling (default: 0, or the --config's)")
-    r.add_argument("--extract", choices=["auto", "table", "scene"],
+    r.add_argument("--extract", choices=_Choices(_extraction_modes),
                    help="auto (default): table mode when the views show a table, else scene mode; table: a "
                         "part on a table; scene: no table (shelf bin, room), keep the largest cluster in the "
                         "working area")
@@ -183,6 +293,8 @@ def _parser() -> argparse.ArgumentParser:
     _live_args(r)
     r.set_defaults(func=_cmd_run)
 
+
+def _evaluate_parser(sub: Any) -> None:
     e = sub.add_parser("evaluate", help="measure a run: distance to the true surface or CAD, touch-stop, force",
                        description=(
         "Fill metrics.json accuracy: distance of the workpiece to the true surface (--truth) or a CAD model "
@@ -197,16 +309,18 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--cad2base", metavar="FILE",
                    help="4x4 matrix (text or JSON, metres) placing the CAD in the base frame (default: the CAD is "
                         "already in the base frame)")
-    e.add_argument("--align", default="auto", choices=["auto", "none", "bbox", "icp", "global"],
+    e.add_argument("--align", default="auto", choices=_Choices(_alignments),
                    help="alignment before measuring (default auto: none when the CAD is in the base frame or placed "
                         "by --cad2base, else global registration + ICP; an ICP/global alignment that is not "
                         "credible is an error)")
-    e.add_argument("--cad-unit", default="auto", choices=["auto", "m", "mm"],
+    e.add_argument("--cad-unit", default="auto", choices=_Choices(_cad_units),
                    help="length unit of the --cad file (default auto: from its size against the reconstruction)")
     e.add_argument("--no-execution", action="store_true",
                    help="skip the force-controlled execution in MuJoCo (touch-stop only)")
     e.set_defaults(func=_cmd_evaluate)
 
+
+def _bench_parser(sub: Any) -> None:
     bn = sub.add_parser("bench", help="benchmarks: the papers' Table 1 + the straightforward baseline",
                         description=(
         "Time and measure the papers' Table 1 cases (robot poses with 5 and 8 views, odometry with 100 images) "
@@ -216,10 +330,6 @@ def _parser() -> argparse.ArgumentParser:
 
     _bench_arguments(bn)
     bn.set_defaults(func=_cmd_bench)
-    _plan_parser(sub)
-    _view_parsers(sub)
-    _device_parsers(sub)
-    return p
 
 
 def _simulate_args(s: argparse.ArgumentParser) -> None:
@@ -239,15 +349,15 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--errors", choices=["none", "mild", "moderate", "harsh"],
                    help="hand-eye, depth-scale and robot errors (mild = the d415 preset's, harsh = harsh's; "
                         "default: the --preset's)")
-    s.add_argument("--sensor", choices=["d415", "d435", "kinect"], help="depth camera (default: d415)")
+    s.add_argument("--sensor", choices=_Choices(_sensors), help="depth camera (default: d415)")
     s.add_argument("--resolution", default=None,
                    help="WxH mode of the sensor (d415: 1280x720 (default) or 848x480; d435: 848x480 or "
                         "1280x720; kinect: 640x480)")
     s.add_argument("--depth-unit-mm", type=float, choices=[0.1, 1.0],
                    help="depth image unit, mm: 0.1 (default, close-range D415 set-up) or 1 (the SDK default)")
-    s.add_argument("--texture", choices=["none", "low_contrast", "checker", "stripes", "wood", "speckle"],
+    s.add_argument("--texture", choices=_Choices(_textures),
                    help="table texture (default: wood)")
-    s.add_argument("--part-texture", choices=["none", "low_contrast", "checker", "stripes", "wood", "speckle"],
+    s.add_argument("--part-texture", choices=_Choices(_textures),
                    help="workpiece texture (default: none, uniform metal grey)")
     s.add_argument("--texture-period-mm", type=float, help="period of a checker/stripes texture, mm (default: 30)")
     s.add_argument("--lighting", choices=["lens", "lens+room"], help="light by the lens only (default) or a room lamp too")
@@ -258,7 +368,7 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
                         "the --path)")
     s.add_argument("--calibration-views", action="store_true",
                    help="add views that make the hand-eye and depth scale observable (stop-and-go)")
-    s.add_argument("--mount", choices=["along", "tilted", "sideways"],
+    s.add_argument("--mount", choices=_Choices(_mounts),
                    help="camera mount on the flange: along its axis, tilted 30 deg, or looking sideways "
                         "(default: along)")
     s.add_argument("--standoff-mm", type=float,
@@ -400,7 +510,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from cadless.evaluate.distance import evaluate_output, read_matrix_file
+    from cadless.evaluate.distance import evaluate_output
+    from cadless.jsonio import read_matrix_file
 
     cad2base = read_matrix_file(args.cad2base) if args.cad2base else None
     if args.cad2base and not args.cad:
@@ -420,17 +531,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _evaluate_camera_poses(out: Path, truth: Path) -> None:
     """ATE / RPE of the run's poses.json against the true camera poses, into metrics.json."""
     from cadless.evaluate.trajectory_error import evaluate_poses, pose_accuracy_line
-    from cadless.jsonio import read_json
+    from cadless.metrics import update_metrics
 
     res = evaluate_poses(out, truth)
     if res is None:
         return
     print(pose_accuracy_line(res))
-    m = read_json(out / "metrics.json")
-    m["pose_accuracy"] = res
-    tmp = out / ".metrics.json.tmp"
-    tmp.write_text(json.dumps(m, indent=1))
-    tmp.replace(out / "metrics.json")
+    update_metrics(out / "metrics.json", pose_accuracy=res)
 
 
 def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, Any] | None:
@@ -524,10 +631,10 @@ def _device_parsers(sub: Any) -> None:
         "camera-to-world poses become flange2base with an identity cam2flange (docs/inputs/)."))
     i.add_argument("src", metavar="SRC", help="the dataset's folder or the recording file")
     i.add_argument("out", metavar="OUT_SCAN", help="scan folder to write")
-    i.add_argument("--format", required=True, choices=["3dmatch", "apc2016", "open3d", "bag", "tum"],
+    i.add_argument("--format", required=True, choices=_Choices(_formats),
                    help="layout of SRC (required)")
     i.add_argument("--depth-scale", type=float, help="depth units per metre (default: the format's)")
-    i.add_argument("--depth-encoding", default="auto", choices=["auto", "plain", "apc"],
+    i.add_argument("--depth-encoding", default="auto", choices=_Choices(_depth_encodings),
                    help="frame-XXXXXX folders (3dmatch, apc2016): how depth is stored (default auto: detected; "
                         "apc: 0.1 mm circularly shifted by 3 bits)")
     i.add_argument("--stride", type=int, default=1, help="keep every N-th frame (default: 1, every frame)")
@@ -542,7 +649,7 @@ def _device_parsers(sub: Any) -> None:
         "realsense and ur (docs/inputs/capture.md). Watch it live with `cadless run OUT_SCAN --out OUT "
         "--view` afterwards."))
     c.add_argument("out", metavar="OUT_SCAN", help="scan folder to write")
-    c.add_argument("--mode", default="stop-and-go", choices=["stop-and-go", "continuous", "free"],
+    c.add_argument("--mode", default="stop-and-go", choices=_Choices(_capture_modes),
                    help="stop-and-go: a frame at each robot stop; continuous: poses matched by timestamp; "
                         "free: no robot (default: stop-and-go)")
     c.add_argument("--robot", metavar="HOST", help="UR controller address for RTDE (required unless --mode free)")
@@ -597,23 +704,32 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def _cmd_capture(args: argparse.Namespace) -> int:
+    from cadless.jsonio import read_matrix_file
     from cadless.outdir import check_overwrite
-    from cadless.scan.capture import capture_from_options
+    from cadless.scan.capture import CaptureConfig, CaptureOptions, capture, parse_resolution, parse_tcp_offset
 
     check_overwrite(args.out, args.overwrite, "scan folder")
-    out = capture_from_options(args)
+    w, h = parse_resolution(args.resolution)
+    cfg = CaptureConfig(mode=args.mode, width=w, height=h, fps=args.fps, preset=args.preset, serial=args.serial,
+                        views=args.views, frames=args.frames).check()
+    cam2flange = read_matrix_file(args.cam2flange) if args.cam2flange else np.eye(4)
+    out = capture(CaptureOptions(args.out, cfg, args.robot, parse_tcp_offset(args.tcp_offset), cam2flange))
     print(f"scan written: {out}")
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from cadless.poses.calibrate import calibrate_from_options
+    from cadless.poses.calibrate import TargetConfig, calibrate_scan_folder
 
     out = Path(args.out) if args.out else Path(args.folder) / "cam2flange.json"
     if out.exists() and not args.overwrite:
         raise InputError(f"{out}: exists; pass --overwrite to replace it")
     with library_errors("calibrate", "OpenCV", "check the target images, --target, --squares and --square-mm"):
-        report = calibrate_from_options(args)
+        target = TargetConfig(kind=args.target, squares_x=args.squares[0], squares_y=args.squares[1],
+                              square_m=args.square_mm * 1e-3,
+                              marker_m=None if args.marker_mm is None else args.marker_mm * 1e-3,
+                              dictionary=args.dictionary)
+        report = calibrate_scan_folder(args.folder, target, args.method.lower(), args.out, args.apply_to).summary()
     print(report)
     return 0
 
@@ -671,15 +787,13 @@ def _view_parsers(sub: Any) -> None:
                          "page to the network)")
     pk.set_defaults(func=_cmd_pick)
 
-    from cadless.robot.exporters import EXPORT_FORMATS
-
     ex = sub.add_parser(
         "export", help="write a run's trajectory as CSV, URScript or JSON",
         description="Convert OUT/trajectory.json to another format: csv (one row per waypoint, SI units: "
                     "segment, kind, x_m .. rz_rad, speed_m_s, force_n), urscript (the force-mode program for a "
                     "UR e-Series, as program.script) or json (trajectory.json itself, contracts section 2).")
     ex.add_argument("out", metavar="OUT", help="a run folder with trajectory.json")
-    ex.add_argument("--format", required=True, choices=list(EXPORT_FORMATS), help="output format (required)")
+    ex.add_argument("--format", required=True, choices=_Choices(_export_formats), help="output format (required)")
     ex.add_argument("--to", metavar="FILE",
                     help="where to write (default: OUT/trajectory.csv, OUT/program.script or stdout for json; "
                          "'-' for stdout)")
@@ -753,7 +867,7 @@ def _cmd_pick(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from cadless.robot.exporters import export_run
+    from cadless.export import export_run
 
     path = export_run(args.out, args.format, args.to)
     if path is not None:

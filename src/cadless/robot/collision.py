@@ -33,8 +33,7 @@ from cadless.errors import StageError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel
 from cadless.robot.frames import HOME_JOINTS_RAD, flange2base_from_tcp, tcp2base_matrices
-
-CONTACT, APPROACH, RETRACT = 0, 1, 2
+from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
 
 class CollisionError(StageError):
@@ -641,34 +640,26 @@ class CellScene:
     keepout_boxes_m: np.ndarray | None = None
 
 
-def waypoints_of(traj) -> Waypoints:
-    """The flat :class:`Waypoints` of a planned trajectory."""
-    w = traj.stacked()
-    return Waypoints(w["positions_m"], w["rotations"], w["speed_m_s"], w["force_n"], w["kind"].astype(np.int8),
-                     w["segment"].astype(np.int64), tuple(s.label for s in traj.segments))
+def waypoints_of(traj: Trajectory) -> Waypoints:
+    """The :class:`Waypoints` of a planned trajectory."""
+    return Waypoints(traj.positions_m, traj.rotations, traj.speed_m_s, traj.force_n, traj.kind.astype(np.int8),
+                     traj.segment.astype(np.int64), tuple(traj.labels))
 
 
-def trajectory_of(w: Waypoints, like):
-    """A trajectory of the planner's type with the waypoints of ``w`` (tcp2flange etc. of ``like``)."""
-    from dataclasses import replace
-
-    from cadless.toolpath.types import ToolPath
-
-    segs = []
-    for s, label in enumerate(w.labels):
-        idx = np.flatnonzero(w.segment == s)
-        segs.append(ToolPath(w.positions_m[idx], -w.rotations[idx][:, :, 2], w.speed_m_s[idx], w.force_n[idx],
-                             w.kind[idx], w.rotations[idx], label))
-    return replace(like, segments=tuple(segs))
+def trajectory_of(w: Waypoints, like: Trajectory) -> Trajectory:
+    """A :class:`cadless.trajectory.Trajectory` of ``w`` with the tool (``tcp2flange``,
+    payload) of ``like``."""
+    return Trajectory(w.positions_m, w.rotations, w.speed_m_s, w.force_n, w.kind, w.segment, like.tcp2flange,
+                      like.payload_kg, like.cog_m, w.labels)
 
 
-def repair_trajectory(traj, workpiece_points_m: np.ndarray, scene: CellScene | None = None,
-                      cfg: CollisionConfig = CollisionConfig()):
+def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None = None,
+                      cfg: CollisionConfig = CollisionConfig()) -> tuple[Trajectory, Repaired]:
     """Collision-check a planned trajectory and repair it (:func:`check_and_repair`).
 
     Parameters
     ----------
-    traj : the planner's trajectory (``tcp2flange``, segments of waypoints)
+    traj : cadless.trajectory.Trajectory
     workpiece_points_m : (N, 3) float64, metres, base frame
     scene : CellScene, optional
         Table, fused scene, camera and keep-out boxes; without it the table is the
@@ -677,8 +668,8 @@ def repair_trajectory(traj, workpiece_points_m: np.ndarray, scene: CellScene | N
 
     Returns
     -------
-    trajectory
-        Of the planner's type, with the repaired waypoints.
+    trajectory : cadless.trajectory.Trajectory
+        The repaired waypoints.
     repaired : Repaired
         Its joints, per-move clearance and the notes of what changed.
 

@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from cadless import __version__
-from cadless.geometry import matrix_to_rotvec
-from cadless.robot.frames import HOME_JOINTS_RAD, continuous_rotvecs
+from cadless.geometry import continuous_rotvecs, matrix_to_rotvec
+from cadless.robot.frames import HOME_JOINTS_RAD
 from cadless.robot.safety import SafetyLimits
-from cadless.toolpath.types import APPROACH, CONTACT, RETRACT, Trajectory
+from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
     """
     t = traj.tcp2flange
     tcp = _pose(t[:3, 3], t[:3, :3])
-    out = [f"# cadless {__version__}: force-controlled program, {len(traj.segments)} segment(s), "
+    out = [f"# cadless {__version__}: force-controlled program, {traj.n_segments} segment(s), "
            f"{len(traj)} waypoints",
            "# frame: UR base; poses p[x, y, z, rx, ry, rz] in metres and rotation vectors (radians)",
            f"# limits: force <= {_f(limits.max_force_n)} N, contact speed <= {_f(limits.max_speed_m_s)} m/s, "
@@ -126,80 +126,97 @@ def trajectory_to_urscript(traj: Trajectory, limits: SafetyLimits = SafetyLimits
            f"  set_payload({_f(traj.payload_kg)}, [{', '.join(_f(v) for v in traj.cog_m)}])",
            f"  force_mode_set_damping({_f(cfg.damping)})",
            f"  force_mode_set_gain_scaling({_f(cfg.gain_scaling)})",
-           "",
-           "  # Touch-stop: move along the unit direction d (base frame) at speed v until the tool",
-           "  # touches, at most max_travel metres; then go back to the first contact pose.",
-           "  def cadless_touch_stop(d, v, max_travel):",
-           "    local xd = [d[0] * v, d[1] * v, d[2] * v, 0, 0, 0]",
-           "    local t = 0",
-           "    local steps = 0",
-           "    while steps == 0:",
-           "      if t > max_travel / v:",
-           "        stopl(1.0)",
-           "        popup(\"cadless: no contact within the touch-stop travel\", title=\"cadless\", error=True, blocking=True)",
-           "        halt",
-           "      end",
-           "      speedl(xd, 0.5, 0.008)",
-           "      t = t + 0.008",
-           "      steps = tool_contact(xd)",
-           "    end",
-           "    stopl(3.0)",
-           "    movel(get_forward_kin(get_actual_joint_positions_history(steps)), a=0.1, v=v)",
-           "  end",
            ""]
+    out += _TOUCH_STOP
     home = None if cfg.home_joints_rad is None else "[" + ", ".join(_f(v) for v in cfg.home_joints_rad) + "]"
     jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
     if home is not None:
         out += ["  # safe home: every move of this program was collision-checked from and back to it",
                 f"  movej({home}, {jv})"]
-    first_move = True
-    for si, seg in enumerate(traj.segments):
-        c = np.flatnonzero(seg.kind == CONTACT)
-        if len(c) == 0:
-            continue
-        a = np.flatnonzero(seg.kind == APPROACH)
-        rt = np.flatnonzero(seg.kind == RETRACT)
-        p, rot = seg.positions_m, seg.rotations
-        rvs = continuous_rotvecs(rot)
-        force = float(seg.force_n[c].max())
-        first = c[0]
-        out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
-        out.append(f"  textmsg(\"cadless: segment {si}\")")
-        for k in a:   # over the scene when the travel was re-routed, then above the first contact
-            if first_move and home is not None:
-                out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={home}), {jv})")
-            else:
-                out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
-            first_move = False
-        dist = float(np.linalg.norm(p[first] - p[a[-1]])) if len(a) else 0.02
-        out.append("  sleep(0.2)")
-        out.append("  zero_ftsensor()")
-        z = rot[first][:, 2]
-        v_touch = min(float(seg.speed_m_s[first]), limits.max_approach_speed_m_s)
-        out.append(f"  cadless_touch_stop([{', '.join(_f(v) for v in z)}], {_f(v_touch)}, {_f(2 * dist)})")
-        lim = (f"[{_f(limits.max_deviation_m)}, {_f(limits.max_deviation_m)}, {_f(limits.max_approach_speed_m_s)}, "
-               f"{_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}]")
-
-        def fm(i: int) -> str:
-            return (f"  force_mode({_pose(p[i], rv=rvs[i])}, [0, 0, 1, 0, 0, 0], [0, 0, {_f(seg.force_n[i])}, 0, 0, 0], "
-                    f"2, {lim})")
-
-        out.append(fm(first))
-        task_z = z
-        radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
-        for k, i in enumerate(c[1:], start=1):
-            zi = rot[i][:, 2]
-            if math.acos(max(-1.0, min(1.0, float(zi @ task_z)))) > cfg.retask_rad:
-                out.append(fm(i))
-                task_z = zi
-            out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[i])}, "
-                       f"r={_f(radii[k])})")
-        out.append("  end_force_mode()")
-        for k in rt:
-            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
-        out.append("")
+    for si, seg in enumerate(traj.split()):
+        out += _segment(si, seg, limits, cfg, home if si == 0 else None)
     if home is not None:   # the home pose, in the configuration nearest to where the program ended
         out.append(f"  movej(get_inverse_kin(get_forward_kin({home}), qnear=get_actual_joint_positions()), {jv})")
     out.append("  textmsg(\"cadless: done\")")
     out.append("end")
     return "\n".join(out) + "\n"
+
+
+#: The touch-stop helper ``def`` of every program (URScript lines).
+_TOUCH_STOP = [
+    "  # Touch-stop: move along the unit direction d (base frame) at speed v until the tool",
+    "  # touches, at most max_travel metres; then go back to the first contact pose.",
+    "  def cadless_touch_stop(d, v, max_travel):",
+    "    local xd = [d[0] * v, d[1] * v, d[2] * v, 0, 0, 0]",
+    "    local t = 0",
+    "    local steps = 0",
+    "    while steps == 0:",
+    "      if t > max_travel / v:",
+    "        stopl(1.0)",
+    "        popup(\"cadless: no contact within the touch-stop travel\", title=\"cadless\", error=True, blocking=True)",
+    "        halt",
+    "      end",
+    "      speedl(xd, 0.5, 0.008)",
+    "      t = t + 0.008",
+    "      steps = tool_contact(xd)",
+    "    end",
+    "    stopl(3.0)",
+    "    movel(get_forward_kin(get_actual_joint_positions_history(steps)), a=0.1, v=v)",
+    "  end",
+    "",
+]
+
+
+def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig, home: str | None = None
+             ) -> list[str]:
+    """The program lines of segment ``si`` (a single-segment trajectory): approach (through
+    every approach waypoint: over the scene when the travel was re-routed), zero the sensor,
+    touch-stop, force mode along the contact waypoints, retract (through every retract
+    waypoint); none without contact. ``home``: the first approach is a ``movej`` to the
+    solution nearest to these joints (the program's first move, from home)."""
+    out: list[str] = []
+    c = np.flatnonzero(seg.kind == CONTACT)
+    if len(c) == 0:
+        return []
+    a = np.flatnonzero(seg.kind == APPROACH)
+    rt = np.flatnonzero(seg.kind == RETRACT)
+    p, rot = seg.positions_m, seg.rotations
+    rvs = continuous_rotvecs(rot)
+    force = float(seg.force_n[c].max())
+    first = c[0]
+    out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
+    out.append(f"  textmsg(\"cadless: segment {si}\")")
+    for j, k in enumerate(a):
+        if j == 0 and home is not None:
+            jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
+            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={home}), {jv})")
+        else:
+            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
+    dist = float(np.linalg.norm(p[first] - p[a[-1]])) if len(a) else 0.02
+    out.append("  sleep(0.2)")
+    out.append("  zero_ftsensor()")
+    z = rot[first][:, 2]
+    v_touch = min(float(seg.speed_m_s[first]), limits.max_approach_speed_m_s)
+    out.append(f"  cadless_touch_stop([{', '.join(_f(v) for v in z)}], {_f(v_touch)}, {_f(2 * dist)})")
+    lim = (f"[{_f(limits.max_deviation_m)}, {_f(limits.max_deviation_m)}, {_f(limits.max_approach_speed_m_s)}, "
+           f"{_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}, {_f(cfg.rotation_deviation_rad)}]")
+
+    def fm(i: int) -> str:
+        return (f"  force_mode({_pose(p[i], rv=rvs[i])}, [0, 0, 1, 0, 0, 0], [0, 0, {_f(seg.force_n[i])}, 0, 0, 0], "
+                f"2, {lim})")
+
+    out.append(fm(first))
+    task_z = z
+    radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
+    for k, i in enumerate(c[1:], start=1):
+        zi = rot[i][:, 2]
+        if math.acos(max(-1.0, min(1.0, float(zi @ task_z)))) > cfg.retask_rad:
+            out.append(fm(i))
+            task_z = zi
+        out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[i])}, "
+                   f"r={_f(radii[k])})")
+    out.append("  end_force_mode()")
+    for k in rt:
+        out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
+    out.append("")
+    return out

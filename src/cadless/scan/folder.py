@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from cadless.camera import MAX_IMAGE_PIXELS, CameraIntrinsics
 from cadless.errors import InputError, ScanFormatError
 from cadless.geometry import check_transform
 from cadless.jsonio import read_json
@@ -29,72 +30,11 @@ from cadless.safeio import short
 FORMAT = "cadless-scan"
 VERSION = 1
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-#: Largest image accepted, pixels (checked in ``scan.json`` and in every PNG header before
-#: anything is decoded): 16 MP is above every RGB-D camera's resolution (D415 colour
-#: 1920x1080, Azure Kinect colour 4096x3072, Zivid 2+ 2448x2048).
-MAX_IMAGE_PIXELS = 16 * 1024 * 1024
 #: Largest decoded scan (all colour and depth images, 5 bytes a pixel): 8 GiB, about 1,800
 #: frames at 1280x720 (use ``cadless import --stride`` for longer recordings).
 MAX_DECODED_BYTES = 8 << 30
 #: Most frames in one scan.
 MAX_FRAMES = 100_000
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics of the aligned colour+depth camera (pixels) and depth scale.
-
-    ``depth_scale`` is depth-image units per metre: metres = value / depth_scale.
-    """
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    depth_scale: float = 1000.0
-    model: str = "Intel RealSense D415"
-
-    def matrix(self) -> np.ndarray:
-        """The 3x3 intrinsic matrix K, float64."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    def to_json(self) -> dict[str, Any]:
-        return {"model": self.model, "width": self.width, "height": self.height, "fx": self.fx,
-                "fy": self.fy, "cx": self.cx, "cy": self.cy, "depth_scale": self.depth_scale}
-
-    @classmethod
-    def from_json(cls, d: Any, where: str = "scan.json camera") -> CameraIntrinsics:
-        """Parse and validate the ``camera`` object of ``scan.json``."""
-        if not isinstance(d, dict):
-            raise ScanFormatError(f"{where}: expected an object, got {type(d).__name__}")
-        vals: dict[str, Any] = {}
-        for key in ("width", "height"):
-            v = d.get(key)
-            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-                raise ScanFormatError(f"{where}.{key}: expected a positive integer, got {short(v)}")
-            vals[key] = v
-        if vals["width"] * vals["height"] > MAX_IMAGE_PIXELS:
-            raise ScanFormatError(f"{where}: {vals['width']}x{vals['height']} images are larger than the "
-                                  f"{MAX_IMAGE_PIXELS} pixels accepted")
-        for key in ("fx", "fy", "cx", "cy", "depth_scale"):
-            v = d.get(key, 1000.0 if key == "depth_scale" else None)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ScanFormatError(f"{where}.{key}: expected a finite number, got {short(v)}")
-            if key in ("fx", "fy", "depth_scale") and v <= 0:
-                raise ScanFormatError(f"{where}.{key}: expected a positive number, got {short(v)}")
-            if abs(v) > 1e7:
-                raise ScanFormatError(f"{where}.{key}: {v:g} is not a plausible pixel or unit value")
-            vals[key] = float(v)
-        return cls(model=str(d.get("model", "unknown")), **vals)
-
-    def scaled(self, factor: float) -> CameraIntrinsics:
-        """Intrinsics of the image resized by ``factor`` (e.g. 0.5 for half resolution)."""
-        w, h = int(round(self.width * factor)), int(round(self.height * factor))
-        sx, sy = w / self.width, h / self.height
-        return CameraIntrinsics(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
-                                (self.cy + 0.5) * sy - 0.5, self.depth_scale, self.model)
 
 
 @dataclass(frozen=True)
@@ -171,20 +111,7 @@ def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
         root = root.parent
     root = root.absolute()
     jpath = root / "scan.json"
-    if not root.is_dir():
-        raise ScanFormatError(f"{root}: scan folder does not exist")
-    if not jpath.exists():
-        raise ScanFormatError(f"{jpath}: missing (a scan folder needs scan.json)")
-    try:
-        doc = read_json(jpath, "missing (a scan folder needs scan.json)")
-    except InputError as exc:
-        raise ScanFormatError(str(exc)) from None
-    if not isinstance(doc, dict):
-        raise ScanFormatError(f"{jpath}: expected a JSON object at top level")
-    if doc.get("format", FORMAT) != FORMAT:
-        raise ScanFormatError(f"{jpath} format: expected {FORMAT!r}, got {doc.get('format')!r}")
-    if doc.get("version") != VERSION:
-        raise ScanFormatError(f"{jpath} version: expected {VERSION}, got {doc.get('version')!r}")
+    doc = _scan_document(root, jpath)
     camera = CameraIntrinsics.from_json(doc.get("camera"), f"{jpath} camera")
     hand_eye_given = doc.get("cam2flange") is not None
     try:
@@ -204,29 +131,7 @@ def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
         raise ScanFormatError(f"{jpath} frames: {len(frames_doc)} frames of {camera.width}x{camera.height} decode "
                               f"to {decoded / 2**30:.1f} GiB, more than the {MAX_DECODED_BYTES / 2**30:g} GiB "
                               f"(and {MAX_FRAMES} frames) accepted; keep every N-th frame (cadless import --stride)")
-    frames = []
-    for i, fd in enumerate(frames_doc):
-        where = f"{jpath} frames[{i}]"
-        if not isinstance(fd, dict):
-            raise ScanFormatError(f"{where}: expected an object")
-        color = _inside(root, fd.get("color"), f"{where}.color")
-        depth = _inside(root, fd.get("depth"), f"{where}.depth")
-        time_s = fd.get("time_s")
-        if time_s is not None and (isinstance(time_s, bool) or not isinstance(time_s, (int, float))
-                                   or not math.isfinite(time_s)):
-            raise ScanFormatError(f"{where}.time_s: expected a finite number, got {time_s!r}")
-        flange2base = None
-        joints = None
-        if fd.get("flange2base") is not None:
-            try:
-                flange2base = check_transform(fd["flange2base"], f"{where}.flange2base")
-            except ValueError as exc:
-                raise ScanFormatError(str(exc)) from None
-        elif fd.get("joints_rad") is not None:
-            joints = _joints(fd["joints_rad"], f"{where}.joints_rad")
-            flange2base = _forward_kinematics(robot_model, joints, f"{where}.joints_rad")
-        frames.append(ScanFrame(i, color, depth, None if time_s is None else float(time_s),
-                                flange2base, joints))
+    frames = [_scan_frame(root, i, fd, robot_model, f"{jpath} frames[{i}]") for i, fd in enumerate(frames_doc)]
     if frames[0].flange2base is None:
         raise ScanFormatError(f"{jpath} frames[0]: the first frame needs flange2base or joints_rad "
                               "(it anchors the scan in the robot base frame)")
@@ -237,6 +142,49 @@ def read_scan(path: str | os.PathLike, check_images: bool = True) -> Scan:
     meta = {k: v for k, v in doc.items()
             if k not in ("format", "version", "camera", "cam2flange", "robot", "frames")}
     return Scan(root, camera, cam2flange, tuple(frames), robot_model, meta, hand_eye_given)
+
+
+def _scan_document(root: Path, jpath: Path) -> dict[str, object]:
+    """``scan.json`` of the folder ``root``, checked to be a cadless scan of this version."""
+    if not root.is_dir():
+        raise ScanFormatError(f"{root}: scan folder does not exist")
+    if not jpath.exists():
+        raise ScanFormatError(f"{jpath}: missing (a scan folder needs scan.json)")
+    try:
+        doc = read_json(jpath, "missing (a scan folder needs scan.json)")
+    except InputError as exc:
+        raise ScanFormatError(str(exc)) from None
+    if not isinstance(doc, dict):
+        raise ScanFormatError(f"{jpath}: expected a JSON object at top level")
+    if doc.get("format", FORMAT) != FORMAT:
+        raise ScanFormatError(f"{jpath} format: expected {FORMAT!r}, got {doc.get('format')!r}")
+    if doc.get("version") != VERSION:
+        raise ScanFormatError(f"{jpath} version: expected {VERSION}, got {doc.get('version')!r}")
+    return doc
+
+
+def _scan_frame(root: Path, i: int, fd: object, robot_model: str | None, where: str) -> ScanFrame:
+    """Frame ``i`` of ``scan.json``: image paths inside ``root``, time, and the flange pose
+    (given, or from the joints by the robot's forward kinematics)."""
+    if not isinstance(fd, dict):
+        raise ScanFormatError(f"{where}: expected an object")
+    color = _inside(root, fd.get("color"), f"{where}.color")
+    depth = _inside(root, fd.get("depth"), f"{where}.depth")
+    time_s = fd.get("time_s")
+    if time_s is not None and (isinstance(time_s, bool) or not isinstance(time_s, (int, float))
+                               or not math.isfinite(time_s)):
+        raise ScanFormatError(f"{where}.time_s: expected a finite number, got {time_s!r}")
+    flange2base = None
+    joints = None
+    if fd.get("flange2base") is not None:
+        try:
+            flange2base = check_transform(fd["flange2base"], f"{where}.flange2base")
+        except ValueError as exc:
+            raise ScanFormatError(str(exc)) from None
+    elif fd.get("joints_rad") is not None:
+        joints = _joints(fd["joints_rad"], f"{where}.joints_rad")
+        flange2base = _forward_kinematics(robot_model, joints, f"{where}.joints_rad")
+    return ScanFrame(i, color, depth, None if time_s is None else float(time_s), flange2base, joints)
 
 
 def load_frame(scan: Scan, index: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,11 +1,11 @@
-"""Area selectors: which part of the workpiece to work.
+"""The built-in area selectors: which part of the workpiece to work.
 
 A selector maps the extracted workpiece (a :class:`~cadless.surface.PointSet` in the base
-frame) and an :class:`~cadless.toolpath.job.AreaSpec` to a list of :class:`Region` (one
-per separate piece: a face, a coloured spot, an edge polyline). Adding a mode is one new
-entry in :data:`SELECTORS`. A selector that finds nothing raises
-:class:`~cadless.errors.EmptyRegionError` naming the mode, its parameters and what it
-found instead.
+frame) and an :class:`~cadless.jobspec.AreaSpec` to a list of
+:class:`~cadless.select.types.Region` (one per separate piece: a face, a coloured spot, an
+edge polyline). :mod:`cadless.select.modes` bundles each with the reader of its job-file
+keys and its description (:data:`cadless.select.modes.BUILTIN`). A selector that finds nothing raises :class:`~cadless.errors.EmptyRegionError` naming the
+mode, its parameters and what it found instead.
 
 Face semantics (contracts section 5): ``top`` has its outward normal within
 ``top_tolerance`` of base +z; ``front`` is the side face whose outward normal points most
@@ -18,50 +18,28 @@ of the sector's dominant normal.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
 from cadless.errors import EmptyRegionError
+from cadless.jobspec import AreaSpec
 from cadless.segment.filters import cluster_labels
 from cadless.select import drawn
 from cadless.select.color import delta_e, srgb_to_lab
+from cadless.select.types import Region
+from cadless.spatial import KDTree
 from cadless.surface import PointSet
-from cadless.toolpath.job import AreaSpec
 
 #: Cell of the connected-component clustering of selected points, metres.
 CLUSTER_CELL_M = 0.003
 #: Smallest piece (points) a face or spot selection keeps.
 MIN_REGION_POINTS = 20
-
-
-@dataclass(frozen=True, eq=False)
-class Region:
-    """A selected piece of the workpiece surface.
-
-    Attributes
-    ----------
-    points : PointSet
-        Selected surface points (base frame, metres) with outward normals and colours.
-    label : str
-        ``"center"``, ``"face front"``, ``"color[1]"``, ``"edges[3]"``, for messages.
-    polyline_m : (K, 3) float64 or None
-        For edges: the ordered points along the edge (base frame, metres).
-    """
-
-    points: PointSet
-    label: str
-    polyline_m: np.ndarray | None = None
-
-    @property
-    def mean_normal(self) -> np.ndarray:
-        n = self.points.normals.mean(axis=0)
-        return n / max(np.linalg.norm(n), 1e-12)
-
-
-class Selector(Protocol):
-    def __call__(self, workpiece: PointSet, spec: AreaSpec) -> list[Region]: ...
+#: Faces of ``face`` mode (contracts section 5).
+FACES = ("top", "front", "back", "left", "right")
+#: Largest neighbourhood of the edge score, mm: the score averages normals over it (the
+#: default 4 mm is about 3 voxels); a radius of several centimetres spans whole faces of a
+#: small part and makes the neighbour search quadratic in the points.
+MAX_EDGE_RADIUS_MM = 20.0
 
 
 def top_mask(normals: np.ndarray, tolerance_rad: float) -> np.ndarray:
@@ -201,8 +179,6 @@ def select_color(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
 
 
 def _point_area_m2(workpiece: PointSet) -> float:
-    from cadless.o3d_adapter import KDTree
-
     sample = workpiece.points_m[:: max(1, len(workpiece) // 2000)]
     d, _ = KDTree(workpiece.points_m).query(sample, k=2)
     return float(np.median(d[:, 1]) ** 2)
@@ -243,6 +219,7 @@ def select_box(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
 
 def select_edges(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
     """Edges: strong change of neighbouring normals, as ordered polylines (one region each)."""
+    # start-up: select.edges imports scipy.sparse.csgraph (0.4 s), needed by the edges mode only
     from cadless.select.edges import edge_polylines_cached
 
     lines, n_edge = edge_polylines_cached(workpiece, spec.angle_rad, spec.radius_m, spec.min_length_m)
@@ -250,11 +227,9 @@ def select_edges(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
         raise EmptyRegionError(f"area {spec.describe()}: no edge polyline of at least "
                                f"{spec.min_length_m * 1e3:.0f} mm ({n_edge} points where neighbouring normals "
                                f"differ by {math.degrees(spec.angle_rad):.0f} deg or more)")
-    from scipy.spatial import cKDTree
-
     if spec.near_m is not None:
         lines = [_nearest_line(lines, np.asarray(spec.near_m), spec)]
-    tree = cKDTree(workpiece.points_m)
+    tree = KDTree(workpiece.points_m)
     regions = []
     for k, line in enumerate(lines):
         near = np.unique(np.concatenate(tree.query_ball_point(line, spec.radius_m)))
@@ -276,7 +251,7 @@ def _nearest_line(lines: list[np.ndarray], near_m: np.ndarray, spec: AreaSpec) -
 def select_polygon(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
     """The points inside a drawn outline (a lasso), facing its way (:func:`drawn.polygon_mask`)."""
     mask = drawn.polygon_mask(workpiece.points_m, workpiece.normals, np.asarray(spec.points_m),
-                        None if spec.normal is None else np.asarray(spec.normal), spec.normal_tolerance_rad)
+                              None if spec.normal is None else np.asarray(spec.normal), spec.normal_tolerance_rad)
     mask = _largest_piece(workpiece, mask)
     if mask.sum() < MIN_REGION_POINTS:
         raise EmptyRegionError(f"area {spec.describe()}: only {int(mask.sum())} workpiece points inside the outline "
@@ -306,36 +281,7 @@ def select_region(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
 
 def select_polyline(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
     """A drawn polyline to follow: the densified line and the surface points along it."""
-    from scipy.spatial import cKDTree  # as in select_edges
-
     line = drawn.polyline_on_surface(workpiece.points_m, np.asarray(spec.points_m), f"area {spec.describe()}")
-    near = cKDTree(workpiece.points_m).query_ball_point(line, spec.radius_m)
+    near = KDTree(workpiece.points_m).query_ball_point(line, spec.radius_m)
     idx = np.unique(np.concatenate([np.asarray(i, dtype=np.int64) for i in near]))
     return [Region(workpiece.subset(idx), spec.label, line)]
-
-
-#: Area modes (contracts section 5, and the drawn ones of ``cadless pick``); a new mode is
-#: one new entry.
-SELECTORS: dict[str, Selector] = {
-    "center": select_center,
-    "face": select_face,
-    "edges": select_edges,
-    "color": select_color,
-    "box": select_box,
-    "polygon": select_polygon,
-    "region": select_region,
-    "polyline": select_polyline,
-}
-
-
-def select_regions(workpiece: PointSet, spec: AreaSpec) -> list[Region]:
-    """Run the selector of ``spec.mode`` (an :class:`~cadless.toolpath.job.AreaSpec`).
-
-    Raises
-    ------
-    EmptyRegionError
-        When nothing matches; the message names the mode, its parameters and what was found.
-    """
-    if len(workpiece) == 0:
-        raise EmptyRegionError(f"area {spec.describe()}: the workpiece has no points")
-    return SELECTORS[spec.mode](workpiece, spec)
