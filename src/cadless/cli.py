@@ -317,6 +317,9 @@ def _evaluate_parser(sub: Any) -> None:
                    help="length unit of the --cad file (default auto: from its size against the reconstruction)")
     e.add_argument("--no-execution", action="store_true",
                    help="skip the force-controlled execution in MuJoCo (touch-stop only)")
+    e.add_argument("--warn-only", action="store_true",
+                   help="report a failed verdict (peak force above limits.max_force_n, force outside +-50 %% of "
+                        "the setpoint) as a warning and exit 0 (default: exit 1)")
     e.set_defaults(func=_cmd_evaluate)
 
 
@@ -524,7 +527,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     print(_accuracy_line(acc))
     if args.truth is not None:
         _evaluate_camera_poses(Path(args.out), Path(args.truth))
-    _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
+    res = _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
+    problems = ((res or {}).get("force") or {}).get("verdict", {}).get("problems", [])
+    for line in problems:
+        print(f"{'WARNING' if args.warn_only else 'FAILED'}: {line}", file=sys.stderr)
+    if problems and not args.warn_only:
+        print(f"cadless: evaluate: {len(problems)} verdict(s) failed (see above and the report; --warn-only "
+              "reports them without failing)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -555,7 +565,8 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
         print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
               f"max {ta['max'] * 1e3:.3f} mm")
         for r in (res["force"] or {}).get("runs", []):
-            print(f"force {r['setpoint_n']:g} N: mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, contact lost "
+            print(f"force {r['setpoint_n']:g} N: mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, peak "
+                  f"{r['max_n']:.1f} N, outside +-50 % {100 * r.get('outside_band_fraction', 0):.1f} %, contact lost "
                   f"{100 * r['contact_lost_path_fraction']:.1f} % of the path "
                   f"({r['execution']['real_time_factor']:.1f}x real time)")
     print(f"report: {write_report(out, truth_dir=truth)}")

@@ -37,9 +37,38 @@ class ForceKpiConfig:
     ----------
     contact_lost_n : float, newtons
         Without a physical contact flag in the log: force below this counts as lost.
+    band_fraction : float
+        The force band around the setpoint (0.5: +-50 %) of the verdicts.
+    max_outside_fraction : float
+        Share of the following phase the force may spend outside the band before the
+        verdict fails (noise spikes of a few samples do not).
     """
 
     contact_lost_n: float = 0.2
+    band_fraction: float = 0.5
+    max_outside_fraction: float = 0.05
+
+
+def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
+                   cfg: ForceKpiConfig = ForceKpiConfig()) -> list[str]:
+    """What a user must not miss in a force sweep: one line per failed check.
+
+    A run fails when its peak force exceeds ``max_force_n`` (the job's
+    ``limits.max_force_n``), or when the force lies outside ``+-band_fraction`` of the
+    setpoint for more than ``max_outside_fraction`` of the following phase (touch-down and
+    settling excluded).
+    """
+    out = []
+    for r in runs:
+        sp = r["setpoint_n"]
+        if r["max_n"] > max_force_n:
+            out.append(f"force {sp:g} N: peak {r['max_n']:.1f} N exceeds the limit {max_force_n:g} N "
+                       "(limits.max_force_n)")
+        frac = r.get("outside_band_fraction", 0.0)
+        if frac > cfg.max_outside_fraction:
+            out.append(f"force {sp:g} N: outside {sp * (1 - cfg.band_fraction):.1f}..{sp * (1 + cfg.band_fraction):.1f} N "
+                       f"for {100 * frac:.1f} % of the contact path (more than {100 * cfg.max_outside_fraction:g} %)")
+    return out
 
 
 def force_kpis(log_: Any, cfg: ForceKpiConfig = ForceKpiConfig()) -> dict[str, Any]:
@@ -78,7 +107,9 @@ def force_kpis(log_: Any, cfg: ForceKpiConfig = ForceKpiConfig()) -> dict[str, A
     path = float(ds.sum())
     lost_path = float(ds[~touching].sum()) / path if path > 0 else float(np.mean(~touching))
     t = np.asarray(log_.time_s)[fol]
+    outside = np.abs(f - sp) > cfg.band_fraction * np.maximum(sp, 1e-9)
     return {"setpoint_n": float(np.median(sp)), "mean_n": float(f.mean()), "std_n": float(f.std()),
+            "outside_band_fraction": float(np.mean(outside)), "band_fraction": cfg.band_fraction,
             "min_n": float(f.min()), "max_n": float(f.max()), "mean_error_n": float(f.mean() - np.median(sp)),
             "contact_lost_time_fraction": float(np.mean(~touching)), "contact_lost_path_fraction": lost_path,
             "duration_s": float(len(t) * np.median(np.diff(log_.time_s))) if len(log_.time_s) > 1 else 0.0,
@@ -191,12 +222,30 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
     runs = force_sweep(backend, traj, setpoints_n, progress=progress)
+    max_force_n = _job_max_force_n(Path(out_dir))
+    problems = force_verdicts([k for k, _ in runs], max_force_n)
+    for line in problems:
+        log.warning("%s", line)
     report = {"backend": backend.name, "trajectory_setpoint_n": own,
               "runs": [k for k, _ in runs],
+              "verdict": {"ok": not problems, "problems": problems, "max_force_n": max_force_n,
+                          "band_fraction": ForceKpiConfig().band_fraction},
               "definition": "over the following of the contact waypoints (after touch-down and settling); "
                             "contact lost = no physical tip contact"}
     curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}
     return report, curves
+
+
+def _job_max_force_n(out: Path) -> float:
+    """The run's ``limits.max_force_n`` (its ``config.yaml``), or the default limit."""
+    from cadless.robot.safety import SafetyLimits
+
+    try:
+        from cadless.config import load_run_config
+
+        return float(load_run_config(out / "config.yaml").job.plan_job().limits.max_force_n)
+    except (InputError, OSError, AttributeError):
+        return float(SafetyLimits().max_force_n)
 
 
 def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike, execution: bool = True,
