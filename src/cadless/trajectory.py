@@ -86,6 +86,7 @@ class Trajectory:
     payload_kg: float = 0.0
     cog_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     labels: tuple[str, ...] = ()
+    clearance_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.positions_m)
@@ -95,6 +96,8 @@ class Trajectory:
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=np.float64).reshape(n))
         object.__setattr__(self, "kind", np.asarray(self.kind).astype(np.int8).reshape(n))
         object.__setattr__(self, "segment", np.asarray(self.segment).astype(np.int64).reshape(n))
+        if self.clearance_m is not None:
+            object.__setattr__(self, "clearance_m", np.asarray(self.clearance_m, dtype=np.float64).reshape(n))
         if not self.labels:
             count = int(self.segment.max()) + 1 if n else 0
             object.__setattr__(self, "labels", ("",) * count)
@@ -146,7 +149,8 @@ class Trajectory:
         seg = np.zeros(len(index), np.int64) if labels is not None and len(labels) == 1 else self.segment[index]
         return Trajectory(self.positions_m[index], self.rotations[index], self.speed_m_s[index],
                           self.force_n[index], self.kind[index], seg, self.tcp2flange, self.payload_kg,
-                          self.cog_m, self.labels if labels is None else labels)
+                          self.cog_m, self.labels if labels is None else labels,
+                          None if self.clearance_m is None else self.clearance_m[index])
 
     @property
     def label(self) -> str:
@@ -186,6 +190,9 @@ def trajectory_to_json(traj: Trajectory) -> str:
             "speed_m_s": rounded(traj.speed_m_s[i]), "force_n": rounded(traj.force_n[i], 6),
             "segment": int(traj.segment[i]), "kind": KIND_NAMES[int(traj.kind[i])]}
            for i in range(len(traj))]
+    if traj.clearance_m is not None:   # issue 14: clearance of the move that ends at each waypoint
+        for w, c in zip(wps, traj.clearance_m):
+            w["clearance_m"] = rounded(min(c, 1.0), 6) if np.isfinite(c) else None
     lengths = traj.contact_length_m()
     doc = {"format": TRAJECTORY_FORMAT, "version": TRAJECTORY_VERSION, "frame": "base",
            "tcp2flange": [[rounded(v) for v in row] for row in traj.tcp2flange],

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from cadless.outdir import write_atomic
+from cadless.report.clearance import clearance_section
 from cadless.report.figures import colour_bar, error_colors, hex_colors, histogram_plot, line_plot
 from cadless.report.poses import poses_section
 from cadless.report.viewer import VIEWER_JS
@@ -194,6 +195,7 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
     parts += poses_section(metrics)
     parts += _execution_figures(ta, fo)
     parts += _view_section(model_points, model_colors, workpiece_points, trajectory_points, trajectory, cfg, gen)
+    parts += clearance_section((metrics.get("planning") or {}).get("motion"), ev.get("waypoints"))
     if acc:
         parts += _accuracy_section(acc, cad_samples, cad_sample_error_m, cfg, gen)
     if ta and ev.get("touch"):
@@ -345,6 +347,12 @@ def _force_section(fo: dict[str, Any], fcur: dict[str, Any]) -> list[str]:
                           f"{100 * r['contact_lost_time_fraction']:.2f}",
                           f"{r.get('execution', {}).get('real_time_factor', float('nan')):.1f}x"]
                          for r in fo.get("runs", [])]))
+    verdict = fo.get("verdict") or {}
+    for line in verdict.get("problems", []):
+        parts.append(f"<p class='warn'><b>FAILED:</b> {html.escape(line)}</p>")
+    if verdict.get("ok"):
+        parts.append(f"<p class='note'>Verdict: every run stays within the force limit ({verdict.get('max_force_n')} N) "
+                     "and within +-50 % of its setpoint after touch-down.</p>")
     return parts
 
 
@@ -473,6 +481,8 @@ def write_report(out_dir: str | os.PathLike, target: str | os.PathLike | None = 
             log.warning("report: trajectory not shown (%s)", exc)
     if evaluation is None and (out / "evaluation.json").is_file():
         evaluation = json.loads((out / "evaluation.json").read_text())
+    if traj is not None:   # the per-waypoint clearance of the plan (issue 14), as the file holds it
+        evaluation = {**(evaluation or {}), "waypoints": json.loads((out / "trajectory.json").read_text())["waypoints"]}
     cad_s = cad_e = None
     if truth_dir is not None and wp is not None and metrics.get("accuracy"):
         cad_s, cad_e = _cad_colour_map(wp, Path(truth_dir), metrics["accuracy"])

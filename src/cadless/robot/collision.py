@@ -133,6 +133,10 @@ class MoveReport:
                 out[f"closest_{name}"] = {"move": i, "body": BODIES[int(self.body[i])],
                                           "object": OBJECTS[int(self.obj[i])],
                                           "tcp_m": [round(float(v), 5) for v in self.closest_m[i]]}
+        out["home_return_clearance_m"] = round(float(self.clearance_m[-1]), 5)
+        out["definition"] = ("smallest distance of the robot, tool and camera (sphere model, its error "
+                             "subtracted) to the table, workpiece, scene and keep-out boxes along each move; "
+                             "contact moves exclude the tool against the workpiece")
         return {**out, **self.extra}
 
 
@@ -646,11 +650,11 @@ def waypoints_of(traj: Trajectory) -> Waypoints:
                      traj.segment.astype(np.int64), tuple(traj.labels))
 
 
-def trajectory_of(w: Waypoints, like: Trajectory) -> Trajectory:
+def trajectory_of(w: Waypoints, like: Trajectory, clearance_m: np.ndarray | None = None) -> Trajectory:
     """A :class:`cadless.trajectory.Trajectory` of ``w`` with the tool (``tcp2flange``,
-    payload) of ``like``."""
+    payload) of ``like`` and the clearance of the move into each waypoint."""
     return Trajectory(w.positions_m, w.rotations, w.speed_m_s, w.force_n, w.kind, w.segment, like.tcp2flange,
-                      like.payload_kg, like.cog_m, w.labels)
+                      like.payload_kg, like.cog_m, w.labels, clearance_m)
 
 
 def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None = None,
@@ -684,4 +688,5 @@ def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: C
     cell = cell_model(workpiece_points_m, traj.tcp2flange, scene_points_m=sc.scene_points_m,
                       table_plane=sc.table_plane, cam2flange=sc.cam2flange, keepout_boxes_m=sc.keepout_boxes_m)
     rep = check_and_repair(waypoints_of(traj), traj.tcp2flange, cell, cfg)
-    return trajectory_of(rep.waypoints, traj), rep
+    n = len(rep.waypoints.positions_m)
+    return trajectory_of(rep.waypoints, traj, rep.report.clearance_m[:n]), rep
