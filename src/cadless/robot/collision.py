@@ -543,7 +543,7 @@ def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: Collisio
 
 
 def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
-                     cfg: CollisionConfig = CollisionConfig(), max_rounds: int = 8) -> Repaired:
+                     cfg: CollisionConfig = CollisionConfig(), max_rounds: int = 16) -> Repaired:
     """Check every move of a program and repair what collides (see the module docstring).
 
     Contact waypoints where anything but the tool on the workpiece would meet the scene
@@ -621,7 +621,9 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
                 raise CollisionError("collision check: " + _describe(built, report, worst)
                                      + ", and no route over the scene was found "
                                      f"(lifted up to {1e3 * cfg.lift_extra_m[-1]:.0f} mm above the clear height)")
-    raise CollisionError(f"collision check: no collision-free program after {max_rounds} rounds of repair")
+    worst = int(bad[np.argmin(report.clearance_m[bad])])
+    raise CollisionError(f"collision check: {_describe(built, report, worst)}, still after {max_rounds} rounds of "
+                         "repair (turning the tool, trimming passes, lifting travel)")
 
 
 @dataclass(frozen=True, eq=False)
