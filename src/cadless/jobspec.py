@@ -204,11 +204,17 @@ class ToolSpec:
         Tool centre point in the flange frame (default: 100 mm along flange z).
     payload_kg : float
     cog_m : (3,) float64, metres, flange frame
+    radius_m : float, metres
+        Radius of the tool's cylinder along tool z behind the TCP (collision check).
+    length_m : float, metres
+        Its length from the TCP towards the flange.
     """
 
     tcp2flange: np.ndarray = field(default_factory=lambda: make_transform(None, (0.0, 0.0, 0.100)))
     payload_kg: float = 0.5
     cog_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.050]))
+    radius_m: float = 0.020
+    length_m: float = 0.100
 
 
 @dataclass(frozen=True)

@@ -479,6 +479,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         With ``raise_errors``: EmptyRegionError, UnreachableError, SafetyLimitError.
     """
     from cadless.errors import StageError
+    from cadless.robot.cellmodel import ToolGeometry
     from cadless.robot.collision import repair_trajectory
     from cadless.robot.frames import check_reachable_path
     from cadless.robot.safety import check_trajectory
@@ -489,7 +490,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         traj = plan_trajectory(workpiece, plan_job)
         check_trajectory(traj, plan_job.limits)
         check_reachable_path(traj)
-        traj, motion = repair_trajectory(traj, workpiece.points_m, scene)  # issue 14: collision-checked motion
+        tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
+        traj, motion = repair_trajectory(traj, workpiece.points_m, scene, tool)  # issue 14: collision-checked motion
         check_trajectory(traj, plan_job.limits)
         check_reachable_path(traj)
     except StageError as exc:

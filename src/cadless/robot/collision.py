@@ -31,7 +31,7 @@ import numpy as np
 
 from cadless.errors import StageError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
-from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel
+from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
 from cadless.robot.frames import HOME_JOINTS_RAD, flange2base_from_tcp, tcp2base_matrices
 from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
@@ -660,7 +660,8 @@ def trajectory_of(w: Waypoints, like: Trajectory, clearance_m: np.ndarray | None
 
 
 def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None = None,
-                      cfg: CollisionConfig = CollisionConfig()) -> tuple[Trajectory, Repaired]:
+                      tool: ToolGeometry = ToolGeometry(), cfg: CollisionConfig = CollisionConfig()
+                      ) -> tuple[Trajectory, Repaired]:
     """Collision-check a planned trajectory and repair it (:func:`check_and_repair`).
 
     Parameters
@@ -670,6 +671,8 @@ def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: C
     scene : CellScene, optional
         Table, fused scene, camera and keep-out boxes; without it the table is the
         workpiece's lowest point and the scene is the workpiece alone.
+    tool : ToolGeometry
+        The tool's cylinder (job ``tool: radius_mm, length_mm``).
     cfg : CollisionConfig
 
     Returns
@@ -684,11 +687,10 @@ def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: C
     CollisionError
         Naming the segment, the move and the body, when no repair works.
     """
-    from cadless.robot.cellmodel import cell_model
-
     sc = scene or CellScene()
     cell = cell_model(workpiece_points_m, traj.tcp2flange, scene_points_m=sc.scene_points_m,
-                      table_plane=sc.table_plane, cam2flange=sc.cam2flange, keepout_boxes_m=sc.keepout_boxes_m)
+                      table_plane=sc.table_plane, cam2flange=sc.cam2flange, keepout_boxes_m=sc.keepout_boxes_m,
+                      tool=tool)
     rep = check_and_repair(waypoints_of(traj), traj.tcp2flange, cell, cfg)
     n = len(rep.waypoints.positions_m)
     return trajectory_of(rep.waypoints, traj, rep.report.clearance_m[:n]), rep

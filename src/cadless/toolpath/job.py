@@ -44,7 +44,7 @@ __all__ = ["AreaJob", "AreaSpec", "PathSpec", "PlanJob", "ProcessSpec", "ToolSpe
 PATH_KEYS = ("pattern", "stepover_mm", "point_spacing_mm", "angle_deg", "margin_mm", "max_waypoints",
              "approach_mm")
 PROCESS_KEYS = ("speed_mm_s", "force_n", "approach_speed_mm_s", "retract_speed_mm_s", "travel_speed_mm_s")
-TOOL_KEYS = ("tcp_mm", "tcp_rotvec_deg", "payload_kg", "cog_mm")
+TOOL_KEYS = ("tcp_mm", "tcp_rotvec_deg", "payload_kg", "cog_mm", "radius_mm", "length_mm")
 
 #: Smallest stepover, mm: the zigzag planner rasterises the area in 0.5 mm cells
 #: (``planners.GRID_M``); closer lines would fall into the same raster column.
@@ -129,7 +129,9 @@ def parse_tool(d: JobValue, where: str = "tool") -> ToolSpec:
     ``tcp_mm`` (flange frame, default [0, 0, 100]; its length must be 10..500 mm),
     ``tcp_rotvec_deg`` (rotation vector in degrees, default [0, 0, 0], at most 180 deg),
     ``payload_kg`` (default 0.5, at most the UR5e's 5 kg), ``cog_mm`` (default [0, 0, 50],
-    at most 500 mm from the flange).
+    at most 500 mm from the flange), ``radius_mm`` and ``length_mm`` (the tool's cylinder
+    along tool z behind the TCP for the collision check; default 20 and 100 mm, the length at
+    most the TCP's distance from the flange).
     """
     d = read_mapping(d, where)
     check_keys(d, TOOL_KEYS, where)
@@ -150,7 +152,13 @@ def parse_tool(d: JobValue, where: str = "tool") -> ToolSpec:
     if np.linalg.norm(cog) > MAX_TCP_MM:
         raise ConfigError(f"{where}.cog_mm: a centre of gravity {np.linalg.norm(cog):.0f} mm from the flange is "
                           f"implausible (expected at most {MAX_TCP_MM:g} mm)")
-    return ToolSpec(make_transform(rotvec_to_matrix(rv * DEG), tcp * MM), payload, cog * MM)
+    radius = read_number(d, "radius_mm", where, 20.0, hi=150.0)
+    tool_length = read_number(d, "length_mm", where, min(100.0, length), hi=MAX_TCP_MM)
+    if tool_length > length + 1e-6:
+        raise ConfigError(f"{where}.length_mm: a tool {tool_length:g} mm long reaches behind the flange (the TCP "
+                          f"is {length:g} mm from it)")
+    return ToolSpec(make_transform(rotvec_to_matrix(rv * DEG), tcp * MM), payload, cog * MM, radius * MM,
+                    tool_length * MM)
 
 
 def check_waypoint_budget(extent_u_m: float, extent_v_m: float, spec: PathSpec, where: str,
