@@ -383,12 +383,21 @@ def _heightmap_distance(hm: HeightMap, layers: np.ndarray, points: np.ndarray, c
     r, c, z = ij[:, 1], ij[:, 0], points[idx, 2]
     top_level = np.clip(np.floor((z - floor) / hm.cell_m).astype(int), -1, len(layers) - 1)
     span = min(int(math.ceil(cutoff_m / hm.cell_m)) + 1, len(layers))
-    k = top_level[:, None] - np.arange(span)[None, :]             # (P, span) levels below each point
-    valid = k >= 0
-    kk = np.maximum(k, 0)
-    dxy = layers[kk, r[:, None], c[:, None]].astype(np.float64)
-    dz = z[:, None] - (floor + kk * hm.cell_m)
-    best = np.where(valid, np.sqrt(dxy ** 2 + dz ** 2), cutoff_m).min(axis=1)
+    best = np.full(len(idx), cutoff_m)
+    active = np.arange(len(idx))
+    chunk = 4
+    for start in range(0, span, chunk):
+        # Levels start .. start + chunk - 1 below each point; a level dz below cannot be nearer than dz.
+        k = top_level[active, None] - (start + np.arange(chunk))[None, :]
+        valid = k >= 0
+        kk = np.maximum(k, 0)
+        dxy = layers[kk, r[active, None], c[active, None]].astype(np.float64)
+        dz = z[active, None] - (floor + kk * hm.cell_m)
+        best[active] = np.minimum(best[active], np.where(valid, np.sqrt(dxy ** 2 + dz ** 2), cutoff_m).min(axis=1))
+        next_dz = z[active] - (floor + (top_level[active] - start - chunk) * hm.cell_m)
+        active = active[(best[active] > next_dz) & (top_level[active] - start - chunk >= 0)]
+        if not len(active):
+            break
     h = hm.heights_m[r, c]
     inside = np.isfinite(h) & (z < h)
     best[inside] = z[inside] - h[inside]

@@ -486,13 +486,12 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
     rot = w.rotations.copy()
     notes = []
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
+    q_all, ok_all = _ik_chain(cell, w.positions_m, rot, tcp2flange, start)
     for seg in segments:
         idx = np.flatnonzero(w.segment == seg)
         prev = idx[0] - 1
-        near = start
-        if prev >= 0:
-            q_prev, ok = _ik_chain(cell, w.positions_m[:prev + 1], rot[:prev + 1], tcp2flange, start)
-            near = q_prev[-1] if ok[-1] else start
+        # The pass starts from where the previous one ended (its turn, if any, changes little there).
+        near = q_all[prev] if prev >= 0 and ok_all[prev] else start
         best = None
         for angle in (0.0,) + TOOL_TURNS_RAD:
             r = w.rotations[idx] @ _rz(angle)
