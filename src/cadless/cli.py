@@ -560,7 +560,8 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
         from cadless.progress import progress_callback
 
         with progress_callback("force simulation") as cb:
-            res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb)
+            res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb,
+                                             max_force_n=_job_max_force_n(out))
         ta = res["trajectory_accuracy"]["abs_error_m"]
         print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
               f"max {ta['max'] * 1e3:.3f} mm")
@@ -571,6 +572,16 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
                   f"({r['execution']['real_time_factor']:.1f}x real time)")
     print(f"report: {write_report(out, truth_dir=truth)}")
     return res
+
+
+def _job_max_force_n(out: Path) -> float | None:
+    """The run's ``limits.max_force_n`` (its ``config.yaml``), or None (the default limit)."""
+    from cadless.config import load_run_config
+
+    try:
+        return float(load_run_config(out / "config.yaml").job.plan_job().limits.max_force_n)
+    except (InputError, OSError):
+        return None
 
 
 def _accuracy_line(acc: dict[str, Any]) -> str:

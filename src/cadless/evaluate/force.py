@@ -22,6 +22,7 @@ from cadless.errors import EmptyRegionError, InputError
 from cadless.liberrors import library_errors
 from cadless.metrics import update_metrics
 from cadless.outdir import write_atomic
+from cadless.robot.safety import SafetyLimits
 
 log = logging.getLogger(__name__)
 
@@ -171,8 +172,8 @@ def force_sweep(backend: Any, trajectory: Any, setpoints_n: Sequence[float] = PA
 def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLike, table_z_m: float = 0.0,
                           setpoints_n: Sequence[float] | None = None, backend_cfg: object | None = None,
                           progress: Callable[[float], None] | None = None,
-                          heightfield_cell_m: float = 0.001, backend_name: str = "mujoco"
-                          ) -> tuple[dict[str, Any], dict[str, Any]]:
+                          heightfield_cell_m: float = 0.001, backend_name: str = "mujoco",
+                          max_force_n: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """Execute ``OUT/trajectory.json`` on the true workpiece at several setpoints (MuJoCo by default).
 
     Parameters
@@ -194,6 +195,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     heightfield_cell_m : float, metres
         Grid of the workpiece heightfield (contact cost grows with the cells under the tip:
         0.5 mm is about 1.5 times slower than 1 mm).
+    max_force_n : float, newtons, optional
+        The job's ``limits.max_force_n`` for the verdicts (default: the default limit).
 
     Returns
     -------
@@ -222,7 +225,7 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
     runs = force_sweep(backend, traj, setpoints_n, progress=progress)
-    max_force_n = _job_max_force_n(Path(out_dir))
+    max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
     problems = force_verdicts([k for k, _ in runs], max_force_n)
     for line in problems:
         log.warning("%s", line)
@@ -236,21 +239,10 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     return report, curves
 
 
-def _job_max_force_n(out: Path) -> float:
-    """The run's ``limits.max_force_n`` (its ``config.yaml``), or the default limit."""
-    from cadless.robot.safety import SafetyLimits
-
-    try:
-        from cadless.config import load_run_config
-
-        return float(load_run_config(out / "config.yaml").job.plan_job().limits.max_force_n)
-    except (InputError, OSError, AttributeError):
-        return float(SafetyLimits().max_force_n)
-
-
 def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike, execution: bool = True,
                                setpoints_n: Sequence[float] | None = None,
-                               progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+                               progress: Callable[[float], None] | None = None,
+                               max_force_n: float | None = None) -> dict[str, Any]:
     """Touch-stop and (optionally) force simulation of ``OUT/trajectory.json`` against the truth.
 
     Fills ``metrics.json["trajectory_accuracy"]`` and ``["force"]`` (replaced atomically)
@@ -267,6 +259,8 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
         zigzag).
     setpoints_n : sequence of float, optional
     progress : callable, optional
+    max_force_n : float, newtons, optional
+        The job's ``limits.max_force_n`` for the force verdicts.
 
     Returns
     -------
@@ -291,7 +285,7 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
         with library_errors("evaluate", "the force-controlled execution in MuJoCo",
                             "run `cadless evaluate` with --no-execution to skip it"):
             force, force_c = evaluate_force_output(out, truth.stl_path, truth.table.height_m, setpoints_n,
-                                                   progress=progress)
+                                                   progress=progress, max_force_n=max_force_n)
         curves["force"] = force_c
     update_metrics(out / "metrics.json", trajectory_accuracy=touch, force=force)
     write_atomic(out / "evaluation.json", json.dumps({"format": "cadless-evaluation-curves", "version": 1, **curves}))
