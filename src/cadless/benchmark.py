@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from cadless.errors import InputError
+from cadless.geometry import invert_transform, rotation_angle_rad
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ class BenchCase:
 
 
 def _scans(quick: bool) -> list[BenchScan]:
-    from cadless.scan.simulate import ContinuousConfig, SimConfig
+    from cadless.scan.simulate import ContinuousConfig, SimConfig  # start-up: the renderer, for bench scans
 
     s = 0.25 if quick else 1.0
     cont = ContinuousConfig(n_frames=100, speed_m_s=0.15)
@@ -138,7 +139,7 @@ def timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, flo
 
 def ensure_scan(scan: BenchScan, out: Path) -> Path:
     """Simulate ``scan`` into ``out/scan-KEY`` unless an identical one is already there."""
-    from cadless.scan.simulate import simulate
+    from cadless.scan.simulate import simulate  # start-up: the renderer, for bench scans
 
     path = out / f"scan-{scan.key}"
     meta = path / "scan.json"
@@ -190,8 +191,8 @@ def _s(seconds: float | None) -> str:
 def _config_file(case: BenchCase, out: Path) -> Path | None:
     if not case.config:
         return None
-    from cadless.config import RunConfig, run_config_from_dict
-    import yaml
+    from cadless.config import RunConfig, run_config_from_dict  # start-up: imports every stage's options
+    import yaml  # start-up: every CLI start imports this module (the bench parser)
 
     doc = yaml.safe_load(RunConfig(poses=case.poses).to_yaml())
     for section, values in case.config.items():
@@ -207,15 +208,13 @@ def _slug(name: str) -> str:
 
 
 def _accuracy(run_dir: Path, scan_dir: Path) -> dict[str, Any]:
-    from cadless.evaluate.distance import evaluate_output
+    from cadless.evaluate.distance import evaluate_output  # start-up: CAD readers, Open3D registration
 
     return evaluate_output(run_dir, truth_dir=scan_dir / "truth")
 
 
 def _pose_error(a2b: Any, b2b: Any) -> tuple[float, float]:
-    import numpy as np
-
-    from cadless.geometry import invert_transform, rotation_angle_rad
+    import numpy as np  # start-up: every CLI start imports this module (the bench parser)
 
     d = invert_transform(a2b) @ b2b
     return float(np.linalg.norm(d[:3, 3])), math.degrees(rotation_angle_rad(np.eye(3), d[:3, :3]))
@@ -256,7 +255,7 @@ def run_case(case: BenchCase, scan_dir: Path, out: Path, repeats: int, warm: boo
     truth = json.loads((scan_dir / "truth" / "truth.json").read_text())
     cal = m.get("poses", {}).get("calibration")
     if cal:
-        import numpy as np
+        import numpy as np  # start-up: every CLI start imports this module (the bench parser)
 
         true = np.array(truth["cam2flange_true"])
         row["hand_eye"] = {
@@ -445,7 +444,18 @@ def _mm(v: float) -> str:
 
 
 def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
+    """docs/benchmarks.md of a bench result: the tables, the targets and how the modes work."""
     rows = result["rows"]
+    lines = _intro(result)
+    for section in (_table1, _baseline_table, _harsh_table, _foundation_table, _stage_timings):
+        lines += section(rows)
+    lines += _targets(result["targets"])
+    lines += _MODES
+    return "\n".join(lines)
+
+
+def _intro(result: dict[str, Any]) -> list[str]:
+    """Title, machine, how each case is timed and measured; the Table 1 header."""
     lines = ["# Benchmarks", ""]
     if result["quick"]:
         lines += ["**Quick mode** (quarter-size images, one repeat): a smoke test of the harness, not a benchmark.", ""]
@@ -465,6 +475,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
         "| case | frames | acquisition [s] | elaboration [s] | peak [MB] | min / mean / max [mm] | CAD within 2 mm | papers: acq. / elab. [s], min / mean / max [mm] |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    return lines
+
+
+def _table1(rows: list[dict[str, Any]]) -> list[str]:
+    """The rows of the papers' Table 1."""
+    lines: list[str] = []
     for r in rows:
         if r["table"] != "table1":
             continue
@@ -474,6 +490,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
         lines.append(f"| {r['case']} | {r['frames']} | {r['acquisition_s']:.2f} | {r['process_s']:.2f} | "
                      f"{r['peak_mb']:.0f} | {_mm(a['min'])} / {_mm(a['mean'])} / {_mm(a['max'])} | "
                      f"{100 * r['accuracy']['from_cad']['coverage_within_2mm']:.1f} % | {ps} |")
+    return lines
+
+
+def _baseline_table(rows: list[dict[str, Any]]) -> list[str]:
+    """cadless beside the straightforward pipeline."""
+    lines: list[str] = []
     base = [r for r in rows if "baseline" in r and r["table"] == "table1"]
     if base:
         lines += ["", "## The straightforward pipeline (baseline), same scans, same run", "",
@@ -485,6 +507,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
                          f"{r['process_s']:.2f} | {b['process_s']:.2f} | **{r['speedup']:.1f}x** | {b['peak_mb']:.0f} | "
                          f"{_mm(b['accuracy']['to_cad']['mean'])} | "
                          f"{100 * b['accuracy']['from_cad']['coverage_within_2mm']:.1f} % |")
+    return lines
+
+
+def _harsh_table(rows: list[dict[str, Any]]) -> list[str]:
+    """Hybrid poses and the calibration health check."""
+    lines: list[str] = []
     harsh = [r for r in rows if r["table"] == "harsh"]
     if harsh:
         lines += ["", "## Hybrid poses and the calibration health check (`harsh` preset)", "",
@@ -504,6 +532,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
                 he, bias = "as reported", "-"
             lines.append(f"| {r['case']} | {r['frames']} | {r['process_s']:.2f} | {_mm(a['to_cad']['mean'])} / "
                          f"{_mm(a['to_cad']['max'])} | {100 * a['from_cad']['coverage_within_2mm']:.1f} % | {he} | {bias} |")
+    return lines
+
+
+def _foundation_table(rows: list[dict[str, Any]]) -> list[str]:
+    """The robot-pose cases, warm and cold."""
+    lines: list[str] = []
     found = [r for r in rows if r["poses"] == "robot" and (r["table"] == "foundation" or "baseline" in r)]
     if found:
         lines += ["", "## Robot-pose cases (the foundation's)", "",
@@ -522,6 +556,12 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
                   "a second time in one process, with Python, numpy and Open3D already imported. In the cold "
                   "process of the first column the frames decode while Open3D is imported, so those stages "
                   "overlap the start-up and the stage timings below overlap each other."]
+    return lines
+
+
+def _stage_timings(rows: list[dict[str, Any]]) -> list[str]:
+    """Stage timings of each cold run."""
+    lines: list[str] = []
     lines += ["", "Stage timings of the cold `cadless run` (seconds, from metrics.json; `load` and the robot "
               "working volume run in the background from the process start):", "",
               "| case | start-up | load | poses | working volume | fusion | extraction | to workpiece | total in-process |",
@@ -531,31 +571,40 @@ def markdown(result: dict[str, Any], opts: BenchOptions) -> str:
         lines.append(f"| {r['case']} | {t.get('startup', 0):.3f} | {t.get('load', 0):.3f} | {t.get('poses', 0):.3f} | "
                      f"{t.get('working_volume', 0):.3f} | {t.get('fusion', 0):.3f} | {t.get('extraction', 0):.3f} | "
                      f"{t.get('to_extraction', 0):.3f} | {t.get('total', 0):.3f} |")
+    return lines
+
+
+def _targets(targets: list[dict[str, Any]]) -> list[str]:
+    """The targets, passed or failed."""
+    lines: list[str] = []
     lines += ["", "## Targets", ""]
-    for t in result["targets"]:
+    for t in targets:
         mark = "pass" if t["ok"] else ("**FAIL**" if t["ok"] is False else "n/a")
         lines.append(f"- {mark}: {t['what']} ({t['value']})")
-    lines += ["", "## How the modes work", "",
-              "- **robot**: `cam2base = flange2base @ cam2flange` per frame.",
-              "- **odometry** (`src/cadless/poses/odometry.py`): Open3D tensor multi-scale RGB-D odometry "
-              "(hybrid photometric + geometric, the papers' Eq. 2) at half resolution; every frame is tracked "
-              "against the current keyframe from a constant-velocity prediction (a new keyframe every 4 frames "
-              "or when the overlap drops), so errors do not add up frame by frame; the frames between keyframes "
-              "(whose errors do not chain) at half that resolution, re-tracked at keyframe resolution when they "
-              "become keyframes or their texture correlation after alignment is below 0.8; anchored by frame 0's "
-              "robot pose. Each pair is checked (overlap, residual, implausible motion vs the previous frame and the "
-              "prediction); a pair that does not converge to the usual residual is retried longer from two "
-              "starts. Loop closures with pose-graph optimisation are available (`odometry.loop_closure`) but "
-              "off by default: on this sweep they cost ~2 s and changed the mean pose error by < 0.05 mm.",
-              "- **hybrid** (`src/cadless/poses/hybrid.py`): robot poses as the prior; odometry between frame "
-              "pairs whose views differ by 8-40 deg, started from the robot's relative pose; one shared "
-              "hand-eye correction (and the depth scale) from `X A = B X` by robust least squares; "
-              "`cam2base_i = flange2base_i @ cam2flange_estimated`, fused with the corrected depth scale. "
-              "metrics.json `poses.calibration` is the health check.",
-              "- **baseline** (`bench/baseline_o3d019.py`, see `bench/README.md`): Open3D 0.19 legacy "
-              "pipeline as the tutorials write it; with `--odometry`, legacy `compute_rgbd_odometry` per "
-              "consecutive pair (identity initial guess, default options), chained.", ""]
-    return "\n".join(lines)
+    return lines
+
+
+#: The last section of docs/benchmarks.md.
+_MODES = ["", "## How the modes work", "",
+          "- **robot**: `cam2base = flange2base @ cam2flange` per frame.",
+          "- **odometry** (`src/cadless/poses/odometry.py`): Open3D tensor multi-scale RGB-D odometry "
+          "(hybrid photometric + geometric, the papers' Eq. 2) at half resolution; every frame is tracked "
+          "against the current keyframe from a constant-velocity prediction (a new keyframe every 4 frames "
+          "or when the overlap drops), so errors do not add up frame by frame; the frames between keyframes "
+          "(whose errors do not chain) at half that resolution, re-tracked at keyframe resolution when they "
+          "become keyframes or their texture correlation after alignment is below 0.8; anchored by frame 0's "
+          "robot pose. Each pair is checked (overlap, residual, implausible motion vs the previous frame and the "
+          "prediction); a pair that does not converge to the usual residual is retried longer from two "
+          "starts. Loop closures with pose-graph optimisation are available (`odometry.loop_closure`) but "
+          "off by default: on this sweep they cost ~2 s and changed the mean pose error by < 0.05 mm.",
+          "- **hybrid** (`src/cadless/poses/hybrid.py`): robot poses as the prior; odometry between frame "
+          "pairs whose views differ by 8-40 deg, started from the robot's relative pose; one shared "
+          "hand-eye correction (and the depth scale) from `X A = B X` by robust least squares; "
+          "`cam2base_i = flange2base_i @ cam2flange_estimated`, fused with the corrected depth scale. "
+          "metrics.json `poses.calibration` is the health check.",
+          "- **baseline** (`bench/baseline_o3d019.py`, see `bench/README.md`): Open3D 0.19 legacy "
+          "pipeline as the tutorials write it; with `--odometry`, legacy `compute_rgbd_odometry` per "
+          "consecutive pair (identity initial guess, default options), chained.", ""]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,14 +60,17 @@ from typing import Any
 import numpy as np
 
 from cadless.camera import project, unproject
-from cadless.errors import StageError
+from cadless.errors import ConfigError, InputError, StageError
 
 log = logging.getLogger(__name__)
 
 CHECKS = ("hand-eye", "robot-poses", "intrinsics", "static-poses", "view-agreement", "table-tilt",
           "below-table")
-#: Reach of the robot models' flange from the base, metres, with a margin (UR5e: 0.85 m).
-ROBOT_REACH_M = {"UR5e": 1.0}
+#: Largest distance of the robot models' flange from the base origin, metres, with a margin.
+#: The UR5e's "850 mm reach" is measured from the shoulder to the wrist; the flange itself
+#: gets 1.125 m from the base origin (the DH forward kinematics sampled over the joint
+#: space: tests/test_plausibility.py), so 1.15 m.
+ROBOT_REACH_M = {"UR5e": 1.15}
 #: D415 depth noise: sigma_z = z^2 * subpixel / (focal_px * baseline) (Intel's tuning guide).
 D415_SUBPIXEL, D415_BASELINE_M, D415_DEPTH_HFOV_DEG = 0.08, 0.055, 65.0
 #: Other structured-light / time-of-flight RGB-D cameras: sigma_z = k z^2 (Khoshelham and
@@ -120,8 +123,6 @@ class PlausibilityConfig:
     below_table_m: float = 0.002
 
     def check(self) -> PlausibilityConfig:
-        from cadless.errors import ConfigError
-
         for f in ("max_hand_eye_translation_m", "view_min_disagreement_m", "view_noise_factor",
                   "max_table_tilt_deg", "below_table_m", "same_pose_translation_m", "same_pose_rotation_deg"):
             v = getattr(self, f)
@@ -155,8 +156,6 @@ class Plausibility:
         allowed = set(allowed)
         unknown = allowed - set(CHECKS) - {"all"}
         if unknown:
-            from cadless.errors import InputError
-
             raise InputError(f"--allow-implausible: unknown check(s) {sorted(unknown)}; expected some of "
                              f"{', '.join(CHECKS)} or all")
         self.allowed = set(CHECKS) if "all" in allowed else allowed

@@ -20,6 +20,7 @@ import numpy as np
 
 from cadless.errors import EmptyRegionError, InputError
 from cadless.geometry import check_points, check_positive
+from cadless.trajectory import read_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,7 @@ def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_bas
     InputError
         If the arrays have the wrong shapes or the mesh is empty.
     """
-    import open3d as o3d
+    import open3d as o3d  # start-up: Open3D on first use
 
     p = check_points(positions_base, "positions_base")
     z = check_points(tool_z_base, "tool_z_base")
@@ -174,8 +175,7 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     InputError
         If the trajectory or the STL is missing or invalid.
     """
-    from cadless.evaluate.distance import load_cad
-    from cadless.trajectory import read_trajectory
+    from cadless.evaluate.distance import load_cad  # start-up: CAD readers, Open3D registration
 
     traj = read_trajectory(Path(out_dir) / "trajectory.json")
     cad = load_cad(truth_stl)
