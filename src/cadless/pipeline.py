@@ -240,8 +240,7 @@ def run(scan_path: str | os.PathLike | Scan, out: str | os.PathLike, cfg: RunCon
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
                                        "has no robot.model); no tool path planned"}, [])
         else:
-            planning = plan_workpiece(extraction.workpiece, plan_job, raise_errors=False,
-                                      scene=_cell_scene(extraction.table, model.vertices_m, scan.cam2flange))
+            planning = plan_workpiece(extraction.workpiece, plan_job, False, _cell_scene(extraction.table, model, scan))
         if planning.trajectory is not None:
             plaus.enforce(_below_table(planning.trajectory, extraction.table, cfg))
     warnings.extend(planning.warnings)
@@ -601,12 +600,15 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
     return Planning(planning.trajectory, planning.info, planning.warnings + plaus.warnings)
 
 
-def _cell_scene(table: Any, scene_points_m: Any, cam2flange: Any) -> Any:
-    """The collision scene of planning (issue 14): table plane, fused model, camera."""
+def _cell_scene(table: Any, model: Any, scan: Any) -> Any:
+    """The collision scene of planning (issue 14): the table plane, the fused model's vertices
+    (``model.vertices_m``; or a (N, 3) array), the camera of the scan (``scan.cam2flange``; or a matrix)."""
     from cadless.robot.collision import CellScene
 
     plane = None if table is None else np.r_[table.normal, table.offset_m]
-    return CellScene(plane, None if scene_points_m is None else np.asarray(scene_points_m), cam2flange)
+    points = getattr(model, "vertices_m", model)
+    cam2flange = getattr(scan, "cam2flange", scan)
+    return CellScene(plane, None if points is None else np.asarray(points), cam2flange)
 
 
 def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> Any:

@@ -541,6 +541,30 @@ def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: Collisio
     return q
 
 
+def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
+                   in_contact: list[int], notes: list[str]) -> Waypoints:
+    """``base`` without the contact waypoints of the failing contact moves (their passes
+    split); a pass left with nothing is left out if its area keeps another, else refused."""
+    keep = np.ones(len(base.positions_m), bool)
+    for i in in_contact:
+        k = i if built.kind[i] == CONTACT else i - 1    # the contact end of the move
+        keep[base_of[k]] = False
+    for seg in np.unique(base.segment[~keep]):
+        c = (base.segment == seg) & (base.kind == CONTACT)
+        if (c & keep).sum() < 2:
+            first = next(i for i in in_contact if built.segment[i] == seg)
+            why = _describe(built, report, first)
+            if not _area_keeps_a_pass(base, keep, int(seg)):
+                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)")
+            notes.append(f"{why}: the pass is left out (the area's other passes are clear)")
+    out, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
+    notes += more
+    if not len(out.positions_m):
+        raise CollisionError("collision check: " + _describe(built, report, in_contact[0])
+                             + "; no contact waypoint is left clear of the scene")
+    return out
+
+
 def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
                      cfg: CollisionConfig = CollisionConfig(), max_rounds: int = 16) -> Repaired:
     """Check every move of a program and repair what collides (see the module docstring).
@@ -592,25 +616,8 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
             levels = {}
             continue
         if in_contact:
-            keep = np.ones(len(base.positions_m), bool)
-            for i in in_contact:
-                k = i if built.kind[i] == CONTACT else i - 1    # the contact end of the move
-                keep[base_of[k]] = False
-            for seg in np.unique(base.segment[~keep]):
-                c = (base.segment == seg) & (base.kind == CONTACT)
-                if (c & keep).sum() < 2:
-                    first = next(i for i in in_contact if built.segment[i] == seg)
-                    why = _describe(built, report, first)
-                    if not _area_keeps_a_pass(base, keep, int(seg)):
-                        raise CollisionError(f"collision check: {why}; no part of this pass is clear of the "
-                                             "scene (refused)")
-                    notes.append(f"{why}: the pass is left out (the area's other passes are clear)")
-            base, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
-            notes += more
+            base = _trim_contacts(base, built, base_of, report, in_contact, notes)
             turned = set(range(len(base.labels)))   # the pieces keep their pass's turn
-            if not len(base.positions_m):
-                raise CollisionError("collision check: " + _describe(built, report, in_contact[0])
-                                     + "; no contact waypoint is left clear of the scene")
             levels = {}
             continue
         for i in sorted({_gap_of_move(int(i), base_of, gap_of, len(base.positions_m)) for i in bad}):
