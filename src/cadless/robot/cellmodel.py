@@ -430,7 +430,7 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
         The fused scene (``model.ply`` vertices): what stands on the table besides the
         workpiece (points within 5 mm of the workpiece belong to it) becomes ``maps[OTHER]``.
     table_plane : (4,) float64, optional
-        ``n . p + d = 0``, normal up; without it the table is the workpiece's lowest point.
+        ``n . p + d = 0``, normal up; without it there is no table (a scan without one).
     cam2flange : (4, 4) float64, optional
     tool : ToolGeometry
     keepout_boxes_m : (K, 2, 3) float64, metres, base frame, optional
@@ -447,21 +447,23 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
     wp = check_points(workpiece_points_m, "workpiece_points_m")
     if not len(wp):
         raise InputError("cell model: the workpiece has no points")
-    if table_plane is None:
-        table_plane = np.array([0.0, 0.0, 1.0, -float(wp[:, 2].min())])
-    plane = np.asarray(table_plane, float).reshape(4)
-    plane = plane / np.linalg.norm(plane[:3]) * (1 if plane[2] >= 0 else -1)
+    plane = None
+    if table_plane is not None:
+        plane = np.asarray(table_plane, float).reshape(4)
+        plane = plane / np.linalg.norm(plane[:3]) * (1 if plane[2] >= 0 else -1)
+    # Without a table the workpiece's points are all kept (its solid reaches down below them).
+    floor = plane if plane is not None else np.array([0.0, 0.0, 1.0, np.inf])
     lo, hi = wp[:, :2].min(0) - margin_m, wp[:, :2].max(0) + margin_m
     cell = float(np.clip((hi - lo).max() / 200, 0.002, 0.006))
     shape = (int(math.ceil((hi[1] - lo[1]) / cell)) + 1, int(math.ceil((hi[0] - lo[0]) / cell)) + 1)
-    above = _height_above(plane, wp) > 0.001
+    above = _height_above(floor, wp) > 0.001
     part = heightmap_from_points(wp[above], cell, lo, shape, -np.inf)
     other_pts = np.zeros((0, 3))
     if scene_points_m is not None and len(scene_points_m):
         from scipy.spatial import cKDTree  # local: only planning with a scene needs it
 
         sp = check_points(scene_points_m, "scene_points_m")
-        inside = np.all((sp[:, :2] >= lo) & (sp[:, :2] <= hi), axis=1) & (_height_above(plane, sp) > 0.005)
+        inside = np.all((sp[:, :2] >= lo) & (sp[:, :2] <= hi), axis=1) & (_height_above(floor, sp) > 0.005)
         sp = sp[inside]
         if len(sp):
             dist, _ = cKDTree(wp).query(sp, distance_upper_bound=0.005)

@@ -675,8 +675,8 @@ def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: C
     traj : cadless.trajectory.Trajectory
     workpiece_points_m : (N, 3) float64, metres, base frame
     scene : CellScene, optional
-        Table, fused scene, camera and keep-out boxes; without it the table is the
-        workpiece's lowest point and the scene is the workpiece alone.
+        Table, fused scene, camera and keep-out boxes; without it the scene is the
+        workpiece alone (no table).
     tool : ToolGeometry
         The tool's cylinder (job ``tool: radius_mm, length_mm``).
     cfg : CollisionConfig
