@@ -322,6 +322,9 @@ def _evaluate_parser(sub: Any) -> None:
                    help="length unit of the --cad file (default auto: from its size against the reconstruction)")
     e.add_argument("--no-execution", action="store_true",
                    help="skip the force-controlled execution in MuJoCo (touch-stop only)")
+    e.add_argument("--warn-only", action="store_true",
+                   help="report a failed verdict (peak force above limits.max_force_n, force outside +-50 %% of "
+                        "the setpoint) as a warning and exit 0 (default: exit 1)")
     e.set_defaults(func=_cmd_evaluate)
 
 
@@ -546,7 +549,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     print(_accuracy_line(acc))
     if args.truth is not None:
         _evaluate_camera_poses(Path(args.out), Path(args.truth))
-    _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
+    res = _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
+    problems = ((res or {}).get("force") or {}).get("verdict", {}).get("problems", [])
+    for line in problems:
+        print(f"{'WARNING' if args.warn_only else 'FAILED'}: {line}", file=sys.stderr)
+    if problems and not args.warn_only:
+        print(f"cadless: evaluate: {len(problems)} verdict(s) failed (see above and the report; --warn-only "
+              "reports them without failing)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -572,16 +582,28 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
         from cadless.progress import progress_callback
 
         with progress_callback("force simulation") as cb:
-            res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb)
+            res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb,
+                                             max_force_n=_job_max_force_n(out))
         ta = res["trajectory_accuracy"]["abs_error_m"]
         print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
               f"max {ta['max'] * 1e3:.3f} mm")
         for r in (res["force"] or {}).get("runs", []):
-            print(f"force {r['setpoint_n']:g} N: mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, contact lost "
+            print(f"force {r['setpoint_n']:g} N: mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, peak "
+                  f"{r['max_n']:.1f} N, outside +-50 % {100 * r.get('outside_band_fraction', 0):.1f} %, contact lost "
                   f"{100 * r['contact_lost_path_fraction']:.1f} % of the path "
                   f"({r['execution']['real_time_factor']:.1f}x real time)")
     print(f"report: {write_report(out, truth_dir=truth)}")
     return res
+
+
+def _job_max_force_n(out: Path) -> float | None:
+    """The run's ``limits.max_force_n`` (its ``config.yaml``), or None (the default limit)."""
+    from cadless.config import load_run_config
+
+    try:
+        return float(load_run_config(out / "config.yaml").job.plan_job().limits.max_force_n)
+    except (InputError, OSError):
+        return None
 
 
 def _accuracy_line(acc: dict[str, Any]) -> str:

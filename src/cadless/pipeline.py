@@ -412,7 +412,7 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
         with ctx.timer.stage("gaps"):  # issue 15: the job's work area first; its holes join ext.warnings
             ctx.gaps = gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
                                  ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ext.warnings)
-        planning = planning_stage(ctx, posed.scan, ext)
+        planning = planning_stage(ctx, posed.scan, ext, model)
     except StageError:
         if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
             ctx.plaus.enforce(view_checks.result())
@@ -478,8 +478,9 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
     return Extraction(extraction, choice, to_extraction_s, warnings)
 
 
-def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction) -> Planning:
-    """Tool paths on the workpiece (none for a scan that records no robot)."""
+def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = None) -> Planning:
+    """Tool paths on the workpiece (none for a scan that records no robot), collision-checked
+    against the table, the fused ``model`` and the camera (issue 14)."""
     with ctx.timer.stage("planning"):
         if scan.robot_model is None:
             # An imported dataset: its poses are camera-to-world of an unknown rig, not a
@@ -487,7 +488,8 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction) -> Planning:
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
                                        "has no robot.model); no tool path planned"}, [])
         else:
-            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False)
+            scene = _cell_scene(ext.result.table, model, scan)
+            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
     ctx.observer.trajectory(planning.trajectory)
@@ -764,7 +766,7 @@ class Planning:
     warnings: list[str]
 
 
-def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> Planning:
+def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None) -> Planning:
     """Select, plan, and check (safety limits, UR5e reachability) the job on a workpiece.
 
     Parameters
@@ -776,6 +778,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
         If False, a planning stage error (empty selection, unreachable, refused by the
         limits) becomes a warning and ``trajectory`` is None, so ``cadless run`` keeps the
         reconstruction (re-plan it with ``cadless plan``).
+    scene : cadless.robot.collision.CellScene, optional
+        Table, fused scene and camera for the collision check of every move (issue 14).
 
     Raises
     ------
@@ -783,6 +787,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
         With ``raise_errors``: EmptyRegionError, UnreachableError, SafetyLimitError.
     """
     from cadless.errors import StageError  # deferred: start-up time of every command
+    from cadless.robot.cellmodel import ToolGeometry
+    from cadless.robot.collision import repair_trajectory
     from cadless.robot.frames import check_reachable_path
     from cadless.robot.safety import check_trajectory
     from cadless.toolpath.plan import plan_trajectory
@@ -790,6 +796,10 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
     t0 = time.perf_counter()
     try:
         traj = plan_trajectory(workpiece, plan_job)
+        check_trajectory(traj, plan_job.limits)
+        check_reachable_path(traj)
+        tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
+        traj, motion = repair_trajectory(traj, workpiece.points_m, scene, tool)  # issue 14: collision-checked motion
         check_trajectory(traj, plan_job.limits)
         check_reachable_path(traj)
     except StageError as exc:
@@ -801,8 +811,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True) -> 
     info = {"ok": True, "segments": traj.n_segments, "waypoints": len(traj),
             "contact_waypoints": int(traj.contact.sum()),
             "contact_length_m": round(sum(traj.contact_length_m()), 4),
-            "time_s": round(time.perf_counter() - t0, 4)}
-    return Planning(traj, info, [])
+            "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json()}
+    return Planning(traj, info, list(motion.notes))
 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
@@ -873,8 +883,8 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
     if metrics is not None and not isinstance(metrics, dict):
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
-    planning = plan_workpiece(workpiece, plan_job, raise_errors=True)
     table = _table_from_metrics(metrics, folder)
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics))
     plaus.enforce(_below_table(planning.trajectory, table, cfg))
     gaps = replan_gaps(folder, cfg, table)  # issue 15: holes in the new job's work area
     gap_warn = gap_warnings(gaps)
@@ -908,6 +918,37 @@ def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_w
         m["gaps"] = {"file": "gaps.json", **gaps.totals}
     _set_aside_evaluation(m)
     return m
+
+
+def _cell_scene(table: Any, model: Any, scan: Any) -> Any:
+    """The collision scene of planning (issue 14): the table plane, the fused model's vertices
+    (``model.vertices_m``; or a (N, 3) array), the camera of the scan (``scan.cam2flange``; or a matrix)."""
+    from cadless.robot.collision import CellScene  # deferred: start-up time of every command
+
+    plane = None if table is None else np.r_[table.normal, table.offset_m]
+    points = getattr(model, "vertices_m", model)
+    cam2flange = getattr(scan, "cam2flange", scan)
+    return CellScene(plane, None if points is None else np.asarray(points), cam2flange)
+
+
+def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> Any:
+    """The collision scene of a finished run: its table, ``model.ply`` and the scan's camera."""
+    from cadless import o3d_adapter  # deferred: start-up time of every command
+    from cadless.errors import CadlessError
+    from cadless.geometry import check_transform
+    from cadless.jsonio import read_json
+
+    points = None
+    if (folder / "model.ply").is_file():
+        points = o3d_adapter.read_points(folder / "model.ply").points_m
+    cam2flange = None
+    scan_json = Path(str((metrics or {}).get("scan", ""))) / "scan.json"
+    if scan_json.is_file():
+        try:
+            cam2flange = check_transform(read_json(scan_json, "scan.json").get("cam2flange"), "cam2flange")
+        except (CadlessError, AttributeError):
+            cam2flange = None   # the scan moved or changed: plan without the camera
+    return _cell_scene(table, points, cam2flange)
 
 
 def _check_workpiece(workpiece: Any, path: Path) -> Any:

@@ -22,6 +22,7 @@ from cadless.errors import EmptyRegionError, InputError
 from cadless.liberrors import library_errors
 from cadless.metrics import update_metrics
 from cadless.outdir import write_atomic
+from cadless.robot.safety import SafetyLimits
 from cadless.trajectory import read_trajectory
 
 log = logging.getLogger(__name__)
@@ -38,9 +39,38 @@ class ForceKpiConfig:
     ----------
     contact_lost_n : float, newtons
         Without a physical contact flag in the log: force below this counts as lost.
+    band_fraction : float
+        The force band around the setpoint (0.5: +-50 %) of the verdicts.
+    max_outside_fraction : float
+        Share of the following phase the force may spend outside the band before the
+        verdict fails (noise spikes of a few samples do not).
     """
 
     contact_lost_n: float = 0.2
+    band_fraction: float = 0.5
+    max_outside_fraction: float = 0.05
+
+
+def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
+                   cfg: ForceKpiConfig = ForceKpiConfig()) -> list[str]:
+    """What a user must not miss in a force sweep: one line per failed check.
+
+    A run fails when its peak force exceeds ``max_force_n`` (the job's
+    ``limits.max_force_n``), or when the force lies outside ``+-band_fraction`` of the
+    setpoint for more than ``max_outside_fraction`` of the following phase (touch-down and
+    settling excluded).
+    """
+    out = []
+    for r in runs:
+        sp = r["setpoint_n"]
+        if r["max_n"] > max_force_n:
+            out.append(f"force {sp:g} N: peak {r['max_n']:.1f} N exceeds the limit {max_force_n:g} N "
+                       "(limits.max_force_n)")
+        frac = r.get("outside_band_fraction", 0.0)
+        if frac > cfg.max_outside_fraction:
+            out.append(f"force {sp:g} N: outside {sp * (1 - cfg.band_fraction):.1f}..{sp * (1 + cfg.band_fraction):.1f} N "
+                       f"for {100 * frac:.1f} % of the contact path (more than {100 * cfg.max_outside_fraction:g} %)")
+    return out
 
 
 def force_kpis(log_: Any, cfg: ForceKpiConfig = ForceKpiConfig()) -> dict[str, Any]:
@@ -79,7 +109,9 @@ def force_kpis(log_: Any, cfg: ForceKpiConfig = ForceKpiConfig()) -> dict[str, A
     path = float(ds.sum())
     lost_path = float(ds[~touching].sum()) / path if path > 0 else float(np.mean(~touching))
     t = np.asarray(log_.time_s)[fol]
+    outside = np.abs(f - sp) > cfg.band_fraction * np.maximum(sp, 1e-9)
     return {"setpoint_n": float(np.median(sp)), "mean_n": float(f.mean()), "std_n": float(f.std()),
+            "outside_band_fraction": float(np.mean(outside)), "band_fraction": cfg.band_fraction,
             "min_n": float(f.min()), "max_n": float(f.max()), "mean_error_n": float(f.mean() - np.median(sp)),
             "contact_lost_time_fraction": float(np.mean(~touching)), "contact_lost_path_fraction": lost_path,
             "duration_s": float(len(t) * np.median(np.diff(log_.time_s))) if len(log_.time_s) > 1 else 0.0,
@@ -141,8 +173,8 @@ def force_sweep(backend: Any, trajectory: Any, setpoints_n: Sequence[float] = PA
 def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLike, table_z_m: float = 0.0,
                           setpoints_n: Sequence[float] | None = None, backend_cfg: object | None = None,
                           progress: Callable[[float], None] | None = None,
-                          heightfield_cell_m: float = 0.001, backend_name: str = "mujoco"
-                          ) -> tuple[dict[str, Any], dict[str, Any]]:
+                          heightfield_cell_m: float = 0.001, backend_name: str = "mujoco",
+                          max_force_n: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """Execute ``OUT/trajectory.json`` on the true workpiece at several setpoints (MuJoCo by default).
 
     Parameters
@@ -164,6 +196,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     heightfield_cell_m : float, metres
         Grid of the workpiece heightfield (contact cost grows with the cells under the tip:
         0.5 mm is about 1.5 times slower than 1 mm).
+    max_force_n : float, newtons, optional
+        The job's ``limits.max_force_n`` for the verdicts (default: the default limit).
 
     Returns
     -------
@@ -191,8 +225,14 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
     runs = force_sweep(backend, traj, setpoints_n, progress=progress)
+    max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
+    problems = force_verdicts([k for k, _ in runs], max_force_n)
+    for line in problems:
+        log.warning("%s", line)
     report = {"backend": backend.name, "trajectory_setpoint_n": own,
               "runs": [k for k, _ in runs],
+              "verdict": {"ok": not problems, "problems": problems, "max_force_n": max_force_n,
+                          "band_fraction": ForceKpiConfig().band_fraction},
               "definition": "over the following of the contact waypoints (after touch-down and settling); "
                             "contact lost = no physical tip contact"}
     curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}
@@ -201,7 +241,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
 
 def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike, execution: bool = True,
                                setpoints_n: Sequence[float] | None = None,
-                               progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+                               progress: Callable[[float], None] | None = None,
+                               max_force_n: float | None = None) -> dict[str, Any]:
     """Touch-stop and (optionally) force simulation of ``OUT/trajectory.json`` against the truth.
 
     Fills ``metrics.json["trajectory_accuracy"]`` and ``["force"]`` (replaced atomically)
@@ -218,6 +259,8 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
         zigzag).
     setpoints_n : sequence of float, optional
     progress : callable, optional
+    max_force_n : float, newtons, optional
+        The job's ``limits.max_force_n`` for the force verdicts.
 
     Returns
     -------
@@ -242,7 +285,7 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
         with library_errors("evaluate", "the force-controlled execution in MuJoCo",
                             "run `cadless evaluate` with --no-execution to skip it"):
             force, force_c = evaluate_force_output(out, truth.stl_path, truth.table.height_m, setpoints_n,
-                                                   progress=progress)
+                                                   progress=progress, max_force_n=max_force_n)
         curves["force"] = force_c
     update_metrics(out / "metrics.json", trajectory_accuracy=touch, force=force)
     write_atomic(out / "evaluation.json", json.dumps({"format": "cadless-evaluation-curves", "version": 1, **curves}))
