@@ -178,15 +178,19 @@ def test_job_area_hole_is_warned_and_closed_by_one_rescan(rounds, tmp_path):
     assert m2["gaps"]["unseen_workpiece_m2"] > 0.001  # the back face: a hole, but not the job's
 
 
-def test_cadless_plan_warns_of_holes_in_the_new_jobs_area(rounds, tmp_path):
+def test_cadless_plan_warns_of_holes_in_the_new_jobs_area(rounds, tmp_path, monkeypatch):
     import shutil
 
+    from cadless import pipeline
     from cadless.config import job_from_dict
     from cadless.pipeline import replan
 
     d, m1, _, _ = rounds
     assert m1["gaps"]["job_area"]["holes"] == 0  # the default job: the top face's centre, fully seen
     shutil.copytree(d / "run1", tmp_path / "run")
+    # Working this 40 mm face square-on brings the camera into the table, which the collision
+    # check (issue 14) refuses; this test is about the gap warning: plan against the part alone.
+    monkeypatch.setattr(pipeline, "_replan_scene", lambda *a: None)
     res = replan(tmp_path / "run", job_from_dict({"area": {"mode": "face", "face": "right"}}), overwrite=True)
     holes = [w for w in res.warnings if "work area has a hole" in w]
     assert holes
