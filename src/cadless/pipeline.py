@@ -26,8 +26,6 @@ from cadless.errors import InputError, ScanFormatError, StageError
 from cadless.liberrors import library_errors
 from cadless.metrics import METRICS_FORMAT, METRICS_VERSION, write_metrics
 from cadless.observe import NullObserver
-from cadless.gaps.stage import gap_stage, gap_warnings, replan_gaps, scan_context
-from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps
 from cadless.outdir import atomic_output_dir, check_overwrite, clean_stale, link_tree
 from cadless.plausibility import (Plausibility, check_contacts_above_table, check_scan, check_static_poses,
                                   check_table, check_view_agreement)
@@ -410,6 +408,8 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     try:
         ext = extraction_stage(ctx, posed, decision, model)
         with ctx.timer.stage("gaps"):  # issue 15: the job's work area first; its holes join ext.warnings
+            from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
+
             ctx.gaps = gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
                                  ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ext.warnings)
         planning = planning_stage(ctx, posed.scan, ext, model)
@@ -510,6 +510,9 @@ def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDeci
                                         poses.used, poses.per_frame, len(scan.frames)))
         (tmp / "config.yaml").write_text(cfg.to_yaml(_config_notes(ext.choice, decision.derived)))
         export_planning(tmp, planning, ctx.plan_job)
+        from cadless.gaps.stage import scan_context  # deferred: Open3D is imported while frames decode
+        from cadless.gaps.store import write_gaps  # deferred: as above
+
         write_gaps(tmp, ctx.gaps, {"scan": scan_context(scan, posed.cam2base)})
 
 
@@ -886,6 +889,9 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
     table = _table_from_metrics(metrics, folder)
     planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics))
     plaus.enforce(_below_table(planning.trajectory, table, cfg))
+    from cadless.gaps.stage import gap_warnings, replan_gaps  # deferred: Open3D is imported while frames decode
+    from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps  # deferred: as above
+
     gaps = replan_gaps(folder, cfg, table)  # issue 15: holes in the new job's work area
     gap_warn = gap_warnings(gaps)
     with atomic_output_dir(folder, overwrite=True) as tmp:

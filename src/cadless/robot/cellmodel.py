@@ -217,7 +217,7 @@ def heightmap_from_points(points_base: np.ndarray, cell_m: float, origin_m: np.n
                           floor_z_m: float) -> HeightMap:
     """The height map of points above ``floor_z_m`` on a grid; cells without points but
     between seen cells (a hole of one cell in the reconstruction) take their neighbours' height."""
-    from scipy import ndimage  # local: scipy.ndimage costs start-up time only the planner needs
+    import cv2  # local: as the rest of the planner's image maths (scipy.ndimage would cost 0.3 s of start-up)
 
     h = np.full(shape, -np.inf)
     p = np.asarray(points_base, float).reshape(-1, 3)
@@ -227,9 +227,10 @@ def heightmap_from_points(points_base: np.ndarray, cell_m: float, origin_m: np.n
         keep = (ij[:, 0] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < shape[0])
         np.maximum.at(h, (ij[keep, 1], ij[keep, 0]), p[keep, 2])
         seen = np.isfinite(h)
-        filled = ndimage.grey_dilation(np.where(seen, h, -1e9), size=3)
-        inside = ~seen & (ndimage.binary_dilation(seen, np.ones((3, 1)))
-                          & ndimage.binary_dilation(seen, np.ones((1, 3))))
+        filled = cv2.dilate(np.where(seen, h, -1e9), np.ones((3, 3), np.uint8))
+        mask = seen.astype(np.uint8)
+        inside = ~seen & (cv2.dilate(mask, np.ones((3, 1), np.uint8)) > 0) \
+            & (cv2.dilate(mask, np.ones((1, 3), np.uint8)) > 0)
         h = np.where(inside & (filled > -1e8), filled, h)
     return HeightMap(h, np.asarray(origin_m, float), float(cell_m))
 
@@ -344,7 +345,7 @@ def layered_distance(hm: HeightMap, cutoff_m: float) -> np.ndarray:
     lowest seen height), the xy distance (metres) from each cell to the map's cross-section
     at that level (the cells at least that high), less half a cell diagonal (so it never
     exceeds the distance to the cells' squares); capped at ``cutoff_m``."""
-    from scipy import ndimage  # local: scipy.ndimage costs start-up time only the planner needs
+    import cv2  # local: OpenCV's exact Euclidean distance transform (scipy.ndimage: 0.3 s of start-up)
 
     h = hm.heights_m
     seen = np.isfinite(h)
@@ -358,7 +359,7 @@ def layered_distance(hm: HeightMap, cutoff_m: float) -> np.ndarray:
         if not solid.any():
             out[k] = cutoff_m
             continue
-        d = ndimage.distance_transform_edt(~solid, sampling=hm.cell_m)
+        d = cv2.distanceTransform((~solid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * hm.cell_m
         out[k] = np.minimum(np.maximum(d - 0.7072 * hm.cell_m, 0.0), cutoff_m)
     return out
 
@@ -460,13 +461,13 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
     part = heightmap_from_points(wp[above], cell, lo, shape, -np.inf)
     other_pts = np.zeros((0, 3))
     if scene_points_m is not None and len(scene_points_m):
-        from scipy.spatial import cKDTree  # local: only planning with a scene needs it
+        from cadless.spatial import KDTree  # local: Open3D's kNN (loaded by then; scipy.spatial: 0.4 s of start-up)
 
         sp = check_points(scene_points_m, "scene_points_m")
         inside = np.all((sp[:, :2] >= lo) & (sp[:, :2] <= hi), axis=1) & (_height_above(floor, sp) > 0.005)
         sp = sp[inside]
         if len(sp):
-            dist, _ = cKDTree(wp).query(sp, distance_upper_bound=0.005)
+            dist, _ = KDTree(wp).query(sp, distance_upper_bound=0.005)
             other_pts = sp[~np.isfinite(dist)]
     other = heightmap_from_points(other_pts, cell, lo, shape, -np.inf)
     spheres, err = robot_spheres(tcp2flange, tool, cam2flange)

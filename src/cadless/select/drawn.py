@@ -25,11 +25,14 @@ workpiece whatever the view it was drawn in.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from cadless.errors import EmptyRegionError
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: Farthest a drawn point may be from the workpiece's points, metres (it was drawn on the
 #: fused model, whose surface the workpiece samples at about one voxel).
@@ -125,6 +128,8 @@ def grow_planar(points_m: np.ndarray, normals: np.ndarray, seed_m: np.ndarray, a
 
     The caller keeps the connected piece that holds the seed.
     """
+    from scipy.spatial import cKDTree  # deferred: scipy.spatial costs 0.2 s of every run's start-up
+
     tree = cKDTree(points_m)
     i = _nearest(tree, np.asarray(seed_m), where)
     n0 = local_normal(points_m, normals, tree, points_m[i])
@@ -143,6 +148,8 @@ def grow_smooth(points_m: np.ndarray, normals: np.ndarray, seed_m: np.ndarray, a
     """
     from scipy.sparse import coo_matrix  # deferred: scipy.sparse costs 0.3 s to import
     from scipy.sparse.csgraph import breadth_first_order  # start-up: scipy.sparse on first use
+
+    from scipy.spatial import cKDTree  # deferred: scipy.spatial costs 0.2 s of every run's start-up
 
     tree = cKDTree(points_m)
     i = _nearest(tree, np.asarray(seed_m), where)
@@ -173,6 +180,8 @@ def paint_mask(points_m: np.ndarray, normals: np.ndarray, centres_m: np.ndarray,
     A point counts for a centre when its normal is within ``tolerance_rad`` of the surface
     normal under that centre.
     """
+    from scipy.spatial import cKDTree  # deferred: scipy.spatial costs 0.2 s of every run's start-up
+
     tree = cKDTree(points_m)
     mask = np.zeros(len(points_m), bool)
     cos_tol = math.cos(tolerance_rad)
@@ -195,6 +204,8 @@ def polyline_on_surface(points_m: np.ndarray, vertices_m: np.ndarray, where: str
         Naming the first vertex farther than ON_SURFACE_M from the workpiece.
     """
     v = np.asarray(vertices_m, dtype=np.float64)
+    from scipy.spatial import cKDTree  # deferred: scipy.spatial costs 0.2 s of every run's start-up
+
     tree = cKDTree(points_m)
     for k, p in enumerate(v):
         _nearest(tree, p, f"{where} points_mm[{k}]")
