@@ -29,7 +29,7 @@ LAYERS: dict[str, int] = {
     "cadless.configdoc": 6, "cadless.report": 6,
     "cadless.pipeline": 7, "cadless.export": 7, "cadless.benchmark": 7, "cadless.view": 7,
     "cadless.live": 7, "cadless.batch": 7, "cadless.serve": 7, "cadless.rescan": 7, "cadless.scan_until": 7,
-    "cadless.cli": 8, "cadless.cli_service": 8, "cadless.cli_rescan": 8,
+    "cadless.cli": 8, "cadless.cli_service": 8, "cadless.cli_rescan": 8, "cadless.cli_choices": 8,
     "cadless.fuzz": 9,   # drives the command line
 }
 APP_LAYER = 7

@@ -18,13 +18,14 @@ import json
 import logging
 import sys
 import threading
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cadless import __version__
+from cadless.cli_choices import LazyChoices as _Choices
 from cadless.cli_rescan import add_parsers as _rescan_parsers
 from cadless.errors import CadlessError, InputError, StageError
 from cadless.liberrors import clean_library_message, library_errors
@@ -124,31 +125,6 @@ def _one_line(exc: BaseException) -> str:
     return bound_message(text)
 
 
-class _Choices(Sequence[str]):
-    """``choices`` of an option read from a registry when first needed (argparse checks a value
-    or prints the usage), so that a command imports only the registries it uses."""
-
-    def __init__(self, names: Callable[[], Iterable[str]]):
-        self._names, self._list = names, None
-
-    def _get(self) -> list[str]:
-        if self._list is None:
-            self._list = list(self._names())
-        return self._list
-
-    def __getitem__(self, i):  # noqa: ANN001, ANN204 - Sequence protocol
-        return self._get()[i]
-
-    def __len__(self) -> int:
-        return len(self._get())
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._get())
-
-    def __contains__(self, value: object) -> bool:
-        return value in self._get()
-
-
 # The registries behind the choices (start-up: each is imported when its option is used).
 def _pose_sources() -> Iterable[str]:
     from cadless.poses.source import POSE_SOURCES
@@ -178,6 +154,12 @@ def _cad_units() -> Iterable[str]:
     from cadless.evaluate.units import CAD_UNIT_CHOICES
 
     return CAD_UNIT_CHOICES
+
+
+def _path_kinds() -> Iterable[str]:
+    from cadless.scan.paths import PATH_KINDS
+
+    return [k for k in PATH_KINDS if k != "plan"]  # a plan comes with --plan
 
 
 def _sensors() -> Iterable[str]:
@@ -369,7 +351,7 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
                    help="workpiece texture (default: none, uniform metal grey)")
     s.add_argument("--texture-period-mm", type=float, help="period of a checker/stripes texture, mm (default: 30)")
     s.add_argument("--lighting", choices=["lens", "lens+room"], help="light by the lens only (default) or a room lamp too")
-    s.add_argument("--path", choices=["half_rectangle", "ring", "two_rings", "random"],
+    s.add_argument("--path", choices=_Choices(_path_kinds),
                    help="scan path (default: half_rectangle, the papers')")
     s.add_argument("--plan", metavar="PLAN.json",
                    help="take the views of a scan plan (rescan-plan.json or plan-scan; docs/formats.md; default: "

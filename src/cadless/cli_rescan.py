@@ -10,7 +10,26 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from cadless.cli_choices import LazyChoices
 from cadless.errors import InputError
+
+
+def _plan_scan_paths() -> tuple[str, ...]:
+    from cadless.scan.plan_scan import PLAN_SCAN_PATHS  # start-up: the planner only when --path is checked
+
+    return PLAN_SCAN_PATHS
+
+
+def _sensors() -> list[str]:
+    from cadless.scan.sensor import SENSORS  # start-up: as above
+
+    return list(SENSORS)
+
+
+def _path_kinds() -> list[str]:
+    from cadless.scan.paths import PATH_KINDS  # start-up: as above
+
+    return [k for k in PATH_KINDS if k != "plan"]  # a plan comes from rescan itself
 
 
 def add_parsers(sub: Any) -> None:
@@ -38,11 +57,11 @@ def add_parsers(sub: Any) -> None:
                    help="required: the part's bounds in the robot base frame, mm (z0: the table top); six "
                         "numbers, comma- or space-separated (a first negative one: --workpiece-box=-60,...)")
     p.add_argument("--views", type=int, default=8, help="stop-and-go views (default: 8)")
-    p.add_argument("--path", default="half_rectangle", choices=["half_rectangle", "ring", "two_rings"],
+    p.add_argument("--path", default="half_rectangle", choices=LazyChoices(_plan_scan_paths),
                    help="scan path family (default: half_rectangle, the papers')")
     p.add_argument("--cam2flange", metavar="FILE",
                    help="hand-eye (JSON/text 4x4, metres; default: the simulator's camera mount)")
-    p.add_argument("--sensor", default="d415", choices=["d415", "d435", "kinect"], help="depth camera (default: d415)")
+    p.add_argument("--sensor", default="d415", choices=LazyChoices(_sensors), help="depth camera (default: d415)")
     p.add_argument("--resolution", default=None,
                    help="WxH mode, which sets the minimum range (default: the sensor's, 1280x720 for the D415)")
     p.add_argument("--standoff-mm", type=float,
@@ -64,7 +83,7 @@ def add_parsers(sub: Any) -> None:
     u.add_argument("--first-views", type=int, default=4, help="views of the first scan (default: 4)")
     u.add_argument("--workpiece", default="box", help="built-in workpiece or STL/PLY file (default: box)")
     u.add_argument("--preset", default="d415", help="simulator preset (default: d415)")
-    u.add_argument("--path", default=None, choices=["half_rectangle", "ring", "two_rings", "random"],
+    u.add_argument("--path", default=None, choices=LazyChoices(_path_kinds),
                    help="first scan's path (default: half_rectangle)")
     u.add_argument("--job", metavar="JOB.yaml", help="job whose work area comes first (default: none)")
     u.add_argument("--position-mm", type=float, nargs=2, metavar=("X", "Y"),

@@ -154,4 +154,6 @@ def markdown() -> str:
 
 
 if __name__ == "__main__":  # pragma: no cover - the docs generator
-    print(markdown(), end="")
+    import sys
+
+    sys.stdout.write(markdown())

@@ -658,8 +658,11 @@ def prepare(index: int, seed: int, work: Path, base_scan: Path, base_run: Path) 
 
 
 def campaign(cases: int, seed: int, work: Path, workers: int = 2, memory_gb: float = 4.0,
-             timeout_s: float = 60.0, progress: bool = False) -> list[Outcome]:
-    """Run ``cases`` fuzz cases; returns their outcomes (case folders removed unless failed)."""
+             timeout_s: float = 60.0, on_case: Callable[[int, Outcome], None] | None = None) -> list[Outcome]:
+    """Run ``cases`` fuzz cases; returns their outcomes (case folders removed unless failed).
+
+    ``on_case(i, outcome)`` is called as each case ends (the command line prints a line).
+    """
     work.mkdir(parents=True, exist_ok=True)
     base_scan, base_run = make_base(work)
 
@@ -668,8 +671,8 @@ def campaign(cases: int, seed: int, work: Path, workers: int = 2, memory_gb: flo
         res = run_case(case, memory_gb, timeout_s)
         if res.cls not in FAILURES and not res.cls.startswith("success, off"):
             shutil.rmtree(case.root, ignore_errors=True)
-        if progress:
-            print(f"{i:5d} {res.cls:40s} {res.seconds:5.1f}s {'+'.join(res.mutations)}", file=sys.stderr, flush=True)
+        if on_case is not None:
+            on_case(i, res)
         return res
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -717,6 +720,12 @@ def write_report(path: Path, s: dict[str, Any], command: str) -> None:
     path.write_text(f"{head}{BEGIN}\n{report_markdown(s, command)}{END}{tail}")
 
 
+def _print_case(i: int, res: Outcome) -> None:
+    """The command line's progress: one line on stderr per finished case."""
+    sys.stderr.write(f"{i:5d} {res.cls:40s} {res.seconds:5.1f}s {'+'.join(res.mutations)}\n")
+    sys.stderr.flush()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cadless.fuzz", description=__doc__.split("\n")[0])
     ap.add_argument("--cases", type=int, default=1000)
@@ -728,7 +737,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", help="write the counts into this markdown file (docs/fuzzing.md)")
     ap.add_argument("--json", help="write the summary as JSON here")
     args = ap.parse_args(argv)
-    outcomes = campaign(args.cases, args.seed, Path(args.work), args.workers, args.memory_gb, args.timeout_s, True)
+    outcomes = campaign(args.cases, args.seed, Path(args.work), args.workers, args.memory_gb, args.timeout_s,
+                        _print_case)
     s = summary(outcomes)
     sys.stdout.write(json.dumps(s["classes"], indent=1) + "\n")
     command = f"python -m cadless.fuzz --cases {args.cases} --seed {args.seed} --memory-gb {args.memory_gb:g} " \

@@ -1,0 +1,35 @@
+"""Choices of a command-line option read from a registry when first needed.
+
+A leaf of the CLI modules (:mod:`cadless.cli`, :mod:`cadless.cli_rescan`): every command
+builds every parser, so a registry is imported only when argparse checks a value of its
+option or prints the usage.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Sequence
+
+
+class LazyChoices(Sequence[str]):
+    """``choices`` of an option read from a registry when first needed (argparse checks a value
+    or prints the usage), so that a command imports only the registries it uses."""
+
+    def __init__(self, names: Callable[[], Iterable[str]]):
+        self._names, self._list = names, None
+
+    def _get(self) -> list[str]:
+        if self._list is None:
+            self._list = list(self._names())
+        return self._list
+
+    def __getitem__(self, i):  # noqa: ANN001, ANN204 - Sequence protocol
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._get())
+
+    def __contains__(self, value: object) -> bool:
+        return value in self._get()
