@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -26,7 +27,11 @@ from cadless.plausibility import PlausibilityConfig, check_scan
 from cadless.safeio import parse_yaml
 from cadless.scan.folder import CameraIntrinsics, ScanWriter, load_frame, read_scan
 
-SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# The suite (CI) runs a fixed, derandomized set of examples so that a landing never depends on
+# luck; `make fuzz` (CADLESS_FUZZ_EXAMPLES=N) explores new random inputs to find new bugs.
+_EXPLORE = int(os.environ.get("CADLESS_FUZZ_EXAMPLES", "0"))
+SETTINGS = settings(max_examples=_EXPLORE or 120, derandomize=not _EXPLORE, database=None, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
 CAMERA = CameraIntrinsics(width=24, height=16, fx=17.0, fy=17.0, cx=11.5, cy=7.5, depth_scale=1000.0,
                           model="test")
 
@@ -270,6 +275,16 @@ def test_trajectory_readers_accept_or_name_the_field(doc):
             export(traj, tmp, ctx=ExportContext())  # accepted by the limits and the lint, or refused
         except CadlessError as exc:
             _one_line(exc)
+
+
+@pytest.mark.parametrize("segment", [[], {}, "0", None, True, 1.5])
+def test_trajectory_summary_with_a_malformed_segment_number_is_ignored(tmp_path, segment):
+    """CI found it: a ``segments`` summary entry whose ``segment`` is a list raised TypeError."""
+    from cadless.trajectory import read_trajectory
+    doc = _trajectory_doc()
+    doc["segments"] = [{"segment": segment, "label": "x", "waypoints": 4}]
+    (tmp_path / "t.json").write_text(json.dumps(doc))
+    assert read_trajectory(tmp_path / "t.json").labels == ("",)
 
 
 # ------------------------------------------------------------------------------ PNG

@@ -269,8 +269,9 @@ def trajectory_from_dict(doc: object, where: str = "trajectory.json") -> Traject
     cog = _numbers(doc.get("cog_m", [0.0, 0.0, 0.0]), 3, f"{where} cog_m")
     # cadless's own "segments" summary names each pass (other writers may omit it)
     summary = doc.get("segments") if isinstance(doc.get("segments"), list) else []
-    labels = {s.get("segment"): s["label"][:80] for s in summary
-              if isinstance(s, dict) and isinstance(s.get("label"), str)}
+    labels = {s["segment"]: s["label"][:80] for s in summary
+              if isinstance(s, dict) and isinstance(s.get("label"), str)
+              and isinstance(s.get("segment"), int) and not isinstance(s.get("segment"), bool)}
     return Trajectory(np.array(pos).reshape(-1, 3), rot, np.array(speed), np.array(force), np.array(kind),
                       np.asarray(number), tcp2flange, float(payload), np.asarray(cog),
                       tuple(labels.get(k, "") for k in sorted(segs)))
