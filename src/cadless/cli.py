@@ -16,6 +16,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import sys
 import threading
 from collections.abc import Iterable
@@ -487,8 +488,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"`cadless plan {res.out} --job JOB.yaml`", file=sys.stderr)
         _linger(server)
         return EXIT_STAGE
+    if planning.get("cycle_time"):
+        print(_program_line(planning))
     _linger(server)
     return 0
+
+
+def _program_line(planning: dict[str, Any]) -> str:
+    """One line of the program's estimated cycle time and its dry run (``metrics.json`` ``planning``)."""
+    c = planning["cycle_time"]
+    areas = ", ".join(f"{k} {v:.1f} s" for k, v in c.get("areas_s", {}).items())
+    line = (f"program: cycle time {c['total_s']:.1f} s estimated ({len(c['segments'])} segment(s): {areas}; "
+            f"back home {c['home_return_s']:.1f} s; in contact {c['contact_s']:.1f} s)")
+    d = planning.get("dryrun")
+    if d and d.get("written"):
+        line += (f"; dry run {d['file']}: {d['offset_m'] * 1e3:g} mm off the surface, {100 * d['speed_factor']:g} % "
+                 f"speed, {d['cycle_time_s']:.1f} s")
+    elif d:
+        line += "; NO dry run (see the warning)"
+    return line
 
 
 def _gaps_line(g: dict[str, Any]) -> str:
@@ -532,7 +550,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.truth is not None:
         _evaluate_camera_poses(Path(args.out), Path(args.truth))
     res = _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
-    problems = ((res or {}).get("force") or {}).get("verdict", {}).get("problems", [])
+    problems = ((res or {}).get("trajectory_accuracy") or {}).get("verdict", {}).get("problems", []) \
+        + ((res or {}).get("force") or {}).get("verdict", {}).get("problems", [])
     for line in problems:
         print(f"{'WARNING' if args.warn_only else 'FAILED'}: {line}", file=sys.stderr)
     if problems and not args.warn_only:
@@ -554,6 +573,19 @@ def _evaluate_camera_poses(out: Path, truth: Path) -> None:
     update_metrics(out / "metrics.json", pose_accuracy=res)
 
 
+def _tool_axis_line(ta: dict[str, Any]) -> str:
+    """The touch-stop along the tool axis (issue 14): |error| and the tool's angle to the true normal."""
+    e = ta.get("tool_axis_error_m")
+    if not e:
+        return ""
+    line = f"trajectory (along tool z): |error| mean {e['mean'] * 1e3:.3f} / max {e['max'] * 1e3:.3f} mm"
+    g = ta.get("tool_angle_rad")
+    if g:
+        line += (f"; tool angle to the true normal mean {math.degrees(g['mean']):.1f} / "
+                 f"max {math.degrees(g['max']):.1f} deg")
+    return line
+
+
 def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, Any] | None:
     """Touch-stop + force simulation when the run has a trajectory and truth; then the report."""
     from cadless.report import write_report
@@ -569,6 +601,7 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
         ta = res["trajectory_accuracy"]["abs_error_m"]
         print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
               f"max {ta['max'] * 1e3:.3f} mm")
+        print(_tool_axis_line(res["trajectory_accuracy"]))
         for r in (res["force"] or {}).get("runs", []):
             print(f"force {r['setpoint_n']:g} N: mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, peak "
                   f"{r['max_n']:.1f} N, outside +-50 % {100 * r.get('outside_band_fraction', 0):.1f} %, contact lost "
@@ -638,6 +671,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         e = ta["abs_error_m"]
         print(f"  trajectory (touch)     |height error| min {e['min'] * 1e3:.2f} / mean {e['mean'] * 1e3:.2f} / "
               f"max {e['max'] * 1e3:.2f} mm (the papers: 0.16 / 1.1 / 3 mm, cardboard box)")
+        if ta.get("tool_axis_error_m"):
+            print(f"  trajectory (tool z)    {_tool_axis_line(ta).split(': ', 1)[1]}")
+    if (m.get("planning") or {}).get("cycle_time"):
+        print(f"  program                {_program_line(m['planning']).split(': ', 1)[1]}")
     for r in (m.get("force") or {}).get("runs", []):
         print(f"  force {r['setpoint_n']:>4g} N           mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, contact "
               f"lost {100 * r['contact_lost_path_fraction']:.1f} % of the path (simulated, MuJoCo)")
@@ -813,9 +850,12 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     res = replan(args.out, load_job(args.job) if args.job else None, overwrite=args.overwrite,
                  allow=tuple(args.allow_implausible))
     i = res.info
-    print(f"plan written: {args.out}/trajectory.json, program.script, report.html  ({i['segments']} segment(s), "
+    dry = ", program-dryrun.script" if (i.get("dryrun") or {}).get("written") else ""
+    print(f"plan written: {args.out}/trajectory.json, program.script{dry}, report.html  ({i['segments']} segment(s), "
           f"{i['contact_waypoints']} contact waypoints, {i['contact_length_m'] * 1e3:.0f} mm in contact; "
           f"{i['time_s']:.2f} s)")
+    if i.get("cycle_time"):
+        print(_program_line(i))
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     return 0

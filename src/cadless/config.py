@@ -26,6 +26,7 @@ from cadless.safeio import load_yaml, short
 from cadless.poses.hybrid import HybridConfig
 from cadless.poses.odometry import OdometryConfig
 from cadless.poses.source import POSE_SOURCES, PoseOptions
+from cadless.robot.dryrun import DryRunConfig
 from cadless.segment.workpiece import ExtractionConfig
 
 MM = 1e-3
@@ -139,6 +140,8 @@ class RunConfig:
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     gaps: GapConfig = field(default_factory=GapConfig)
+    #: What is written beside the program (issue 14: ``program-dryrun.script``).
+    export: DryRunConfig = field(default_factory=DryRunConfig)
     job: Job = field(default_factory=Job)
     seed: int = 0
     load_threads: int = 2
@@ -164,12 +167,13 @@ class RunConfig:
         self.hybrid.check()
         self.plausibility.check()
         self.gaps.check()
+        self.export.check()
         return self
 
     def to_yaml(self, notes: list[str] | tuple[str, ...] = ()) -> str:
         """The configuration as YAML; ``notes`` become comment lines at the top (why values were chosen)."""
         d = {k: _plain(getattr(self, k)) for k in ("poses", "seed", "load_threads")}
-        for k in ("fusion", "volume", "extraction", "odometry", "hybrid", "plausibility", "gaps"):
+        for k in ("fusion", "volume", "extraction", "odometry", "hybrid", "plausibility", "gaps", "export"):
             d[k] = _plain(getattr(self, k))
         d["job"] = self.job.to_yaml_dict()
         head = "# cadless run configuration (SI units; job section in millimetres as in job files)\n"

@@ -489,7 +489,8 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
                                        "has no robot.model); no tool path planned"}, [])
         else:
             scene = _cell_scene(ext.result.table, model, scan)
-            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
+            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene,
+                                      dryrun=ctx.cfg.export)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
     ctx.observer.trajectory(planning.trajectory)
@@ -585,7 +586,13 @@ class RunMetrics:
             doc[f] = getattr(self, f)
         if self.live is not None:
             doc["live"] = self.live
+        doc["cycle_time_s"] = program_cycle_time_s(self.planning)
         return doc
+
+
+def program_cycle_time_s(planning: dict[str, Any]) -> float | None:
+    """``metrics.json`` ``cycle_time_s``: the program's estimated time (``planning.cycle_time``), None without one."""
+    return ((planning or {}).get("cycle_time") or {}).get("total_s")
 
 
 def _timings(timer: StageTimer, to_extraction_s: float) -> dict[str, float]:
@@ -767,9 +774,12 @@ class Planning:
     trajectory: Any
     info: dict[str, Any]
     warnings: list[str]
+    #: The checked dry run (:class:`cadless.robot.dryrun.DryRun`; issue 14), None without a program.
+    dryrun: Any = None
 
 
-def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None) -> Planning:
+def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None,
+                   dryrun: Any = None) -> Planning:
     """Select, plan, and check (safety limits, UR5e reachability) the job on a workpiece.
 
     Parameters
@@ -783,6 +793,8 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         reconstruction (re-plan it with ``cadless plan``).
     scene : cadless.robot.collision.CellScene, optional
         Table, fused scene and camera for the collision check of every move (issue 14).
+    dryrun : cadless.robot.dryrun.DryRunConfig, optional
+        The dry run's offset and speed (``config.yaml`` ``export``; default: its defaults).
 
     Raises
     ------
@@ -811,24 +823,48 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         msg = " ".join(str(exc).split())
         return Planning(None, {"ok": False, "error": msg}, [f"no trajectory planned: {msg} "
                                                             "(fix the job and run `cadless plan`)"])
+    cycle, dry = _program_time_and_dryrun(traj, motion, workpiece, scene, tool, plan_job, dryrun)
     info = {"ok": True, "segments": traj.n_segments, "waypoints": len(traj),
             "contact_waypoints": int(traj.contact.sum()),
             "contact_length_m": round(sum(traj.contact_length_m()), 4),
-            "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json()}
-    return Planning(traj, info, list(motion.notes))
+            "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json(),
+            "cycle_time": cycle.to_json(), "dryrun": None if dry is None else dry.to_json()}
+    warnings = list(motion.notes)
+    if dry is not None and dry.problem is not None:
+        warnings.append(f"no dry run written: {dry.problem}")
+    return Planning(traj, info, warnings, dry)
+
+
+def _program_time_and_dryrun(traj: Any, motion: Any, workpiece: Any, scene: Any, tool: Any, plan_job: Any,
+                             dryrun: Any) -> tuple[Any, Any]:
+    """The program's cycle time and its checked dry run (None when ``export.dryrun`` is off; issue 14)."""
+    from cadless.robot.cycletime import cycle_time, program_params  # deferred: start-up time of every command
+    from cadless.robot.dryrun import DryRunConfig, dryrun_in_scene
+    from cadless.robot.urscript import URScriptConfig
+
+    params = program_params(URScriptConfig(), plan_job.limits)
+    cycle = cycle_time(traj, motion.joints_rad, params)
+    cfg = (dryrun or DryRunConfig()).check()
+    dry = dryrun_in_scene(traj, workpiece.points_m, scene, tool, params, plan_job.limits, cfg) if cfg.dryrun else None
+    return cycle, dry
 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
-    """Write ``trajectory.json`` and ``program.script`` into ``folder`` (nothing if planning failed)."""
-    from cadless.robot.exporters import ExportContext, export  # deferred: start-up time of every command
+    """Write ``trajectory.json``, ``program.script`` and, when its check passed, ``program-dryrun.script``
+    into ``folder`` (nothing if planning failed)."""
+    from cadless.robot.exporters import DRYRUN_FILE, RUN_EXPORTS, ExportContext, export  # deferred: start-up time
 
     if planning.trajectory is None:
         return []
-    return export(planning.trajectory, folder, ctx=ExportContext(limits=plan_job.limits))
+    dry = planning.dryrun
+    names = RUN_EXPORTS + ((DRYRUN_FILE,) if dry is not None and dry.trajectory is not None else ())
+    return export(planning.trajectory, folder, names, ctx=ExportContext(limits=plan_job.limits, dryrun=dry))
 
 
-#: What ``cadless plan`` writes into a run folder (the rest of the folder is kept as it is).
-PLAN_FILES = ("trajectory.json", "program.script", "config.yaml", "metrics.json", "report.html")
+#: What ``cadless plan`` writes into a run folder (the rest of the folder is kept as it is;
+#: a dry run of the old program is not).
+PLAN_FILES = ("trajectory.json", "program.script", "program-dryrun.script", "config.yaml", "metrics.json",
+              "report.html")
 
 
 def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
@@ -887,7 +923,8 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     table = _table_from_metrics(metrics, folder)
-    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics))
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics),
+                              dryrun=cfg.export)
     plaus.enforce(_below_table(planning.trajectory, table, cfg))
     from cadless.gaps.stage import gap_warnings, replan_gaps  # deferred: Open3D is imported while frames decode
     from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps  # deferred: as above
@@ -905,7 +942,7 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         from cadless.report import refresh_report  # the report shows the new path (issue 16)
 
         refresh_report(tmp)
-    return Planning(planning.trajectory, planning.info, planning.warnings + gap_warn + plaus.warnings)
+    return Planning(planning.trajectory, planning.info, planning.warnings + gap_warn + plaus.warnings, planning.dryrun)
 
 
 def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_warn: list[str],
@@ -915,6 +952,7 @@ def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_w
     timings = m.get("timings_s") if isinstance(m.get("timings_s"), dict) else {}
     m["timings_s"] = {**timings, "planning": planning.info["time_s"]}
     m["planning"] = planning.info
+    m["cycle_time_s"] = program_cycle_time_s(planning.info)
     m["plausibility"] = {**(m.get("plausibility") if isinstance(m.get("plausibility"), dict) else {}),
                          **plaus.to_json()}
     warnings = m.get("warnings") if isinstance(m.get("warnings"), list) else []

@@ -1,4 +1,4 @@
-"""Trajectory accuracy by touch-stop, as the papers measured it.
+"""Trajectory accuracy by touch-stop, as the papers measured it, and along the tool axis.
 
 For every contact waypoint the tool starts a little above it (against tool z) and moves
 along tool z until it meets the true surface, where it stops (UR ``tool_contact``). The
@@ -6,11 +6,20 @@ touched point is exact here: a ray cast along tool z on the true mesh. The paper
 figure is the *height* error: generated minus touched height (base z), per waypoint,
 and its min/mean/max of the absolute value; both height curves along the path are kept
 for the plot.
+
+On a side face the height error hides what matters (the error there is horizontal): the
+error *along the tool axis* (how far the surface is from the waypoint along tool z, the
+direction force mode pushes in) and the *tool angle* (between tool z and the true
+surface normal at the touched point) are measured too, and they make the verdict
+(:func:`touch_verdicts`): the tool-axis error at most ``max_tool_axis_error_m`` and the
+tool angle at most ``max_tool_angle_rad`` everywhere (edge passes excepted for the angle:
+they hold the tool on the bisector of two faces by design).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,10 +45,20 @@ class TouchConfig:
     max_travel_m : float, metres
         Longest move along tool z from the start; a waypoint whose surface is not found
         within it counts as a miss.
+    max_tool_axis_error_m : float, metres
+        Verdict: the largest error along the tool axis a program may have (3 mm: the
+        papers' worst published trajectory error, on a cardboard box; the force loop
+        absorbs the error, but a larger one means the model is not the part).
+    max_tool_angle_rad : float, radians
+        Verdict: the largest angle between tool z and the true surface normal (10 deg: a
+        flat pad of 20 mm radius then lifts its rim 3.5 mm and presses on its edge, and
+        17 % of the force pushes sideways).
     """
 
     start_offset_m: float = 0.02
     max_travel_m: float = 0.06
+    max_tool_axis_error_m: float = 0.003
+    max_tool_angle_rad: float = math.radians(10.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,6 +82,9 @@ class TouchResult:
         the surface is further along tool z, i.e. the waypoint is short of it).
     path_s_m : (K,) float64, metres
         Distance along the path of each waypoint.
+    tool_angle_rad : (K,) float64, radians
+        Angle between tool z and the true surface normal at the touched point (0: the tool
+        square to the surface); NaN for a miss.
     """
 
     index: np.ndarray
@@ -72,6 +94,7 @@ class TouchResult:
     height_error_m: np.ndarray
     along_tool_error_m: np.ndarray
     path_s_m: np.ndarray
+    tool_angle_rad: np.ndarray | None = None
 
 
 def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_base: np.ndarray,
@@ -118,18 +141,34 @@ def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_bas
     scene.add_triangles(o3d.core.Tensor((v - centre).astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32)))
     start = p - cfg.start_offset_m * z
     rays = np.hstack([start - centre, z]).astype(np.float32)
-    t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    cast = scene.cast_rays(o3d.core.Tensor(rays))
+    t_hit = cast["t_hit"].numpy().astype(np.float64)
     hit = np.isfinite(t_hit) & (t_hit <= cfg.max_travel_m)
+    # The triangle's normal, either winding: the angle of the tool axis to the surface's line.
+    normal = cast["primitive_normals"].numpy().astype(np.float64)
+    cos = np.abs(np.einsum("ij,ij->i", normal, z)) / np.maximum(np.linalg.norm(normal, axis=1), 1e-12)
+    angle = np.where(hit, np.arccos(np.clip(cos, 0.0, 1.0)), np.nan)
     # The scene is float32 around the mesh centre: hit distances are good to ~1e-8 m.
     touched = np.where(hit[:, None], start + np.where(hit, t_hit, 0.0)[:, None] * z, np.nan)
     height_error = np.where(hit, p[:, 2] - touched[:, 2], np.nan)
     along = np.where(hit, t_hit - cfg.start_offset_m, np.nan)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))] if len(p) else np.zeros(0)
-    return TouchResult(np.arange(len(p)), p, touched, hit, height_error, along, s)
+    return TouchResult(np.arange(len(p)), p, touched, hit, height_error, along, s, angle)
 
 
-def touch_report(res: TouchResult) -> dict[str, Any]:
-    """JSON-ready summary: ``abs_error_m`` min/mean/max/p95, ``signed_error_m`` mean/std, misses.
+def touch_report(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_angle: np.ndarray | None = None
+                 ) -> dict[str, Any]:
+    """JSON-ready summary: ``abs_error_m`` min/mean/max/p95, ``signed_error_m`` mean/std, misses
+    (base z, the papers' figure); ``tool_axis_error_m`` and ``signed_tool_axis_error_m`` (along
+    tool z), ``tool_angle_rad`` mean/p95/max, and the ``verdict`` (:func:`touch_verdicts`).
+
+    Parameters
+    ----------
+    res : TouchResult
+    cfg : TouchConfig
+        The verdict's limits.
+    judge_angle : (K,) bool, optional
+        Which waypoints the angle verdict covers (default: all).
 
     Raises
     ------
@@ -140,23 +179,87 @@ def touch_report(res: TouchResult) -> dict[str, Any]:
     if len(e) == 0:
         raise EmptyRegionError(f"touch-stop: none of the {len(res.hit)} contact waypoints met the true surface")
     a = np.abs(e)
-    return {"units": "m", "waypoints": int(len(res.hit)), "touched": int(res.hit.sum()),
-            "missed": int((~res.hit).sum()),
-            "abs_error_m": {"min": float(a.min()), "mean": float(a.mean()), "max": float(a.max()),
-                            "p95": float(np.percentile(a, 95))},
-            "signed_error_m": {"mean": float(e.mean()), "std": float(e.std())},
-            "generated_mean_height_m": float(res.generated_base_m[res.hit, 2].mean()),
-            "touched_mean_height_m": float(res.touched_base_m[res.hit, 2].mean()),
-            "definition": "generated minus touched height (base z), touch along tool z"}
+    rep = {"units": "m", "waypoints": int(len(res.hit)), "touched": int(res.hit.sum()),
+           "missed": int((~res.hit).sum()),
+           "abs_error_m": {"min": float(a.min()), "mean": float(a.mean()), "max": float(a.max()),
+                           "p95": float(np.percentile(a, 95))},
+           "signed_error_m": {"mean": float(e.mean()), "std": float(e.std())},
+           "generated_mean_height_m": float(res.generated_base_m[res.hit, 2].mean()),
+           "touched_mean_height_m": float(res.touched_base_m[res.hit, 2].mean()),
+           "definition": "generated minus touched height (base z), touch along tool z"}
+    rep.update(_tool_axis_figures(res))
+    judged = res.hit if judge_angle is None else res.hit & np.asarray(judge_angle, bool)
+    rep["verdict"] = touch_verdicts(res, cfg, judged)
+    return rep
+
+
+def _tool_axis_figures(res: TouchResult) -> dict[str, Any]:
+    """The figures along the tool axis (issue 14): error and angle to the true normal."""
+    t = res.along_tool_error_m[res.hit]
+    at = np.abs(t)
+    out: dict[str, Any] = {
+        "tool_axis_error_m": {"min": float(at.min()), "mean": float(at.mean()), "max": float(at.max()),
+                              "p95": float(np.percentile(at, 95))},
+        "signed_tool_axis_error_m": {"mean": float(t.mean()), "std": float(t.std())},
+        "tool_axis_definition": "distance from the waypoint to the true surface along tool z (positive: the "
+                                "waypoint lies short of the surface, outside the part)"}
+    if res.tool_angle_rad is not None:
+        g = res.tool_angle_rad[res.hit]
+        out["tool_angle_rad"] = {"mean": float(g.mean()), "p95": float(np.percentile(g, 95)), "max": float(g.max())}
+        out["tool_angle_definition"] = "angle between tool z and the true surface normal at the touched point"
+    return out
+
+
+def touch_verdicts(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_angle: np.ndarray | None = None
+                   ) -> dict[str, Any]:
+    """The touch-stop verdict: tool-axis error and tool angle within the limits of ``cfg``.
+
+    Parameters
+    ----------
+    res : TouchResult
+    cfg : TouchConfig
+    judge_angle : (K,) bool, optional
+        The waypoints the angle is judged at (default: every touched one).
+
+    Returns
+    -------
+    dict
+        ``ok``, ``problems`` (one line each), the limits (metres, radians).
+    """
+    problems = []
+    t = np.abs(res.along_tool_error_m[res.hit])
+    if len(t) and t.max() > cfg.max_tool_axis_error_m:
+        n = int((t > cfg.max_tool_axis_error_m).sum())
+        problems.append(f"touch-stop: the path is up to {1e3 * t.max():.2f} mm off the true surface along the tool "
+                        f"axis ({n} of {len(t)} waypoints beyond {1e3 * cfg.max_tool_axis_error_m:g} mm)")
+    if res.tool_angle_rad is not None:
+        sel = res.hit if judge_angle is None else np.asarray(judge_angle, bool) & res.hit
+        g = res.tool_angle_rad[sel]
+        if len(g) and g.max() > cfg.max_tool_angle_rad:
+            n = int((g > cfg.max_tool_angle_rad).sum())
+            problems.append(f"touch-stop: the tool axis is up to {math.degrees(g.max()):.1f} deg off the true surface "
+                            f"normal ({n} of {len(g)} waypoints beyond {math.degrees(cfg.max_tool_angle_rad):g} deg)")
+    return {"ok": not problems, "problems": problems, "max_tool_axis_error_m": cfg.max_tool_axis_error_m,
+            "max_tool_angle_rad": cfg.max_tool_angle_rad,
+            "angle_judged_waypoints": int(len(res.hit) if judge_angle is None else np.sum(judge_angle)),
+            "note": "edge passes are not judged by the angle (the tool sits on the bisector of two faces)"}
 
 
 def touch_curves(res: TouchResult, max_points: int = 2000) -> dict[str, list[float]]:
-    """Both height curves along the path (downsampled to ``max_points``), for the report."""
+    """Both height curves, the tool-axis error and the tool angle along the path (downsampled to
+    ``max_points``), for the report."""
     step = max(1, int(np.ceil(len(res.hit) / max_points)))
     sl = slice(None, None, step)
-    return {"path_s_m": res.path_s_m[sl].tolist(),
-            "generated_z_m": res.generated_base_m[sl, 2].tolist(),
-            "touched_z_m": [None if not np.isfinite(x) else float(x) for x in res.touched_base_m[sl, 2]]}
+    def listed(x: np.ndarray) -> list[float | None]:
+        return [None if not np.isfinite(v) else float(v) for v in x[sl]]
+
+    out = {"path_s_m": res.path_s_m[sl].tolist(),
+           "generated_z_m": res.generated_base_m[sl, 2].tolist(),
+           "touched_z_m": listed(res.touched_base_m[:, 2]),
+           "tool_axis_error_m": listed(res.along_tool_error_m)}
+    if res.tool_angle_rad is not None:
+        out["tool_angle_rad"] = listed(res.tool_angle_rad)
+    return out
 
 
 def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLike,
@@ -185,10 +288,13 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     if not c.any():
         raise EmptyRegionError(f"{Path(out_dir) / 'trajectory.json'}: no contact waypoint (force_n > 0)")
     res = touch_stop(traj.positions_m[c], traj.tool_z[c], cad.vertices, cad.triangles, cfg)
-    rep = touch_report(res)
-    log.info("touch-stop: %d waypoints, |error| mean %.3f mm, max %.3f mm", rep["touched"],
-             1e3 * rep["abs_error_m"]["mean"], 1e3 * rep["abs_error_m"]["max"])
+    edge = np.array([traj.labels[int(s)].startswith("edges") for s in traj.segment[c]], bool)
+    rep = touch_report(res, cfg, judge_angle=~edge)
+    log.info("touch-stop: %d waypoints, |error| mean %.3f mm, max %.3f mm; along tool z mean %.3f mm, max %.3f mm",
+             rep["touched"], 1e3 * rep["abs_error_m"]["mean"], 1e3 * rep["abs_error_m"]["max"],
+             1e3 * rep["tool_axis_error_m"]["mean"], 1e3 * rep["tool_axis_error_m"]["max"])
     return rep, touch_curves(res)
 
 
-__all__ = ["TouchConfig", "TouchResult", "evaluate_touch_output", "touch_curves", "touch_report", "touch_stop"]
+__all__ = ["TouchConfig", "TouchResult", "evaluate_touch_output", "touch_curves", "touch_report", "touch_stop",
+           "touch_verdicts"]

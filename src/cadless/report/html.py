@@ -25,6 +25,7 @@ from cadless.report.clearance import clearance_section
 from cadless.report.figures import colour_bar, error_colors, hex_colors, histogram_plot, line_plot
 from cadless.report.gaps import gap_point_sets, gaps_section
 from cadless.report.poses import poses_section
+from cadless.report.program import program_section, tool_axis_parts
 from cadless.report.viewer import VIEWER_JS
 from cadless.spatial import KDTree
 from cadless.trajectory import CONTACT, Trajectory, read_trajectory
@@ -205,6 +206,7 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
                            gaps)
     parts += gaps_section(metrics, gaps)
     parts += clearance_section((metrics.get("planning") or {}).get("motion"), ev.get("waypoints"))
+    parts += program_section(metrics.get("planning"))   # issue 14: cycle time, dry run
     if acc:
         parts += _accuracy_section(acc, cad_samples, cad_sample_error_m, cfg, gen)
     if ta and ev.get("touch"):
@@ -237,6 +239,10 @@ def _execution_figures(ta: dict[str, Any] | None, fo: dict[str, Any] | None) -> 
     if ta:
         e = ta["abs_error_m"]
         krows.append(["trajectory height error, touch-stop (mm)", _mm(e["min"]), _mm(e["mean"]), _mm(e["max"])])
+        if ta.get("tool_axis_error_m"):   # issue 14: along the tool axis
+            t = ta["tool_axis_error_m"]
+            krows.append(["trajectory error along tool z, touch-stop (mm)", _mm(t["min"]), _mm(t["mean"]),
+                          _mm(t["max"])])
     for r in (fo or {}).get("runs", []):
         krows.append([f"contact force at {r['setpoint_n']:g} N: min / mean / max (N)", f"{r['min_n']:.2f}",
                       f"{r['mean_n']:.2f}", f"{r['max_n']:.2f}"])
@@ -338,7 +344,7 @@ def _touch_section(ta: dict[str, Any], tc: dict[str, Any]) -> list[str]:
             _table(["|error| (mm)", "min", "mean", "max", "p95", "signed mean", "missed"],
                    [["", _mm(ta["abs_error_m"]["min"]), _mm(ta["abs_error_m"]["mean"]),
                      _mm(ta["abs_error_m"]["max"]), _mm(ta["abs_error_m"]["p95"]),
-                     _mm(ta["signed_error_m"]["mean"]), ta["missed"]]])]
+                     _mm(ta["signed_error_m"]["mean"]), ta["missed"]]])] + tool_axis_parts(ta, tc)
 
 
 def _force_section(fo: dict[str, Any], fcur: dict[str, Any]) -> list[str]:

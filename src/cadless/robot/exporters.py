@@ -3,7 +3,9 @@
 * ``trajectory.json``: contracts section 2 (:func:`cadless.trajectory.trajectory_to_json`;
   read it back with :func:`cadless.trajectory.read_trajectory`);
 * ``program.script``: URScript for a UR e-Series with force mode (:mod:`cadless.robot.urscript`);
-* ``trajectory.csv``: one row per waypoint, SI units, for spreadsheets and other robots.
+* ``trajectory.csv``: one row per waypoint, SI units, for spreadsheets and other robots;
+* ``program-dryrun.script``: the dry run (:mod:`cadless.robot.dryrun`), written only from a
+  collision-checked :class:`~cadless.robot.dryrun.DryRun` (``ExportContext.dryrun``).
 """
 
 from __future__ import annotations
@@ -15,20 +17,32 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
+
 from cadless.errors import InputError
 from cadless.geometry import continuous_rotvecs
+from cadless.robot.dryrun import DRYRUN_FILE, DryRun
 from cadless.robot.safety import SafetyLimitError, SafetyLimits, check_trajectory
-from cadless.robot.urscript import URScriptConfig, trajectory_to_urscript
+from cadless.robot.urscript import URScriptConfig, trajectory_to_dryrun_urscript, trajectory_to_urscript
 from cadless.robot.urscript_lint import lint_program
 from cadless.trajectory import KIND_NAMES, Trajectory, rounded, trajectory_to_json
 
 
 @dataclass(frozen=True, eq=False)
 class ExportContext:
-    """What exporters may need besides the trajectory."""
+    """What exporters may need besides the trajectory.
+
+    Attributes
+    ----------
+    limits : SafetyLimits
+    urscript : URScriptConfig
+    dryrun : DryRun or None
+        The checked dry run of the trajectory (``program-dryrun.script``).
+    """
 
     limits: SafetyLimits = field(default_factory=SafetyLimits)
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
+    dryrun: DryRun | None = None
 
 
 class Exporter(Protocol):
@@ -63,13 +77,43 @@ def trajectory_to_script(traj: Trajectory, ctx: ExportContext | None = None) -> 
         named, with the count).
     """
     ctx = ctx or ExportContext()
-    text = trajectory_to_urscript(traj, ctx.limits, ctx.urscript)
-    issues = lint_program(text, ctx.limits)
+    return _linted("program.script", trajectory_to_urscript(traj, ctx.limits, ctx.urscript), ctx.limits)
+
+
+def _linted(name: str, text: str, limits: SafetyLimits) -> str:
+    """``text`` if the URScript lint finds nothing against ``limits``; else SafetyLimitError."""
+    issues = lint_program(text, limits)
     if issues:
         more = f" (and {len(issues) - 5} more)" if len(issues) > 5 else ""
-        raise SafetyLimitError("program.script refused by the URScript lint: "
-                               + "; ".join(str(i) for i in issues[:5]) + more)
+        raise SafetyLimitError(f"{name} refused by the URScript lint: " + "; ".join(str(i) for i in issues[:5]) + more)
     return text
+
+
+def dryrun_to_script(traj: Trajectory, ctx: ExportContext | None = None) -> str:
+    """``program-dryrun.script`` text of the checked dry run in ``ctx.dryrun``, linted.
+
+    ``traj`` is the program's trajectory; the dry run's own waypoints come from
+    ``ctx.dryrun`` (:func:`cadless.robot.dryrun.plan_dryrun`), which measured them.
+
+    Raises
+    ------
+    SafetyLimitError
+        No checked dry run (or one that failed its check), or a lint issue.
+    """
+    ctx = ctx or ExportContext()
+    dry = ctx.dryrun
+    if dry is None or dry.trajectory is None:
+        why = "it was not collision-checked" if dry is None else dry.problem
+        raise SafetyLimitError(f"{DRYRUN_FILE} not written: {why}")
+    c = dry.cfg
+    expected = traj.positions_m - c.dryrun_offset_m * traj.tool_z
+    if len(dry.trajectory) != len(traj) or not np.allclose(dry.trajectory.positions_m, expected, atol=1e-9):
+        raise SafetyLimitError(f"{DRYRUN_FILE} not written: the checked dry run is not this trajectory's")
+    note = (f"program.script's path {1e3 * c.dryrun_offset_m:g} mm away from the surface along tool z, "
+            f"{100 * c.dryrun_speed_factor:g} % speed, at most {1e3 * c.dryrun_max_speed_m_s:g} mm/s; "
+            f"collision-checked (closest: {1e3 * (dry.min_clearance_m or 0):.1f} mm)")
+    text = trajectory_to_dryrun_urscript(dry.trajectory, ctx.urscript, c.dryrun_speed_factor, note)
+    return _linted(DRYRUN_FILE, text, ctx.limits)
 
 
 #: Output file name -> exporter. A new robot or format is one new entry.
@@ -77,6 +121,7 @@ EXPORTERS: dict[str, Exporter] = {
     "trajectory.json": _json,
     "program.script": trajectory_to_script,
     "trajectory.csv": trajectory_to_csv,
+    DRYRUN_FILE: dryrun_to_script,
 }
 #: What ``cadless run`` and ``cadless plan`` write into the run folder.
 RUN_EXPORTS = ("trajectory.json", "program.script")

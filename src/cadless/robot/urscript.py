@@ -220,3 +220,76 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
         out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
     out.append("")
     return out
+
+
+def trajectory_to_dryrun_urscript(dry: Trajectory, cfg: URScriptConfig = URScriptConfig(),
+                                  joint_speed_factor: float = 0.5,
+                                  note: str = "", name: str = "cadless_dryrun") -> str:
+    """The dry-run program of ``dry`` (:func:`cadless.robot.dryrun.dryrun_trajectory`): free motion only.
+
+    The same structure as :func:`trajectory_to_urscript` without the process: per segment
+    ``movel`` through the approach poses (the first one from home by ``movej``), ``movel``
+    to the first contact pose, ``movep`` through the others (blended as in the program),
+    ``movel`` through the retract poses; no ``force_mode``, touch-stop or ``zero_ftsensor``.
+
+    Parameters
+    ----------
+    dry : Trajectory
+        The offset waypoints, speeds already reduced (base frame).
+    cfg : URScriptConfig
+        Accelerations, blends and the safe home of the program.
+    joint_speed_factor : float
+        The ``movej`` speed is ``cfg.joint_speed_rad_s`` times this.
+    note : str
+        One line for the header (how the path was offset and slowed).
+    name : str
+        Name of the top-level ``def``.
+
+    Returns
+    -------
+    str
+        The program text, ending in a newline.
+    """
+    t = dry.tcp2flange
+    out = [f"# cadless {__version__}: DRY RUN, no contact and no force mode, {dry.n_segments} segment(s), "
+           f"{len(dry)} waypoints",
+           f"# {note or 'the path of program.script offset away from the surface along tool z'}",
+           "# frame: UR base; poses p[x, y, z, rx, ry, rz] in metres and rotation vectors (radians)",
+           f"def {name}():",
+           f"  set_tcp({_pose(t[:3, 3], t[:3, :3])})",
+           f"  set_payload({_f(dry.payload_kg)}, [{', '.join(_f(v) for v in dry.cog_m)}])",
+           "  textmsg(\"cadless: dry run, the tool stays off the part\")"]
+    jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s * joint_speed_factor)}"
+    home = None if cfg.home_joints_rad is None else "[" + ", ".join(_f(v) for v in cfg.home_joints_rad) + "]"
+    if home is not None:
+        out += ["  # safe home, as in program.script", f"  movej({home}, {jv})"]
+    for si, seg in enumerate(dry.split()):
+        out += _dry_segment(si, seg, cfg, jv, home if si == 0 else None)
+    if home is not None:
+        out.append(f"  movej(get_inverse_kin(get_forward_kin({home}), qnear=get_actual_joint_positions()), {jv})")
+    out += ["  textmsg(\"cadless: dry run done\")", "end"]
+    return "\n".join(out) + "\n"
+
+
+def _dry_segment(si: int, seg: Trajectory, cfg: URScriptConfig, jv: str, home: str | None) -> list[str]:
+    """The dry-run lines of segment ``si``; ``home``: the first approach by ``movej`` from it."""
+    c = np.flatnonzero(seg.kind == CONTACT)
+    if len(c) == 0:
+        return []
+    p, v, rvs = seg.positions_m, seg.speed_m_s, continuous_rotvecs(seg.rotations)
+    acc = _f(cfg.accel_m_s2)
+    out = [f"  # segment {si}: {seg.label or 'pass'}, {len(c)} waypoints off the surface",
+           f"  textmsg(\"cadless dry run: segment {si}\")"]
+    for j, k in enumerate(np.flatnonzero(seg.kind == APPROACH)):
+        if j == 0 and home is not None:
+            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={home}), {jv})")
+        else:
+            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={acc}, v={_f(v[k])})")
+    out.append(f"  movel({_pose(p[c[0]], rv=rvs[c[0]])}, a={acc}, v={_f(v[c[0]])})")
+    radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
+    for k, i in enumerate(c[1:], start=1):
+        out.append(f"  movep({_pose(p[i], rv=rvs[i])}, a={acc}, v={_f(v[i])}, r={_f(radii[k])})")
+    for k in np.flatnonzero(seg.kind == RETRACT):
+        out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={acc}, v={_f(v[k])})")
+    out.append("")
+    return out
