@@ -51,3 +51,47 @@ def test_miss_and_errors():
         touch_report(res)
     with pytest.raises(InputError):
         touch_stop([[0, 0, 0]], [[0, 0, 0]], v, f)
+
+
+def _front_face_probe(offset_m, tilt_deg, n=50):
+    """Waypoints ``offset_m`` in front of the box's front face (y = -0.4), tool z into it tilted
+    ``tilt_deg`` (per waypoint) downward about base x."""
+    v, f = _box((-0.05, -0.5, 0.0), (0.05, -0.4, 0.04))
+    rng = np.random.default_rng(1)
+    p = np.column_stack([rng.uniform(-0.04, 0.04, n), np.full(n, -0.4 + offset_m), rng.uniform(0.01, 0.03, n)])
+    a = np.radians(np.broadcast_to(tilt_deg, (n,)))
+    z = np.column_stack([np.zeros(n), -np.cos(a), -np.sin(a)])
+    return p, z, v, f
+
+
+def test_front_face_error_along_the_tool_axis_and_the_tool_angle():
+    # The issue's case: base z sees almost nothing of a 0.31 mm error on a front face.
+    p, z, v, f = _front_face_probe(0.00031, 7.0)
+    res = touch_stop(p, z, v, f)
+    assert res.hit.all()
+    t = 0.00031 / np.cos(np.radians(7.0))
+    np.testing.assert_allclose(res.along_tool_error_m, t, atol=1e-7)
+    np.testing.assert_allclose(res.height_error_m, t * np.sin(np.radians(7.0)), atol=1e-7)
+    np.testing.assert_allclose(np.degrees(res.tool_angle_rad), 7.0, atol=1e-4)
+    rep = touch_report(res)
+    assert rep["tool_axis_error_m"]["mean"] == pytest.approx(t, abs=1e-7)
+    assert rep["abs_error_m"]["mean"] == pytest.approx(t * np.sin(np.radians(7.0)), abs=1e-7)
+    assert rep["tool_angle_rad"]["max"] == pytest.approx(np.radians(7.0), abs=1e-6)
+    assert rep["verdict"]["ok"] and rep["verdict"]["problems"] == []
+
+
+@pytest.mark.parametrize("offset_m, tilts, problem", [
+    (0.004, 0.0, "along the tool axis by up to 4.00 mm"),           # the whole path 4 mm short of the face
+    (0.0002, 15.0, "off the true surface normal by up to 15.0"),    # tilted everywhere
+    (0.0002, [25.0] + [1.0] * 49, "off the true surface normal by up to 25.0"),   # one beyond twice the limit
+    (0.0002, [15.0] + [1.0] * 49, None),                            # one outlier within twice the limit
+])
+def test_touch_verdicts(offset_m, tilts, problem):
+    res = touch_stop(*_front_face_probe(offset_m, tilts))
+    verdict = touch_report(res)["verdict"]
+    if problem is None:
+        assert verdict["ok"], verdict
+    else:
+        assert not verdict["ok"] and len(verdict["problems"]) == 1 and problem in verdict["problems"][0], verdict
+    # The angle is not judged where the caller says so (edge passes).
+    assert touch_report(res, judge_angle=np.zeros(len(res.hit), bool))["verdict"]["ok"] == (offset_m < 0.003)

@@ -11,9 +11,10 @@ On a side face the height error hides what matters (the error there is horizonta
 error *along the tool axis* (how far the surface is from the waypoint along tool z, the
 direction force mode pushes in) and the *tool angle* (between tool z and the true
 surface normal at the touched point) are measured too, and they make the verdict
-(:func:`touch_verdicts`): the tool-axis error at most ``max_tool_axis_error_m`` and the
-tool angle at most ``max_tool_angle_rad`` everywhere (edge passes excepted for the angle:
-they hold the tool on the bisector of two faces by design).
+(:func:`touch_verdicts`): the tool-axis error within ``max_tool_axis_error_m`` and the
+tool angle within ``max_tool_angle_rad`` at 95 % of the waypoints and within twice these
+everywhere (a few outliers at a face's border do not fail a program; edge passes are not
+judged by the angle: they hold the tool on the bisector of two faces by design).
 """
 
 from __future__ import annotations
@@ -210,9 +211,23 @@ def _tool_axis_figures(res: TouchResult) -> dict[str, Any]:
     return out
 
 
+def _beyond(x: np.ndarray, limit: float, scale: float, unit: str, what: str) -> str | None:
+    """One line when ``x``'s p95 exceeds ``limit`` or its max twice ``limit`` (a few outliers, at a
+    face's border or a hole, do not fail a program; a wide one does); None when within."""
+    if not len(x):
+        return None
+    p95, top = float(np.percentile(x, 95)), float(x.max())
+    if p95 <= limit and top <= 2 * limit:
+        return None
+    n = int((x > limit).sum())
+    return (f"touch-stop: {what} by up to {scale * top:.2f} {unit} (p95 {scale * p95:.2f} {unit}; {n} of {len(x)} "
+            f"waypoints beyond {scale * limit:g} {unit})")
+
+
 def touch_verdicts(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_angle: np.ndarray | None = None
                    ) -> dict[str, Any]:
-    """The touch-stop verdict: tool-axis error and tool angle within the limits of ``cfg``.
+    """The touch-stop verdict: tool-axis error and tool angle within the limits of ``cfg``
+    (p95 within the limit, max within twice it).
 
     Parameters
     ----------
@@ -227,20 +242,18 @@ def touch_verdicts(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_ang
         ``ok``, ``problems`` (one line each), the limits (metres, radians).
     """
     problems = []
-    t = np.abs(res.along_tool_error_m[res.hit])
-    if len(t) and t.max() > cfg.max_tool_axis_error_m:
-        n = int((t > cfg.max_tool_axis_error_m).sum())
-        problems.append(f"touch-stop: the path is up to {1e3 * t.max():.2f} mm off the true surface along the tool "
-                        f"axis ({n} of {len(t)} waypoints beyond {1e3 * cfg.max_tool_axis_error_m:g} mm)")
+    line = _beyond(np.abs(res.along_tool_error_m[res.hit]), cfg.max_tool_axis_error_m, 1e3, "mm",
+                   "the path is off the true surface along the tool axis")
+    if line:
+        problems.append(line)
     if res.tool_angle_rad is not None:
         sel = res.hit if judge_angle is None else np.asarray(judge_angle, bool) & res.hit
-        g = res.tool_angle_rad[sel]
-        if len(g) and g.max() > cfg.max_tool_angle_rad:
-            n = int((g > cfg.max_tool_angle_rad).sum())
-            problems.append(f"touch-stop: the tool axis is up to {math.degrees(g.max()):.1f} deg off the true surface "
-                            f"normal ({n} of {len(g)} waypoints beyond {math.degrees(cfg.max_tool_angle_rad):g} deg)")
+        line = _beyond(res.tool_angle_rad[sel], cfg.max_tool_angle_rad, 180 / math.pi, "deg",
+                       "the tool axis is off the true surface normal")
+        if line:
+            problems.append(line)
     return {"ok": not problems, "problems": problems, "max_tool_axis_error_m": cfg.max_tool_axis_error_m,
-            "max_tool_angle_rad": cfg.max_tool_angle_rad,
+            "max_tool_angle_rad": cfg.max_tool_angle_rad, "rule": "p95 within the limit and max within twice it",
             "angle_judged_waypoints": int(len(res.hit) if judge_angle is None else np.sum(judge_angle)),
             "note": "edge passes are not judged by the angle (the tool sits on the bisector of two faces)"}
 
@@ -250,6 +263,7 @@ def touch_curves(res: TouchResult, max_points: int = 2000) -> dict[str, list[flo
     ``max_points``), for the report."""
     step = max(1, int(np.ceil(len(res.hit) / max_points)))
     sl = slice(None, None, step)
+
     def listed(x: np.ndarray) -> list[float | None]:
         return [None if not np.isfinite(v) else float(v) for v in x[sl]]
 

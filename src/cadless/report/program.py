@@ -99,5 +99,5 @@ def tool_axis_parts(ta: dict[str, Any], tc: dict[str, Any]) -> list[str]:
     if verdict.get("ok"):
         parts.append(f"<p class='note'>Verdict: within {verdict['max_tool_axis_error_m'] * 1e3:g} mm along the tool "
                      f"axis and {math.degrees(verdict['max_tool_angle_rad']):g} deg of the true normal "
-                     f"({html.escape(verdict.get('note', ''))}).</p>")
+                     f"({html.escape(verdict.get('rule', ''))}; {html.escape(verdict.get('note', ''))}).</p>")
     return parts
