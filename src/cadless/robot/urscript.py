@@ -14,6 +14,9 @@ Per segment (pass) the program
    0.4 times the shorter neighbouring step (so always less than half a segment);
 6. ``end_force_mode`` and retracts along tool z.
 
+:func:`trajectory_to_dryrun_urscript` writes the dry run of :mod:`cadless.robot.dryrun`
+from the same helpers: the same structure without force mode, touch-stop or sensor zeroing.
+
 ``set_tcp`` (``tcp2flange``), ``set_payload``, ``force_mode_set_damping`` and
 ``force_mode_set_gain_scaling`` are set explicitly at the start (their defaults differ
 between controller versions). Poses are ``p[x, y, z, rx, ry, rz]`` in the base frame,
