@@ -845,7 +845,10 @@ def _program_time_and_dryrun(traj: Any, motion: Any, workpiece: Any, scene: Any,
     params = program_params(URScriptConfig(), plan_job.limits)
     cycle = cycle_time(traj, motion.joints_rad, params)
     cfg = (dryrun or DryRunConfig()).check()
-    dry = dryrun_in_scene(traj, workpiece.points_m, scene, tool, params, plan_job.limits, cfg) if cfg.dryrun else None
+    dry = None
+    if cfg.dryrun:
+        dry = dryrun_in_scene(traj, workpiece.points_m, scene, tool, params, plan_job.limits, cfg,
+                              program_joints_rad=motion.joints_rad)
     return cycle, dry
 
 

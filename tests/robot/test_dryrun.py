@@ -97,8 +97,11 @@ def _dry_first(seg):
 
 
 def test_dryrun_poses_are_the_program_poses_offset_20_mm_along_tool_z():
-    traj = _checked(_passes())
-    dry = plan_dryrun(traj, _cell(), _program_params())
+    traj, rep = repair_trajectory(_passes(), _box_points(), CellScene(np.array([0, 0, 1.0, 0.0])))
+    # Solved in the program's arm configuration, segment by segment (as the pipeline does).
+    dry = plan_dryrun(traj, _cell(), _program_params(), program_joints_rad=rep.joints_rad)
+    assert dry.problem is None, dry.problem
+    assert np.abs(dry.joints_rad - rep.joints_rad).max() < 0.3   # 20 mm away: the same configuration
     assert dry.problem is None, dry.problem
     ctx = ExportContext(dryrun=dry)
     program, dry_text = EXPORTERS["program.script"](traj, ctx), EXPORTERS[DRYRUN_FILE](traj, ctx)

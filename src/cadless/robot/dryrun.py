@@ -29,7 +29,7 @@ move by ``min_clearance_m``. A dry run that fails is not written, and the run sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -38,7 +38,7 @@ from cadless.errors import ConfigError
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
 from cadless.robot.collision import CellScene, CollisionConfig, Motion, check_motion
 from cadless.robot.cycletime import CycleTime, MotionParams, cycle_time
-from cadless.robot.frames import HOME_JOINTS_RAD, flange2base_from_tcp, tcp2base_matrices
+from cadless.robot.frames import HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, flange2base_from_tcp, tcp2base_matrices
 from cadless.robot.safety import SafetyLimitError, SafetyLimits, check_trajectory
 from cadless.trajectory import CONTACT, Trajectory
 
@@ -157,13 +157,29 @@ def _pass_moves(kind: np.ndarray, segment: np.ndarray) -> np.ndarray:
     return near
 
 
-def _joints(traj: Trajectory, cell: CellModel, home_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(joints (N, 6), reachable (N,), why not) of every waypoint, each nearest to the one before."""
+def _joints(traj: Trajectory, cell: CellModel, home_rad: np.ndarray, program_joints_rad: np.ndarray | None
+            ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(joints (N, 6), reachable (N,), why not) of every waypoint, each nearest to the one before.
+
+    With the program's joints, each waypoint is solved nearest to the program's configuration
+    at the same waypoint (the dry run is 20 mm from it: the same arm configuration, which the
+    program was checked in); else the chain starts at home."""
     flange2base = flange2base_from_tcp(tcp2base_matrices(traj.positions_m, traj.rotations), traj.tcp2flange)
-    res = cell.robot.check_reachable_chain(flange2base, home_rad)
+    if program_joints_rad is None:
+        res = cell.robot.check_reachable_chain(flange2base, home_rad)
+    else:
+        res = [cell.robot.check_reachable(f, q) for f, q in zip(flange2base, program_joints_rad)]
     ok = np.array([r.ok for r in res], bool)
     q = np.array([r.joints_rad if r.ok else np.full(6, np.nan) for r in res]).reshape(-1, 6)
-    return q, ok, [r.reason for r in res]
+    why = [r.reason for r in res]
+    # A configuration change inside a pass: the controller cannot follow it with movep.
+    pair = np.r_[False, (traj.segment[1:] == traj.segment[:-1]) & (traj.kind[1:] == CONTACT)
+                 & (traj.kind[:-1] == CONTACT)]
+    jump = pair & ok & np.r_[False, ok[:-1]] & (np.abs(np.diff(q, axis=0, prepend=q[:1])).max(axis=1)
+                                                  > MAX_JOINT_STEP_RAD)
+    for i in np.flatnonzero(jump):
+        ok[i], why[i] = False, "a configuration change from the waypoint before"
+    return q, ok, why
 
 
 def _where(traj: Trajectory, move: int) -> str:
@@ -176,32 +192,64 @@ def _where(traj: Trajectory, move: int) -> str:
     return f"segment {s} ({traj.labels[s] or 'pass'}), waypoint {move}"
 
 
+@dataclass(frozen=True, eq=False)
+class DryRunCheck:
+    """What :func:`check_dryrun` found.
+
+    Attributes
+    ----------
+    problem : str or None
+        The failed check, one line naming the move, the body and the object (None: the dry
+        run may be written).
+    min_clearance_m : float or None
+        Smallest clearance of any move (None when a check before the collision check failed).
+    closest : str
+        The body, object and move of that smallest clearance.
+    joints_rad : (N, 6) float64, radians
+    """
+
+    problem: str | None
+    min_clearance_m: float | None = None
+    closest: str = ""
+    joints_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+
+
 def check_dryrun(dry: Trajectory, cell: CellModel, limits: SafetyLimits = SafetyLimits(),
-                 collision: CollisionConfig = CollisionConfig()) -> tuple[str | None, float | None, str, np.ndarray]:
-    """Check the dry run's waypoints (see the module docstring).
+                 collision: CollisionConfig = CollisionConfig(), program_joints_rad: np.ndarray | None = None
+                 ) -> DryRunCheck:
+    """Check the dry run's waypoints: safety limits, reach, and the clearance of every move
+    (see the module docstring).
+
+    Parameters
+    ----------
+    dry : Trajectory
+        :func:`dryrun_trajectory` of the program.
+    cell : CellModel
+    limits : SafetyLimits
+    collision : CollisionConfig
+        ``min_clearance_m`` for free moves, ``contact_clearance_m`` along the offset passes.
+    program_joints_rad : (N, 6) float64, radians, optional
+        The program's joints (its collision check's): each segment of the dry run is solved in
+        the same arm configuration. None: every waypoint nearest to the one before, from home.
 
     Returns
     -------
-    problem : str or None
-        The first failed check, one line (None: the dry run may be written).
-    min_clearance_m : float or None
-    closest : str
-    joints_rad : (N, 6) float64
+    DryRunCheck
     """
     try:
         check_trajectory(dry, limits)
     except SafetyLimitError as exc:
-        return f"{DRYRUN_FILE}: {exc}", None, "", np.zeros((0, 6))
+        return DryRunCheck(f"{DRYRUN_FILE}: {exc}")
     home = np.asarray(collision.home_joints_rad if collision.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q, ok, why = _joints(dry, cell, home)
+    q, ok, why = _joints(dry, cell, home, program_joints_rad)
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
-        return f"{DRYRUN_FILE}: {_where(dry, i)} is not reachable by the {cell.robot.name} ({why[i]})", None, "", q
+        return DryRunCheck(f"{DRYRUN_FILE}: {_where(dry, i)} is not reachable by the {cell.robot.name} ({why[i]})",
+                           joints_rad=q)
     report = check_motion(Motion(dry.positions_m, dry.rotations, dry.kind, dry.segment, q), cell,
                           dry.tcp2flange, collision)
     near = _pass_moves(dry.kind, dry.segment) | (report.leg if report.leg is not None else False)
-    clear = report.clearance_m.copy()
-    body, obj = report.body.copy(), report.obj.copy()
+    clear, body, obj = report.clearance_m.copy(), report.body.copy(), report.obj.copy()
     # Nothing may touch in a dry run: the offset contact poses with the tool against the workpiece too.
     c = np.flatnonzero(dry.kind == CONTACT)
     if len(c):
@@ -209,21 +257,23 @@ def check_dryrun(dry: Trajectory, cell: CellModel, limits: SafetyLimits = Safety
         full = full - cell.model_error_m
         worse = full < clear[c]
         clear[c[worse]], body[c[worse]], obj[c[worse]] = full[worse], b[worse], o[worse]
+
+    def what(i: int) -> str:
+        return f"the {BODIES[int(body[i])]} to the {OBJECTS[int(obj[i])]} at {_where(dry, i)}"
+
     need = np.where(near, collision.contact_clearance_m, collision.min_clearance_m)
-    worst = int(np.argmin(clear - need))
-    closest = (f"{BODIES[int(body[worst])]} to the {OBJECTS[int(obj[worst])]} at {_where(dry, worst)}"
-               if np.isfinite(clear[worst]) else "")
-    low = int(np.argmin(clear))
-    min_c = float(clear[low])
+    low, worst = int(np.argmin(clear)), int(np.argmin(clear - need))
+    problem = None
     if clear[worst] < need[worst] - 1e-9:
-        return (f"{DRYRUN_FILE}: {_where(dry, worst)} brings the {BODIES[int(body[worst])]} within "
-                f"{1e3 * clear[worst]:.1f} mm of the {OBJECTS[int(obj[worst])]} (at least "
-                f"{1e3 * need[worst]:.0f} mm asked)", min_c, closest, q)
-    return None, min_c, closest, q
+        problem = (f"{DRYRUN_FILE}: {_where(dry, worst)} brings the {BODIES[int(body[worst])]} within "
+                   f"{1e3 * clear[worst]:.1f} mm of the {OBJECTS[int(obj[worst])]} (at least "
+                   f"{1e3 * need[worst]:.0f} mm asked)")
+    return DryRunCheck(problem, float(clear[low]), what(low), q)
 
 
 def plan_dryrun(traj: Trajectory, cell: CellModel, program: MotionParams, limits: SafetyLimits = SafetyLimits(),
-                cfg: DryRunConfig = DryRunConfig(), collision: CollisionConfig = CollisionConfig()) -> DryRun:
+                cfg: DryRunConfig = DryRunConfig(), collision: CollisionConfig = CollisionConfig(),
+                program_joints_rad: np.ndarray | None = None) -> DryRun:
     """The checked dry run of a planned program (:func:`dryrun_trajectory`, :func:`check_dryrun`).
 
     Parameters
@@ -237,6 +287,8 @@ def plan_dryrun(traj: Trajectory, cell: CellModel, program: MotionParams, limits
     limits : SafetyLimits
     cfg : DryRunConfig
     collision : CollisionConfig
+    program_joints_rad : (N, 6) float64, radians, optional
+        The program's joints (:func:`check_dryrun`).
 
     Returns
     -------
@@ -244,15 +296,18 @@ def plan_dryrun(traj: Trajectory, cell: CellModel, program: MotionParams, limits
         With ``problem`` set (and no trajectory) when a check failed.
     """
     dry = dryrun_trajectory(traj, cfg)
-    problem, min_c, closest, q = check_dryrun(dry, cell, limits, collision)
-    if problem is not None:
-        return DryRun(None, None, None, problem, min_c, closest, cfg)
-    return DryRun(dry, q, cycle_time(dry, q, cfg.motion(program), cell.robot), None, min_c, closest, cfg)
+    chk = check_dryrun(dry, cell, limits, collision, program_joints_rad)
+    if chk.problem is not None:
+        return DryRun(None, None, None, chk.problem, chk.min_clearance_m, chk.closest, cfg)
+    q = chk.joints_rad
+    return DryRun(dry, q, cycle_time(dry, q, cfg.motion(program), cell.robot), None, chk.min_clearance_m,
+                  chk.closest, cfg)
 
 
 def dryrun_in_scene(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None, tool: ToolGeometry,
                     program: MotionParams, limits: SafetyLimits = SafetyLimits(), cfg: DryRunConfig = DryRunConfig(),
-                    collision: CollisionConfig = CollisionConfig()) -> DryRun:
+                    collision: CollisionConfig = CollisionConfig(), program_joints_rad: np.ndarray | None = None
+                    ) -> DryRun:
     """:func:`plan_dryrun` in the cell model of the scene the program was checked in
     (built as :func:`cadless.robot.collision.repair_trajectory` builds it).
 
@@ -263,15 +318,15 @@ def dryrun_in_scene(traj: Trajectory, workpiece_points_m: np.ndarray, scene: Cel
     scene : CellScene or None
         Table, fused scene, camera and keep-out boxes (None: the workpiece alone).
     tool : ToolGeometry
-    program, limits, cfg, collision
+    program, limits, cfg, collision, program_joints_rad
         As :func:`plan_dryrun`.
     """
     sc = scene or CellScene()
     cell = cell_model(workpiece_points_m, traj.tcp2flange, scene_points_m=sc.scene_points_m,
                       table_plane=sc.table_plane, cam2flange=sc.cam2flange, keepout_boxes_m=sc.keepout_boxes_m,
                       tool=tool)
-    return plan_dryrun(traj, cell, program, limits, cfg, collision)
+    return plan_dryrun(traj, cell, program, limits, cfg, collision, program_joints_rad)
 
 
-__all__ = ["DRYRUN_FILE", "DryRun", "DryRunConfig", "check_dryrun", "dryrun_in_scene", "dryrun_trajectory",
+__all__ = ["DRYRUN_FILE", "DryRun", "DryRunCheck", "DryRunConfig", "check_dryrun", "dryrun_in_scene", "dryrun_trajectory",
            "plan_dryrun"]
