@@ -481,6 +481,7 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
 def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = None) -> Planning:
     """Tool paths on the workpiece (none for a scan that records no robot), collision-checked
     against the table, the fused ``model`` and the camera (issue 14)."""
+    scene = None
     with ctx.timer.stage("planning"):
         if scan.robot_model is None:
             # An imported dataset: its poses are camera-to-world of an unknown rig, not a
@@ -489,10 +490,12 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
                                        "has no robot.model); no tool path planned"}, [])
         else:
             scene = _cell_scene(ext.result.table, model, scan)
-            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene,
-                                      dryrun=ctx.cfg.export)
+            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
+    if planning.trajectory is not None:
+        with ctx.timer.stage("dryrun"):   # issue 14: program-dryrun.script, checked in the same scene
+            planning = with_dryrun(planning, ext.result.workpiece, scene, ctx.plan_job, ctx.cfg.export)
     ctx.observer.trajectory(planning.trajectory)
     return planning
 
@@ -519,7 +522,7 @@ def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDeci
 
 #: The stages of ``metrics.json`` ``timings_s``, in order.
 TIMED_STAGES = ("load", "poses", "plausibility", "working_volume", "fusion", "extraction", "gaps", "planning",
-                "export", "total")
+                "dryrun", "export", "total")
 
 
 @dataclass(frozen=True, eq=False)
@@ -774,12 +777,13 @@ class Planning:
     trajectory: Any
     info: dict[str, Any]
     warnings: list[str]
-    #: The checked dry run (:class:`cadless.robot.dryrun.DryRun`; issue 14), None without a program.
+    #: The joints of every waypoint, as the collision check solved them (issue 14).
+    joints_rad: Any = None
+    #: The checked dry run (:class:`cadless.robot.dryrun.DryRun`; :func:`with_dryrun`), None without one.
     dryrun: Any = None
 
 
-def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None,
-                   dryrun: Any = None) -> Planning:
+def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None) -> Planning:
     """Select, plan, and check (safety limits, UR5e reachability) the job on a workpiece.
 
     Parameters
@@ -793,8 +797,6 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         reconstruction (re-plan it with ``cadless plan``).
     scene : cadless.robot.collision.CellScene, optional
         Table, fused scene and camera for the collision check of every move (issue 14).
-    dryrun : cadless.robot.dryrun.DryRunConfig, optional
-        The dry run's offset and speed (``config.yaml`` ``export``; default: its defaults).
 
     Raises
     ------
@@ -823,33 +825,57 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         msg = " ".join(str(exc).split())
         return Planning(None, {"ok": False, "error": msg}, [f"no trajectory planned: {msg} "
                                                             "(fix the job and run `cadless plan`)"])
-    cycle, dry = _program_time_and_dryrun(traj, motion, workpiece, scene, tool, plan_job, dryrun)
+    cycle = _cycle_time(traj, motion.joints_rad, plan_job)
     info = {"ok": True, "segments": traj.n_segments, "waypoints": len(traj),
             "contact_waypoints": int(traj.contact.sum()),
             "contact_length_m": round(sum(traj.contact_length_m()), 4),
             "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json(),
-            "cycle_time": cycle.to_json(), "dryrun": None if dry is None else dry.to_json()}
-    warnings = list(motion.notes)
-    if dry is not None and dry.problem is not None:
-        warnings.append(f"no dry run written: {dry.problem}")
-    return Planning(traj, info, warnings, dry)
+            "cycle_time": cycle.to_json()}
+    return Planning(traj, info, list(motion.notes), motion.joints_rad)
 
 
-def _program_time_and_dryrun(traj: Any, motion: Any, workpiece: Any, scene: Any, tool: Any, plan_job: Any,
-                             dryrun: Any) -> tuple[Any, Any]:
-    """The program's cycle time and its checked dry run (None when ``export.dryrun`` is off; issue 14)."""
+def _cycle_time(traj: Any, joints_rad: Any, plan_job: Any) -> Any:
+    """The program's estimated cycle time (:mod:`cadless.robot.cycletime`; issue 14)."""
     from cadless.robot.cycletime import cycle_time, program_params  # deferred: start-up time of every command
+    from cadless.robot.urscript import URScriptConfig
+
+    return cycle_time(traj, joints_rad, program_params(URScriptConfig(), plan_job.limits))
+
+
+def with_dryrun(planning: Planning, workpiece: Any, scene: Any, plan_job: Any, cfg: Any = None) -> Planning:
+    """``planning`` with its checked dry run (``program-dryrun.script``; issue 14), in ``info["dryrun"]``
+    too, and a warning when it is not written; as it is when there is no program or
+    ``cfg.dryrun`` is off.
+
+    Parameters
+    ----------
+    planning : Planning
+        From :func:`plan_workpiece`.
+    workpiece : cadless.surface.PointSet
+    scene : cadless.robot.collision.CellScene or None
+        The scene the program was checked in.
+    plan_job : cadless.toolpath.job.PlanJob
+    cfg : cadless.robot.dryrun.DryRunConfig, optional
+        ``config.yaml`` ``export`` (default: its defaults).
+    """
+    from cadless.robot.cellmodel import ToolGeometry  # deferred: start-up time of every command
+    from cadless.robot.cycletime import program_params
     from cadless.robot.dryrun import DryRunConfig, dryrun_in_scene
     from cadless.robot.urscript import URScriptConfig
 
-    params = program_params(URScriptConfig(), plan_job.limits)
-    cycle = cycle_time(traj, motion.joints_rad, params)
-    cfg = (dryrun or DryRunConfig()).check()
-    dry = None
-    if cfg.dryrun:
-        dry = dryrun_in_scene(traj, workpiece.points_m, scene, tool, params, plan_job.limits, cfg,
-                              program_joints_rad=motion.joints_rad)
-    return cycle, dry
+    cfg = (cfg or DryRunConfig()).check()
+    if planning.trajectory is None:
+        return planning
+    if not cfg.dryrun:
+        return dataclasses.replace(planning, info={**planning.info, "dryrun": None})
+    t0 = time.perf_counter()
+    tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
+    dry = dryrun_in_scene(planning.trajectory, workpiece.points_m, scene, tool,
+                          program_params(URScriptConfig(), plan_job.limits), plan_job.limits, cfg,
+                          program_joints_rad=planning.joints_rad)
+    info = {**planning.info, "dryrun": {**dry.to_json(), "time_s": round(time.perf_counter() - t0, 4)}}
+    warnings = planning.warnings + ([] if dry.problem is None else [f"no dry run written: {dry.problem}"])
+    return dataclasses.replace(planning, info=info, warnings=warnings, dryrun=dry)
 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
@@ -926,9 +952,10 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     table = _table_from_metrics(metrics, folder)
-    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics),
-                              dryrun=cfg.export)
+    scene = _replan_scene(folder, table, metrics)
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=scene)
     plaus.enforce(_below_table(planning.trajectory, table, cfg))
+    planning = with_dryrun(planning, workpiece, scene, plan_job, cfg.export)
     from cadless.gaps.stage import gap_warnings, replan_gaps  # deferred: Open3D is imported while frames decode
     from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps  # deferred: as above
 
@@ -945,7 +972,7 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         from cadless.report import refresh_report  # the report shows the new path (issue 16)
 
         refresh_report(tmp)
-    return Planning(planning.trajectory, planning.info, planning.warnings + gap_warn + plaus.warnings, planning.dryrun)
+    return dataclasses.replace(planning, warnings=planning.warnings + gap_warn + plaus.warnings)
 
 
 def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_warn: list[str],
@@ -953,7 +980,8 @@ def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_w
     """``metrics.json`` after ``cadless plan``: the new planning, plausibility, warnings and gaps."""
     m = dict(metrics)
     timings = m.get("timings_s") if isinstance(m.get("timings_s"), dict) else {}
-    m["timings_s"] = {**timings, "planning": planning.info["time_s"]}
+    m["timings_s"] = {**timings, "planning": planning.info["time_s"],
+                      "dryrun": (planning.info.get("dryrun") or {}).get("time_s", 0.0)}
     m["planning"] = planning.info
     m["cycle_time_s"] = program_cycle_time_s(planning.info)
     m["plausibility"] = {**(m.get("plausibility") if isinstance(m.get("plausibility"), dict) else {}),

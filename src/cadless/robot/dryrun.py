@@ -44,6 +44,9 @@ from cadless.trajectory import CONTACT, Trajectory
 
 #: The file the dry run is written to, next to ``program.script``.
 DRYRUN_FILE = "program-dryrun.script"
+#: A dry-run waypoint's joints farther than this from the program's (any joint, radians) are
+#: another arm configuration (20 mm off the pose moves the joints a few degrees).
+SAME_CONFIGURATION_RAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -168,7 +171,13 @@ def _joints(traj: Trajectory, cell: CellModel, home_rad: np.ndarray, program_joi
     if program_joints_rad is None:
         res = cell.robot.check_reachable_chain(flange2base, home_rad)
     else:
-        res = [cell.robot.check_reachable(f, q) for f, q in zip(flange2base, program_joints_rad)]
+        qp = np.asarray(program_joints_rad, dtype=np.float64)
+        res = []
+        for idx in traj.segment_indices():   # a chain per segment from the program's configuration (fast) ...
+            res += cell.robot.check_reachable_chain(flange2base[idx], qp[idx[0]]) if len(idx) else []
+        for i, r in enumerate(res):          # ... and a waypoint where it left the program's solved on its own
+            if not r.ok or np.abs(np.asarray(r.joints_rad) - qp[i]).max() > SAME_CONFIGURATION_RAD:
+                res[i] = cell.robot.check_reachable(flange2base[i], qp[i])
     ok = np.array([r.ok for r in res], bool)
     q = np.array([r.joints_rad if r.ok else np.full(6, np.nan) for r in res]).reshape(-1, 6)
     why = [r.reason for r in res]
