@@ -26,7 +26,7 @@ from cadless.safeio import load_yaml, short
 from cadless.poses.hybrid import HybridConfig
 from cadless.poses.odometry import OdometryConfig
 from cadless.poses.source import POSE_SOURCES, PoseOptions
-from cadless.robot.dryrun import DryRunConfig
+from cadless.robot.dryrun_config import DryRunConfig
 from cadless.segment.workpiece import ExtractionConfig
 
 MM = 1e-3
