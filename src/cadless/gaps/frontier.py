@@ -64,15 +64,21 @@ def shifted(a: np.ndarray, offset: np.ndarray, fill: int) -> np.ndarray:
     return out
 
 
-def box_sum(a: np.ndarray, half: int) -> np.ndarray:
-    """Sum of ``a`` (X, Y, Z[, C]) over the (2 half + 1)^3 box around each voxel (zero padded)."""
-    out = a.astype(np.float64)
+def box_sums_at(a: np.ndarray, index: np.ndarray, half: int) -> np.ndarray:
+    """Sum of the integer array ``a`` (X, Y, Z) over the (2 half + 1)^3 box around each voxel of
+    ``index`` ((N, 3) int), zero outside the array: (N,) int64, from a summed-volume table
+    (three cumulative sums, then eight corners per voxel)."""
+    table = np.zeros(tuple(n + 1 for n in a.shape), np.int64)
+    table[1:, 1:, 1:] = a
     for axis in range(3):
-        c = np.cumsum(np.pad(out, [(half + 1, half) if k == axis else (0, 0) for k in range(out.ndim)]), axis=axis)
-        n = a.shape[axis]
-        hi = np.take(c, np.arange(2 * half + 1, 2 * half + 1 + n), axis=axis)
-        lo = np.take(c, np.arange(0, n), axis=axis)
-        out = hi - lo
+        np.cumsum(table, axis=axis, out=table)
+    lo = np.maximum(index - half, 0)
+    hi = np.minimum(index + half + 1, np.array(a.shape))
+    out = np.zeros(len(index), np.int64)
+    for corner in range(8):
+        pick = [(hi if (corner >> k) & 1 else lo)[:, k] for k in range(3)]
+        sign = -1 if (3 - bin(corner).count("1")) % 2 else 1
+        out += sign * table[pick[0], pick[1], pick[2]]
     return out
 
 
@@ -103,22 +109,21 @@ def find_frontier(grid: SpaceGrid, states: np.ndarray | None = None, solid_below
     for off in FACE_OFFSETS:
         unknown_nb |= shifted(unknown, off, True)
     unknown &= unknown_nb
-    raw = np.zeros(s.shape + (3,), dtype=np.float32)
+    # Exposed faces per voxel, and their summed direction (toward the free neighbours), per axis.
     faces = np.zeros(s.shape, dtype=np.int8)
+    raw = np.zeros((3,) + s.shape, dtype=np.int8)
     for off in FACE_OFFSETS:
         nb_free = shifted(free, off, False) & unknown
         faces += nb_free
-        raw[nb_free] += off.astype(np.float32)
+        axis = int(np.flatnonzero(off)[0])
+        raw[axis] += np.int8(off[axis]) * nb_free.view(np.int8)
     sel = faces > 0
     index = np.argwhere(sel)
     if len(index) == 0:
         return Frontier(np.zeros((0, 3), np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
-    h = NORMAL_SMOOTH_VOXELS  # smooth over the frontier's bounding box only (it is a thin shell)
-    lo = np.maximum(index.min(axis=0) - h, 0)
-    hi = np.minimum(index.max(axis=0) + h + 1, s.shape)
-    crop = tuple(slice(a, b) for a, b in zip(lo, hi))
-    smooth = box_sum(raw[crop], h)[tuple((index - lo).T)]
-    own = raw[sel].astype(np.float64)
+    h = NORMAL_SMOOTH_VOXELS
+    smooth = np.stack([box_sums_at(raw[k], index, h) for k in range(3)], axis=1).astype(np.float64)
+    own = raw[:, sel].T.astype(np.float64)
     n = np.where(np.linalg.norm(smooth, axis=1, keepdims=True) > 1e-9, smooth, own)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     k = faces[sel].astype(np.float64)

@@ -22,7 +22,9 @@ so that totals are in square metres.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,25 +107,40 @@ def observe_surface(points_m: np.ndarray, normals: np.ndarray, area_m2: np.ndarr
     -------
     SurfaceViews
     """
-    p = np.asarray(points_m, dtype=np.float64)
-    n = np.asarray(normals, dtype=np.float64)
+    p = np.asarray(points_m, dtype=np.float32)
+    n = np.asarray(normals, dtype=np.float32)
     cos_max = math.cos(math.radians(max_incidence_deg))
-    seen = np.zeros((len(p), len(depths)), dtype=bool)
-    best = np.full(len(p), -1.0)
-    for j, (depth, c2b) in enumerate(zip(depths, np.asarray(cam2base, dtype=np.float64))):
-        b2c = invert_transform(c2b)
-        pc = p @ b2c[:3, :3].T + b2c[:3, 3]
-        z = pc[:, 2]
-        zs = np.where(z > 1e-3, z, 1.0)
-        u = np.rint(camera.fx * pc[:, 0] / zs + camera.cx).astype(np.int64)
-        v = np.rint(camera.fy * pc[:, 1] / zs + camera.cy).astype(np.int64)
-        ok = (z > 1e-3) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
-        d = np.zeros(len(p))
-        d[ok] = depth[v[ok], u[ok]] / depth_scale
-        ray = c2b[:3, 3] - p
-        cos_inc = np.einsum("ij,ij->i", n, ray) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
-        ok &= (d > 0) & (np.abs(d - z) <= tolerance_m) & (cos_inc >= cos_max)
-        seen[:, j] = ok
-        best = np.where(ok, np.maximum(best, cos_inc), best)
-    best_inc = np.where(best >= 0, np.arccos(np.clip(best, -1.0, 1.0)), 0.5 * math.pi)
+    poses = np.asarray(cam2base, dtype=np.float64).reshape(-1, 4, 4)
+    seen = np.zeros((len(p), len(poses)), dtype=bool)
+    best = np.full(len(p), -1.0, dtype=np.float32)
+
+    def one(j: int) -> tuple[np.ndarray, np.ndarray]:
+        return _seen_by_view(p, n, np.asarray(depths[j]), poses[j], camera, depth_scale, tolerance_m, cos_max)
+
+    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1, len(poses))),
+                            thread_name_prefix="cadless-observe") as pool:
+        for j, (idx, cos_inc) in enumerate(pool.map(one, range(len(poses)))):
+            seen[idx, j] = True
+            best[idx] = np.maximum(best[idx], cos_inc)
+    best_inc = np.where(best >= 0, np.arccos(np.clip(best.astype(np.float64), -1.0, 1.0)), 0.5 * math.pi)
     return SurfaceViews(seen, best_inc, np.asarray(area_m2, dtype=np.float64))
+
+
+def _seen_by_view(p: np.ndarray, n: np.ndarray, depth: np.ndarray, cam2base: np.ndarray, camera: object,
+                  depth_scale: float, tolerance_m: float, cos_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the points (N, 3) float32 one view saw, and the cosine of their incidence."""
+    b2c = invert_transform(cam2base).astype(np.float32)
+    z = p @ b2c[2, :3] + b2c[2, 3]
+    idx = np.flatnonzero(z > np.float32(1e-3))
+    pc, z = p[idx] @ b2c[:2, :3].T + b2c[:2, 3], z[idx]
+    u = np.rint(np.float32(camera.fx) * pc[:, 0] / z + np.float32(camera.cx)).astype(np.int64)
+    v = np.rint(np.float32(camera.fy) * pc[:, 1] / z + np.float32(camera.cy)).astype(np.int64)
+    ok = (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+    idx, u, v, z = idx[ok], u[ok], v[ok], z[ok]
+    d = depth.reshape(-1)[v * depth.shape[1] + u].astype(np.float32) * np.float32(1.0 / depth_scale)
+    ok = (d > 0) & (np.abs(d - z) <= np.float32(tolerance_m))
+    idx = idx[ok]
+    ray = cam2base[:3, 3].astype(np.float32) - p[idx]
+    cos_inc = np.einsum("ij,ij->i", n[idx], ray) / np.maximum(np.linalg.norm(ray, axis=1), np.float32(1e-12))
+    keep = cos_inc >= np.float32(cos_max)
+    return idx[keep], cos_inc[keep]

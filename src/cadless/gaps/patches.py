@@ -81,7 +81,7 @@ class GapPatch:
         return {"id": patch_id, "kind": self.kind, "on": self.on, "area_m2": round(self.area_m2, 8),
                 "centre_m": r(self.centre_m), "normal": r(self.normal), "face": self.face,
                 "in_job_area": self.in_job_area, "why": self.why, "bbox_min_m": r(self.bbox_min_m),
-                "bbox_max_m": r(self.bbox_max_m), "points_m": [r(p) for p in self.points_m]}
+                "bbox_max_m": r(self.bbox_max_m), "points_m": np.round(self.points_m, 5).tolist()}
 
 
 def face_name(normal: np.ndarray, centre_m: np.ndarray) -> str:
@@ -125,6 +125,16 @@ def _why(kind: str, on: str, face: str, in_job: bool) -> str:
     return f"{where} of the workpiece seen only at grazing angles{job}"
 
 
+def components(ids: np.ndarray, labels: np.ndarray, area_m2: np.ndarray, min_area_m2: float) -> list[np.ndarray]:
+    """The elements ``ids`` of each component (``labels`` 0..L-1, one per element) whose area
+    reaches ``min_area_m2``, in label order (one sort: a scene has thousands of components)."""
+    count = int(labels.max()) + 1
+    big = np.flatnonzero(np.bincount(labels, weights=area_m2, minlength=count) >= min_area_m2)
+    order = np.argsort(labels, kind="stable")
+    ends = np.cumsum(np.bincount(labels, minlength=count))
+    return [ids[order[(ends[lab - 1] if lab else 0):ends[lab]]] for lab in big]
+
+
 def frontier_patches(frontier: Frontier, vicinity: Any, in_job: Any, min_area_m2: float,
                      rng: np.random.Generator) -> list[GapPatch]:
     """Unseen patches: connected pieces of the frontier of at least ``min_area_m2``.
@@ -153,13 +163,9 @@ def frontier_patches(frontier: Frontier, vicinity: Any, in_job: Any, min_area_m2
             sub = ids[job == in_area]
             if len(sub) == 0:
                 continue
-            labels = label_voxels(frontier.index[sub])
-            for lab in range(int(labels.max()) + 1):
-                el = sub[labels == lab]
-                area = frontier.area_m2[el]
-                if area.sum() < min_area_m2:
-                    continue
-                out.append(_patch("unseen", on, el, frontier.points_m[el], frontier.normals[el], area, in_area, rng))
+            for el in components(sub, label_voxels(frontier.index[sub]), frontier.area_m2[sub], min_area_m2):
+                out.append(_patch("unseen", on, el, frontier.points_m[el], frontier.normals[el],
+                                  frontier.area_m2[el], in_area, rng))
     return out
 
 
@@ -179,13 +185,8 @@ def surface_patches(points_m: np.ndarray, normals: np.ndarray, views: SurfaceVie
             sub = ids[job == in_area]
             if len(sub) == 0:
                 continue
-            labels = label_points(points_m[sub], cell_m)
-            for lab in range(int(labels.max()) + 1):
-                el = sub[labels == lab]
-                area = views.area_m2[el]
-                if area.sum() < min_area_m2:
-                    continue
-                out.append(_patch(kind, "workpiece", el, points_m[el], normals[el], area, in_area, rng))
+            for el in components(sub, label_points(points_m[sub], cell_m), views.area_m2[sub], min_area_m2):
+                out.append(_patch(kind, "workpiece", el, points_m[el], normals[el], views.area_m2[el], in_area, rng))
     return out
 
 

@@ -19,8 +19,11 @@ surface: the *frontier* (:mod:`cadless.gaps.frontier`), where a missing piece of
 can lie. The test is the projective one of space carving: every voxel centre is
 projected into every depth image and compared with the depth at its pixel (a voxel of
 2-3 mm at 0.5 m spans 3-5 pixels of a 1280x720 D415, so the centre pixel is a fair
-sample of it). It costs one projection per voxel and view (0.1-0.2 s for 8 views of a
-200 mm working volume at 2.5 mm on 2 cores), independent of the image size.
+sample of it). The centres of one z slice lie on a plane, which the camera maps to the
+image by a homography, so OpenCV's ``warpPerspective`` samples a whole slice at once; the
+cost is a few array passes per voxel and view, independent of the image size (APC bin
+scene, 2.1 M voxels x 15 views: 0.4 s of CPU; a per-voxel projection in numpy took 3x as
+long).
 
 Hand-written rather than Open3D's ``VoxelBlockGrid``: the TSDF only allocates blocks in
 the truncation band around the measured surface, so the free space between the camera
@@ -32,6 +35,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -221,24 +225,35 @@ def carve_space(depths: Sequence[np.ndarray], cam2base: np.ndarray, camera: obje
     Returns
     -------
     SpaceGrid
+
+    Notes
+    -----
+    The views are classified two at a time (OpenCV and numpy release the GIL); the counts
+    do not depend on the order.
     """
     cfg = cfg.check()
     grid = empty_grid(box, grid_voxel_m(box, cfg))
-    ix, iy, iz = (np.arange(n, dtype=np.float32) for n in grid.shape)
-    centres = np.stack(np.meshgrid(ix, iy, iz, indexing="ij"), axis=-1).reshape(-1, 3)
-    centres = centres * np.float32(grid.voxel_m) + grid.origin_m.astype(np.float32)
-    free = grid.free_views.reshape(-1)
-    hit = grid.hit_views.reshape(-1)
-    for depth, c2b in zip(depths, np.asarray(cam2base, dtype=np.float64)):
-        f, h = _classify_view(centres, np.asarray(depth), c2b, camera, float(depth_scale), grid.voxel_m, cfg)
-        free[f] = np.minimum(free[f].astype(np.int32) + 1, 255).astype(np.uint8)
-        hit[h] = np.minimum(hit[h].astype(np.int32) + 1, 255).astype(np.uint8)
+    nx, ny, nz = grid.shape
+    free = np.zeros((nz, nx, ny), np.uint16)  # slice-major while counting: one warp per z slice
+    hit = np.zeros((nz, nx, ny), np.uint16)
+    poses = np.asarray(cam2base, dtype=np.float64).reshape(-1, 4, 4)
+
+    def one(k: int) -> tuple[np.ndarray, np.ndarray]:
+        return _classify_view(grid, np.asarray(depths[k]), poses[k], camera, float(depth_scale), cfg)
+
+    workers = max(1, min(2, os.cpu_count() or 1, len(poses)))
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="cadless-carve") as pool:
+        for f, h in pool.map(one, range(len(poses))):
+            free += f
+            hit += h
+    grid.free_views[...] = np.minimum(free, 255).astype(np.uint8).transpose(1, 2, 0)
+    grid.hit_views[...] = np.minimum(hit, 255).astype(np.uint8).transpose(1, 2, 0)
     return grid
 
 
-def _classify_view(centres: np.ndarray, depth: np.ndarray, cam2base: np.ndarray, camera: object,
-                   depth_scale: float, voxel_m: float, cfg: SpaceConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the voxels one view saw through and of those where it measured the surface.
+def _classify_view(grid: SpaceGrid, depth: np.ndarray, cam2base: np.ndarray, camera: object,
+                   depth_scale: float, cfg: SpaceConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(Z, X, Y) bool masks: the voxels one view saw through, and those where it measured the surface.
 
     The depth at the pixel of the voxel's centre decides: the ray through the centre
     reaches the measured surface, so a voxel centre inside a part is behind the part's
@@ -247,22 +262,34 @@ def _classify_view(centres: np.ndarray, depth: np.ndarray, cam2base: np.ndarray,
     the silhouettes' shadows as surface and hides the real gaps behind the parts' edges;
     dropping the pixels at depth jumps (as the TSDF does) turns every silhouette edge into
     a frontier.
+
+    The voxel centres of one z slice of the grid lie on a plane, which the pinhole camera
+    maps to the image by a homography; OpenCV's ``warpPerspective`` (nearest pixel, 0
+    outside the image) samples the depth image at every centre of the slice at once, and
+    the centres' own depths along the optical axis are affine in the voxel index.
     """
-    base2cam = invert_transform(cam2base).astype(np.float32)
-    p = centres @ base2cam[:3, :3].T + base2cam[:3, 3]
-    z = p[:, 2]
-    front = z > np.float32(1e-3)
-    zs = np.where(front, z, np.float32(1.0))
-    u = np.rint(np.float32(camera.fx) * p[:, 0] / zs + np.float32(camera.cx)).astype(np.int32)
-    v = np.rint(np.float32(camera.fy) * p[:, 1] / zs + np.float32(camera.cy)).astype(np.int32)
-    ok = front & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
-    idx = np.flatnonzero(ok)
-    d = depth.reshape(-1)[v[idx] * depth.shape[1] + u[idx]].astype(np.float32) * np.float32(1.0 / depth_scale)
-    has = d > 0
-    idx, d = idx[has], d[has]
-    zi = z[idx]
-    margin = (np.float32(cfg.front_margin_m) if cfg.front_margin_m is not None else
-              np.float32(0.5 * math.sqrt(3.0) * voxel_m + cfg.pose_error_m) + np.float32(3.0 * cfg.noise_m_per_m2) * d * d)
-    free = zi < d - margin
-    hit = ~free & (zi <= d + np.float32(cfg.back_voxels * voxel_m))
-    return idx[free], idx[hit]
+    import cv2  # start-up time: only runs with the gap stage use it
+
+    nx, ny, nz = grid.shape
+    v = grid.voxel_m
+    base2cam = invert_transform(cam2base)
+    rot, c0 = base2cam[:3, :3], base2cam[:3, :3] @ grid.origin_m + base2cam[:3, 3]
+    kmat = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+    d = np.empty((nz, nx, ny), np.uint16)
+    src = np.ascontiguousarray(depth, dtype=np.uint16)
+    for k in range(nz):  # destination pixel (x, y) = voxel (i = y, j = x) of slice k
+        h = kmat @ np.column_stack([v * rot[:, 1], v * rot[:, 0], c0 + k * v * rot[:, 2]])
+        d[k] = cv2.warpPerspective(src, h, (ny, nx), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    z = (np.float32(c0[2]) + np.float32(v) * (np.arange(nz, dtype=np.float32)[:, None, None] * np.float32(rot[2, 2])
+                                              + np.arange(nx, dtype=np.float32)[None, :, None] * np.float32(rot[2, 0])
+                                              + np.arange(ny, dtype=np.float32)[None, None, :] * np.float32(rot[2, 1])))
+    dm = d.astype(np.float32) * np.float32(1.0 / depth_scale)
+    valid = (d > 0) & (z > np.float32(1e-3))
+    if cfg.front_margin_m is not None:
+        margin = np.float32(cfg.front_margin_m)
+    else:
+        margin = np.float32(0.5 * math.sqrt(3.0) * v + cfg.pose_error_m) + np.float32(3.0 * cfg.noise_m_per_m2) * dm * dm
+    free = valid & (z < dm - margin)
+    hit = valid & ~free & (z <= dm + np.float32(cfg.back_voxels * v))
+    return free, hit
