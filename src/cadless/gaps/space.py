@@ -22,7 +22,7 @@ projected into every depth image and compared with the depth at its pixel (a vox
 sample of it). The centres of one z slice lie on a plane, which the camera maps to the
 image by a homography, so OpenCV's ``warpPerspective`` samples a whole slice at once; the
 cost is a few array passes per voxel and view, independent of the image size (APC bin
-scene, 2.1 M voxels x 15 views: 0.4 s of CPU; a per-voxel projection in numpy took 3x as
+scene, 2.1 M voxels x 15 views: 0.4 s of CPU; a per-voxel projection in numpy took 10x as
 long).
 
 Hand-written rather than Open3D's ``VoxelBlockGrid``: the TSDF only allocates blocks in
