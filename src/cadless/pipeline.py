@@ -114,6 +114,14 @@ class RunContext:
         self.rng = np.random.default_rng(cfg.seed)
         self.volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
         self.gaps: Any = None  # issue 15: what the scan missed (cadless.gaps), once the workpiece is extracted
+        self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
+        self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
+
+    def finish_gaps(self) -> Any:
+        """Wait for the gap analysis started by :func:`start_gap_stage` (None when there is none)."""
+        if self.gap_job is not None:
+            self.gaps, self.gap_job = self.gap_job.result(), None
+        return self.gaps
 
 
 @dataclass(frozen=True, eq=False)
@@ -407,11 +415,7 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     ctx.observer.model(model)
     try:
         ext = extraction_stage(ctx, posed, decision, model)
-        with ctx.timer.stage("gaps"):  # issue 15: the job's work area first; its holes join ext.warnings
-            from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
-
-            ctx.gaps = gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
-                                 ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ext.warnings)
+        start_gap_stage(ctx, posed, decision, ext, model)  # alongside planning and export
         planning = planning_stage(ctx, posed.scan, ext, model)
     except StageError:
         if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
@@ -420,7 +424,7 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     if view_checks is not None:
         with ctx.timer.stage("plausibility"):
             ctx.plaus.enforce(view_checks.result())
-    warnings = ext.warnings + planning.warnings + ctx.plaus.warnings
+    warnings = planning.warnings + ctx.plaus.warnings  # the extraction's and the gaps' go first (_write_run)
     _keep_previous_program(out, planning)
     if into is not None:
         return _write_run(ctx, into, out, posed, decision, volume, model, ext, planning, warnings, live)
@@ -433,6 +437,7 @@ def _write_run(ctx: RunContext, tmp: Path, out: str | os.PathLike, posed: PosedF
                live: dict[str, Any] | None) -> RunResult:
     """Every file of the run folder into ``tmp``; metrics.json and the report last."""
     _export(ctx, tmp, posed, decision, ext, model, planning)
+    warnings = ext.warnings + ctx.gap_warnings + warnings
     if live is not None and "started_s" in live:  # a live run: the program is written now
         live = {**{k: v for k, v in live.items() if k != "started_s"},
                 "program_after_last_frame_s": round(time.perf_counter() - live["started_s"], 4)}
@@ -513,7 +518,30 @@ def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDeci
         from cadless.gaps.stage import scan_context  # deferred: Open3D is imported while frames decode
         from cadless.gaps.store import write_gaps  # deferred: as above
 
-        write_gaps(tmp, ctx.gaps, {"scan": scan_context(scan, posed.cam2base)})
+        write_gaps(tmp, ctx.finish_gaps(), {"scan": scan_context(scan, posed.cam2base)})
+
+
+def start_gap_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, ext: Extraction,
+                    model: Any) -> None:
+    """Start the gap analysis (issue 15) on another thread; :meth:`RunContext.finish_gaps` waits
+    for it. It needs only the workpiece, the model and the frames, so it runs while the
+    path is planned and the other files are written (numpy and OpenCV release the GIL);
+    its ``timings_s`` entry is its own duration."""
+    from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
+
+    from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
+
+    def job() -> Any:
+        t = time.perf_counter()
+        try:
+            return gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
+                             ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ctx.gap_warnings)
+        finally:
+            ctx.timer.timings_s["gaps"] = time.perf_counter() - t
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-gaps")
+    ctx.gap_job = pool.submit(job)
+    pool.shutdown(wait=False)
 
 
 #: The stages of ``metrics.json`` ``timings_s``, in order.
