@@ -820,6 +820,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
     from cadless.errors import StageError  # deferred: start-up time of every command
     from cadless.robot.cellmodel import ToolGeometry
     from cadless.robot.collision import repair_trajectory
+    from cadless.robot.configuration import resolve_configurations
     from cadless.robot.frames import check_reachable_path
     from cadless.robot.safety import check_trajectory
     from cadless.toolpath.plan import plan_trajectory
@@ -828,6 +829,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
     try:
         traj = plan_trajectory(workpiece, plan_job)
         check_trajectory(traj, plan_job.limits)
+        traj, config_notes = resolve_configurations(traj)  # no arm flip inside a pass (issue 14)
         check_reachable_path(traj)
         tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
         traj, motion = repair_trajectory(traj, workpiece.points_m, scene, tool)  # issue 14: collision-checked motion
@@ -843,7 +845,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
             "contact_waypoints": int(traj.contact.sum()),
             "contact_length_m": round(sum(traj.contact_length_m()), 4),
             "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json()}
-    return Planning(traj, info, list(motion.notes))
+    return Planning(traj, info, config_notes + list(motion.notes))
 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:

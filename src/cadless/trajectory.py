@@ -16,7 +16,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -74,6 +74,12 @@ class Trajectory:
         Tool centre of gravity.
     labels : tuple of str
         One per segment: where the pass came from (``"center"``, ``"edges[2]"``).
+    clearance_m : (N,) float64, metres, or None
+        Clearance of the move that ends at each waypoint (the collision check's).
+    entry_joints_rad : (S, 6) float64, radians, or None
+        Per segment: the configuration its first waypoint is reached in by a joint move
+        (``movej`` to the pose's inverse kinematics nearest to it), NaN where the segment is
+        entered by a linear move from the previous one (:mod:`cadless.robot.configuration`).
     """
 
     positions_m: np.ndarray
@@ -87,6 +93,7 @@ class Trajectory:
     cog_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     labels: tuple[str, ...] = ()
     clearance_m: np.ndarray | None = None
+    entry_joints_rad: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.positions_m)
@@ -101,6 +108,11 @@ class Trajectory:
         if not self.labels:
             count = int(self.segment.max()) + 1 if n else 0
             object.__setattr__(self, "labels", ("",) * count)
+        if self.entry_joints_rad is not None:
+            entry = np.asarray(self.entry_joints_rad, dtype=np.float64).reshape(-1, 6)
+            if len(entry) != len(self.labels):
+                raise InputError(f"trajectory: entry_joints_rad has {len(entry)} rows for {len(self.labels)} segments")
+            object.__setattr__(self, "entry_joints_rad", None if np.isnan(entry).all() else entry)
 
     @classmethod
     def from_passes(cls, passes: Sequence[Pass], tcp2flange: np.ndarray, payload_kg: float = 0.0,
@@ -142,7 +154,14 @@ class Trajectory:
 
     def split(self) -> tuple[Trajectory, ...]:
         """One single-segment trajectory per segment (for reading a pass at a time)."""
-        return tuple(self.subset(idx, (label,)) for idx, label in zip(self.segment_indices(), self.labels))
+        return tuple(replace(self.subset(idx, (label,)), entry_joints_rad=self.entry_joint(k)[None])
+                     for k, (idx, label) in enumerate(zip(self.segment_indices(), self.labels)))
+
+    def entry_joint(self, segment: int) -> np.ndarray:
+        """(6,) float64: the joint-move entry configuration of ``segment``, NaN when it has none."""
+        if self.entry_joints_rad is None:
+            return np.full(6, np.nan)
+        return self.entry_joints_rad[segment]
 
     def subset(self, index: np.ndarray, labels: tuple[str, ...] | None = None) -> Trajectory:
         """The waypoints selected by an index, renumbered as segment 0 when ``labels`` has one entry."""
@@ -150,7 +169,8 @@ class Trajectory:
         return Trajectory(self.positions_m[index], self.rotations[index], self.speed_m_s[index],
                           self.force_n[index], self.kind[index], seg, self.tcp2flange, self.payload_kg,
                           self.cog_m, self.labels if labels is None else labels,
-                          None if self.clearance_m is None else self.clearance_m[index])
+                          None if self.clearance_m is None else self.clearance_m[index],
+                          self.entry_joints_rad if labels is None else None)
 
     @property
     def label(self) -> str:
@@ -198,8 +218,7 @@ def trajectory_to_json(traj: Trajectory) -> str:
            "tcp2flange": [[rounded(v) for v in row] for row in traj.tcp2flange],
            "payload_kg": rounded(traj.payload_kg), "cog_m": [rounded(v) for v in traj.cog_m],
            "generator": f"cadless {__version__}",
-           "segments": [{"segment": i, "label": label, "waypoints": len(idx),
-                         "contact_waypoints": int(traj.contact[idx].sum()), "length_m": rounded(lengths[i], 6)}
+           "segments": [_segment_summary(traj, i, label, idx, lengths[i])
                         for i, (label, idx) in enumerate(zip(traj.labels, traj.segment_indices()))],
            }
     # One waypoint per line: readable and diffable, and written by json's C encoder (an
@@ -207,6 +226,15 @@ def trajectory_to_json(traj: Trajectory) -> str:
     head = json.dumps(doc, indent=1)[:-2]   # without the closing "\n}"
     body = ",\n".join("  " + json.dumps(w) for w in wps)
     return head + ',\n "waypoints": [' + (f"\n{body}\n ]" if wps else "]") + "\n}\n"
+
+
+def _segment_summary(traj: Trajectory, i: int, label: str, idx: np.ndarray, length_m: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"segment": i, "label": label, "waypoints": len(idx),
+                           "contact_waypoints": int(traj.contact[idx].sum()), "length_m": rounded(length_m, 6)}
+    q = traj.entry_joint(i)
+    if np.isfinite(q).all():   # entered by a joint move in this configuration (robot.configuration)
+        out["entry_joints_rad"] = [rounded(v) for v in q]
+    return out
 
 
 def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
@@ -269,12 +297,15 @@ def trajectory_from_dict(doc: object, where: str = "trajectory.json") -> Traject
     cog = _numbers(doc.get("cog_m", [0.0, 0.0, 0.0]), 3, f"{where} cog_m")
     # cadless's own "segments" summary names each pass (other writers may omit it)
     summary = doc.get("segments") if isinstance(doc.get("segments"), list) else []
-    labels = {s["segment"]: s["label"][:80] for s in summary
-              if isinstance(s, dict) and isinstance(s.get("label"), str)
-              and isinstance(s.get("segment"), int) and not isinstance(s.get("segment"), bool)}
+    numbered = [(k, s) for k, s in enumerate(summary) if isinstance(s, dict) and isinstance(s.get("segment"), int)
+                and not isinstance(s.get("segment"), bool)]
+    labels = {s["segment"]: s["label"][:80] for _, s in numbered if isinstance(s.get("label"), str)}
+    entries = {s["segment"]: _numbers(s["entry_joints_rad"], 6, f"{where} segments[{k}].entry_joints_rad")
+               for k, s in numbered if s.get("entry_joints_rad") is not None and s["segment"] in segs}
     return Trajectory(np.array(pos).reshape(-1, 3), rot, np.array(speed), np.array(force), np.array(kind),
                       np.asarray(number), tcp2flange, float(payload), np.asarray(cog),
-                      tuple(labels.get(k, "") for k in sorted(segs)))
+                      tuple(labels.get(k, "") for k in sorted(segs)), None,
+                      np.array([entries.get(k, [np.nan] * 6) for k in sorted(segs)]).reshape(-1, 6) if entries else None)
 
 
 def _numbers(v: object, n: int, where: str) -> list[float]:

@@ -32,7 +32,9 @@ import numpy as np
 from cadless.errors import StageError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
-from cadless.robot.frames import HOME_JOINTS_RAD, flange2base_from_tcp, tcp2base_matrices
+from cadless.robot.configuration import first_jump
+from cadless.robot.frames import (HOME_JOINTS_RAD, entry_blocks, flange2base_from_tcp, joint_moves,
+                                  tcp2base_matrices)
 from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
 
@@ -78,6 +80,9 @@ class Motion:
     kind : (N,) int8 (contact, approach, retract)
     segment : (N,) int64
     joints_rad : (N, 6) float64, radians
+    joint_move : (N,) bool or None
+        Waypoints reached by a joint move (``movej``: a segment entered in another arm
+        configuration) rather than a linear one.
     """
 
     positions_m: np.ndarray
@@ -85,6 +90,7 @@ class Motion:
     kind: np.ndarray
     segment: np.ndarray
     joints_rad: np.ndarray
+    joint_move: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -297,6 +303,8 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
                            or (a == RETRACT and i >= 2 and kind[i - 2] == CONTACT))
         if contact and a == CONTACT and b == CONTACT:
             sampler.add_configs(i, motion.joints_rad[i], True)
+        elif motion.joint_move is not None and motion.joint_move[i]:
+            sampler.add_movej(i, motion.joints_rad[i - 1], motion.joints_rad[i])
         else:
             sampler.add_movel(i, motion.positions_m[i - 1], motion.rotations[i - 1], motion.joints_rad[i - 1],
                               motion.positions_m[i], motion.rotations[i], contact)
@@ -320,6 +328,9 @@ class Waypoints:
     kind : (N,) int8
     segment : (N,) int64, non-decreasing from 0
     labels : tuple of str, one per segment
+    entry_joints_rad : (S, 6) float64 or None
+        Per segment, the configuration it is entered in by a joint move (NaN: a linear move
+        from the previous segment); see :attr:`cadless.trajectory.Trajectory.entry_joints_rad`.
     """
 
     positions_m: np.ndarray
@@ -329,10 +340,18 @@ class Waypoints:
     kind: np.ndarray
     segment: np.ndarray
     labels: tuple[str, ...]
+    entry_joints_rad: np.ndarray | None = None
 
     def take(self, index: np.ndarray) -> Waypoints:
         return Waypoints(self.positions_m[index], self.rotations[index], self.speed_m_s[index],
-                         self.force_n[index], self.kind[index], self.segment[index], self.labels)
+                         self.force_n[index], self.kind[index], self.segment[index], self.labels,
+                         self.entry_joints_rad)
+
+    def entry(self, segment: int) -> np.ndarray | None:
+        """The joint-move entry configuration of ``segment``, or None."""
+        if self.entry_joints_rad is None or not np.isfinite(self.entry_joints_rad[segment]).all():
+            return None
+        return self.entry_joints_rad[segment]
 
 
 def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
@@ -395,7 +414,8 @@ def _with_lifts(base: Waypoints, levels: dict[int, int], tcp2flange: np.ndarray,
     pos = np.array([o[2] if o[2] is not None else base.positions_m[o[0]] for o in order]).reshape(-1, 3)
     travel = np.array([base.speed_m_s[min(o[1], n - 1)] if o[1] >= 0 else base.speed_m_s[o[0]] for o in order])
     built = Waypoints(pos, base.rotations[src], travel, np.where(gap >= 0, 0.0, base.force_n[src]),
-                      np.array([o[3] for o in order], np.int8), base.segment[src], base.labels)
+                      np.array([o[3] for o in order], np.int8), base.segment[src], base.labels,
+                      base.entry_joints_rad)
     return built, np.where(gap >= 0, -1, src), gap
 
 
@@ -431,6 +451,7 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
     becomes several passes, each with its approach and retract at the original distance."""
     rows: list[tuple] = []
     labels: list[str] = []
+    entries: list[np.ndarray] = []
     notes: list[str] = []
     for s in range(len(w.labels)):
         idx = np.flatnonzero(w.segment == s)
@@ -454,6 +475,8 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
         for k, run in enumerate(runs):
             seg = len(labels)
             labels.append(label if len(runs) == 1 else f"{label}/{k}")
+            entry = w.entry(s) if k == 0 else None   # the pieces after the first continue linearly
+            entries.append(np.full(6, np.nan) if entry is None else entry)
             z0, z1 = w.rotations[run[0]][:, 2], w.rotations[run[-1]][:, 2]
             rows.append((w.positions_m[run[0]] - d_app * z0, w.rotations[run[0]], v_app, 0.0, APPROACH, seg))
             for j, i in enumerate(run):
@@ -464,8 +487,9 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
         return Waypoints(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0), np.zeros(0, np.int8),
                          np.zeros(0, np.int64), ()), notes
     cols = list(zip(*rows))
+    entry_rows = np.array(entries) if w.entry_joints_rad is not None else None
     return Waypoints(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]),
-                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels)), notes
+                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels), entry_rows), notes
 
 
 def _rz(angle: float) -> np.ndarray:
@@ -486,17 +510,20 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
     rot = w.rotations.copy()
     notes = []
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q_all, ok_all = _ik_chain(cell, w.positions_m, rot, tcp2flange, start)
+    q_all, ok_all = chained_joints(cell, w, tcp2flange, start)
     for seg in segments:
         idx = np.flatnonzero(w.segment == seg)
         prev = idx[0] - 1
-        # The pass starts from where the previous one ended (its turn, if any, changes little there).
-        near = q_all[prev] if prev >= 0 and ok_all[prev] else start
+        # The pass starts from where the previous one ended (its turn, if any, changes little
+        # there), or from its joint-move entry.
+        near = w.entry(seg)
+        if near is None:
+            near = q_all[prev] if prev >= 0 and ok_all[prev] else start
         best = None
         for angle in (0.0,) + TOOL_TURNS_RAD:
             r = w.rotations[idx] @ _rz(angle)
             q, ok = _ik_chain(cell, w.positions_m[idx], r, tcp2flange, near)
-            if not ok.all():
+            if first_jump(q, ok, w.kind[idx]) is not None:   # unreachable, or the arm would flip in the pass
                 continue
             c, _, _ = cell.clearance(q, w.kind[idx] == CONTACT)
             c = c - cell.model_error_m
@@ -507,7 +534,8 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
             rot[idx] = best[2]
             notes.append(f"segment {seg} ({w.labels[seg] or 'pass'}): tool turned {math.degrees(best[1]):.0f} deg "
                          "about its axis to keep the robot clear of the scene")
-    return Waypoints(w.positions_m, rot, w.speed_m_s, w.force_n, w.kind, w.segment, w.labels), notes
+    return Waypoints(w.positions_m, rot, w.speed_m_s, w.force_n, w.kind, w.segment, w.labels,
+                     w.entry_joints_rad), notes
 
 
 @dataclass(frozen=True, eq=False)
@@ -533,12 +561,27 @@ class Repaired:
 
 def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: CollisionConfig) -> np.ndarray:
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q, ok = _ik_chain(cell, w.positions_m, w.rotations, tcp2flange, start)
+    q, ok = chained_joints(cell, w, tcp2flange, start)
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         raise CollisionError(f"collision check: waypoint {i} (segment {int(w.segment[i])}, "
                              f"{w.labels[int(w.segment[i])] or 'pass'}) is not reachable by the {cell.robot.name}")
     return q
+
+
+def chained_joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, start_rad: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(joints (N, 6), ok (N,)) of a program as it executes: each waypoint's solution nearest to
+    the previous one, and a segment entered by a joint move from its entry configuration."""
+    qs, oks = [], []
+    for lo, hi, entry in entry_blocks(w.segment, w.entry_joints_rad):
+        near = entry if entry is not None else (qs[-1][-1] if qs and oks[-1][-1] else start_rad)
+        q, ok = _ik_chain(cell, w.positions_m[lo:hi], w.rotations[lo:hi], tcp2flange, near)
+        qs.append(q)
+        oks.append(ok)
+    if not qs:
+        return np.zeros((0, 6)), np.zeros(0, bool)
+    return np.vstack(qs), np.concatenate(oks)
 
 
 def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
@@ -600,8 +643,8 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     for _ in range(max_rounds):
         built, base_of, gap_of = _with_lifts(base, levels, tcp2flange, cell, cfg)
         joints = _joints(cell, built, tcp2flange, cfg)
-        report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints),
-                              cell, tcp2flange, cfg)
+        report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints,
+                                     joint_moves(built.segment, built.entry_joints_rad)), cell, tcp2flange, cfg)
         bad = _failing(report, cfg)
         if not len(bad):
             if levels:
@@ -655,14 +698,14 @@ class CellScene:
 def waypoints_of(traj: Trajectory) -> Waypoints:
     """The :class:`Waypoints` of a planned trajectory."""
     return Waypoints(traj.positions_m, traj.rotations, traj.speed_m_s, traj.force_n, traj.kind.astype(np.int8),
-                     traj.segment.astype(np.int64), tuple(traj.labels))
+                     traj.segment.astype(np.int64), tuple(traj.labels), traj.entry_joints_rad)
 
 
 def trajectory_of(w: Waypoints, like: Trajectory, clearance_m: np.ndarray | None = None) -> Trajectory:
     """A :class:`cadless.trajectory.Trajectory` of ``w`` with the tool (``tcp2flange``,
     payload) of ``like`` and the clearance of the move into each waypoint."""
     return Trajectory(w.positions_m, w.rotations, w.speed_m_s, w.force_n, w.kind, w.segment, like.tcp2flange,
-                      like.payload_kg, like.cog_m, w.labels, clearance_m)
+                      like.payload_kg, like.cog_m, w.labels, clearance_m, w.entry_joints_rad)
 
 
 def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None = None,

@@ -99,8 +99,12 @@ def check_reachable_path(traj: Trajectory, robot: DHRobot = UR5E,
     n = len(flange2base)
     if n == 0:
         return np.zeros((0, 6))
-    # All waypoints' IK at once; each is chosen nearest to the last reachable one before it.
-    results = robot.check_reachable_chain(flange2base, near)
+    # All waypoints' IK at once; each is chosen nearest to the last reachable one before it,
+    # and a segment entered by a joint move starts from its entry configuration.
+    results = []
+    for lo, hi, entry in chain_blocks(traj):
+        start = entry if entry is not None else (results[-1].joints_rad if results and results[-1].ok else near)
+        results += robot.check_reachable_chain(flange2base[lo:hi], start)
     ok = np.array([r.ok for r in results], dtype=bool)
     joints = np.full((n, 6), np.nan)
     if ok.any():
@@ -130,6 +134,34 @@ def check_reachable_path(traj: Trajectory, robot: DHRobot = UR5E,
         raise UnreachableError(f"{len(bad)} of {len(flange2base)} waypoints not reachable by the {robot.name} "
                                f"(segment of the first: {int(traj.segment[bad[0][0]])}): " + "; ".join(parts) + more)
     return joints
+
+
+def chain_blocks(traj: Trajectory) -> list[tuple[int, int, np.ndarray | None]]:
+    """Waypoint ranges ``[lo, hi)`` chained from one configuration (:func:`entry_blocks` of a
+    trajectory)."""
+    return entry_blocks(traj.segment, traj.entry_joints_rad)
+
+
+def entry_blocks(segment: np.ndarray, entry_joints_rad: np.ndarray | None) -> list[tuple[int, int, np.ndarray | None]]:
+    """Waypoint ranges ``[lo, hi)`` chained from one configuration: a new one starts at every
+    segment entered by a joint move (its row of ``entry_joints_rad`` finite, then given),
+    else None. ``segment``: (N,) non-decreasing segment numbers."""
+    n = len(segment)
+    if entry_joints_rad is None or n == 0:
+        return [(0, n, None)]
+    entry = np.asarray(entry_joints_rad, dtype=np.float64)
+    firsts = {int(np.searchsorted(segment, s)): s for s in range(len(entry))
+              if np.isfinite(entry[s]).all() and np.any(segment == s)}
+    cuts = sorted({0, *firsts, n})
+    return [(a, b, entry[firsts[a]] if a in firsts else None) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+
+
+def joint_moves(segment: np.ndarray, entry_joints_rad: np.ndarray | None) -> np.ndarray:
+    """(N,) bool: the waypoints reached by a joint move (the first of each segment entered so)."""
+    out = np.zeros(len(segment), bool)
+    for lo, _, entry in entry_blocks(segment, entry_joints_rad):
+        out[lo] = entry is not None
+    return out
 
 
 def _short_list(idx: list[int], limit: int = 6) -> str:

@@ -173,7 +173,8 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
     every approach waypoint: over the scene when the travel was re-routed), zero the sensor,
     touch-stop, force mode along the contact waypoints, retract (through every retract
     waypoint); none without contact. ``home``: the first approach is a ``movej`` to the
-    solution nearest to these joints (the program's first move, from home)."""
+    solution nearest to these joints (the program's first move, from home); so is the first
+    approach of a segment with an entry configuration (``entry_joints_rad``)."""
     out: list[str] = []
     c = np.flatnonzero(seg.kind == CONTACT)
     if len(c) == 0:
@@ -186,10 +187,14 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
     first = c[0]
     out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
     out.append(f"  textmsg(\"cadless: segment {si}\")")
+    entry = seg.entry_joint(0)
+    qnear = "[" + ", ".join(_f(v) for v in entry) + "]" if np.isfinite(entry).all() else home
     for j, k in enumerate(a):
-        if j == 0 and home is not None:
+        if j == 0 and qnear is not None:  # from home, or into another arm configuration (robot.configuration)
             jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
-            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={home}), {jv})")
+            if qnear is not home:
+                out.append("  # entered in another arm configuration: a joint move (collision-checked as such)")
+            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={qnear}), {jv})")
         else:
             out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
     dist = float(np.linalg.norm(p[first] - p[a[-1]])) if len(a) else 0.02
