@@ -95,3 +95,25 @@ def test_malformed_entry_joints_name_the_field():
     doc["segments"][0]["entry_joints_rad"] = [0, 1, "x"]
     with pytest.raises(Exception, match=r"segments\[0\]\.entry_joints_rad"):
         trajectory_from_dict(doc)
+
+
+def test_four_area_job_on_the_lying_cylinder_plans_without_a_flip(tmp_path):
+    """The four-area job of issue 14 (top centre, front face, left face, edges) on the
+    cylinder lying on its side: planned, collision-checked, no configuration change."""
+    from cadless.config import RunConfig, job_from_dict
+    from cadless.pipeline import run
+    from cadless.scan.sim_options import SimOptions, sim_config_from_options
+    from cadless.scan.simulate import simulate
+    from cadless.trajectory import read_trajectory
+
+    simulate(tmp_path / "scan", sim_config_from_options(SimOptions(workpiece="cylinder_lying", image_scale=0.5, seed=0,
+                                                                   preset="d415")), progress=False)
+    job = job_from_dict({"path": {"pattern": "zigzag", "stepover_mm": 5, "point_spacing_mm": 2},
+                         "process": {"speed_mm_s": 20, "force_n": 10},
+                         "areas": [{"mode": "center"}, {"mode": "face", "face": "front"},
+                                   {"mode": "face", "face": "left"}, {"mode": "edges"}]})
+    res = run(tmp_path / "scan", tmp_path / "run", RunConfig(seed=0, poses="robot", job=job))
+    assert res.metrics["planning"]["ok"], res.metrics["planning"]
+    traj = read_trajectory(tmp_path / "run" / "trajectory.json")
+    assert _max_contact_step(traj, check_reachable_path(traj)) <= MAX_JOINT_STEP_RAD
+    assert res.metrics["planning"]["motion"]["min_free_clearance_m"] >= 0.010 - 1e-6
