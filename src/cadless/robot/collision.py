@@ -196,15 +196,33 @@ class MoveSampler:
     cell : CellModel
     tcp2flange : (4, 4) float64
     cfg : CollisionConfig
+    cache : dict
+        Results of moves measured before (by the move's own inputs: its kind, end poses and
+        start joints), shared over the rounds of :func:`check_and_repair`, where most moves
+        stay as they were; a move found there is neither sampled nor measured again.
     """
 
-    def __init__(self, cell: CellModel, tcp2flange: np.ndarray, cfg: CollisionConfig) -> None:
+    def __init__(self, cell: CellModel, tcp2flange: np.ndarray, cfg: CollisionConfig,
+                 cache: dict | None = None) -> None:
         self.cell, self.tcp2flange, self.cfg = cell, tcp2flange, cfg
         self.joints: list[np.ndarray] = []
         self.tcp: list[np.ndarray] = []
         self.contact: list[np.ndarray] = []
         self.owner: list[np.ndarray] = []
         self.unreachable: set[int] = set()
+        self.cache = {} if cache is None else cache
+        self.keys: dict[int, bytes] = {}       # move -> its cache key (measured here)
+        self.ends: dict[int, np.ndarray] = {}  # move -> joints at its end (Cartesian moves)
+        self.known: dict[int, tuple] = {}      # move -> its cached result
+
+    def _lookup(self, move: int, *parts: object) -> tuple | None:
+        key = b"|".join(p.tobytes() if isinstance(p, np.ndarray) else str(p).encode() for p in parts)
+        hit = self.cache.get(key)
+        if hit is not None:
+            self.known[move] = hit
+        else:
+            self.keys[move] = key
+        return hit
 
     def step_m(self, contact: bool) -> float:
         need = self.cfg.contact_clearance_m if contact else self.cfg.min_clearance_m
@@ -213,6 +231,9 @@ class MoveSampler:
     def add_movel(self, move: int, p0: np.ndarray, r0: np.ndarray, q0: np.ndarray, p1: np.ndarray,
                   r1: np.ndarray, contact: bool) -> np.ndarray:
         """Add a Cartesian move; returns the joints at its end (NaN if unreachable)."""
+        hit = self._lookup(move, "l", contact, p0, r0, q0, p1, r1)
+        if hit is not None:
+            return hit[4]
         step = self.step_m(contact)
         ps, rs = sample_movel(p0, r0, p1, r1, step)
         q, ok = _ik_chain(self.cell, ps, rs, self.tcp2flange, q0)
@@ -220,18 +241,23 @@ class MoveSampler:
             self.unreachable.add(move)
             q = q[ok] if ok.any() else np.zeros((0, 6))
             ps = ps[ok]
+        end = q[-1] if len(q) and ok[-1] else np.full(6, np.nan)
+        self.ends[move] = end
         if len(q):
             dense = _densify_joints(q0, q, step / self.cfg.lever_m)
             self._add(move, dense, contact)
-        return q[-1] if len(q) and ok[-1] else np.full(6, np.nan)
+        return end
 
     def add_movej(self, move: int, q0: np.ndarray, q1: np.ndarray) -> None:
         """Add a joint-space move."""
-        self._add(move, _densify_joints(q0, q1[None], self.step_m(False) / self.cfg.lever_m), False)
+        if self._lookup(move, "j", q0, q1) is None:
+            self._add(move, _densify_joints(q0, q1[None], self.step_m(False) / self.cfg.lever_m), False)
 
     def add_configs(self, move: int, q: np.ndarray, contact: bool) -> None:
         """Add configurations as they are (contact waypoints, already closely spaced)."""
-        self._add(move, np.atleast_2d(q), contact)
+        q = np.atleast_2d(q)
+        if self._lookup(move, "c", contact, q) is None:
+            self._add(move, q, contact)
 
     def _add(self, move: int, q: np.ndarray, contact: bool) -> None:
         self.joints.append(q)
@@ -257,6 +283,10 @@ class MoveSampler:
             closest[mv] = (fl @ self.tcp2flange)[:, :3, 3]
         for m in self.unreachable:
             clear[m] = -np.inf
+        for m, key in self.keys.items():
+            self.cache[key] = (clear[m], body[m], obj[m], closest[m].copy(), self.ends.get(m))
+        for m, (c, b, o, t, _) in self.known.items():
+            clear[m], body[m], obj[m], closest[m] = c, b, o, t
         return clear, body, obj, closest
 
 
@@ -268,7 +298,7 @@ def home_nearest(cell: CellModel, home_rad: np.ndarray, near_rad: np.ndarray) ->
 
 
 def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
-                 cfg: CollisionConfig = CollisionConfig()) -> MoveReport:
+                 cfg: CollisionConfig = CollisionConfig(), cache: dict | None = None) -> MoveReport:
     """Measure every move of a program (see the module docstring).
 
     Parameters
@@ -278,6 +308,8 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
     cell : CellModel
     tcp2flange : (4, 4) float64
     cfg : CollisionConfig
+    cache : dict, optional
+        Moves measured before (:class:`MoveSampler`); updated.
 
     Returns
     -------
@@ -285,7 +317,7 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
         Move ``i`` ends at waypoint ``i`` (move 0 from home, move ``N`` back home).
     """
     n = len(motion.positions_m)
-    sampler = MoveSampler(cell, tcp2flange, cfg)
+    sampler = MoveSampler(cell, tcp2flange, cfg, cache)
     kind, seg = motion.kind, motion.segment
     is_contact_move = np.zeros(n + 1, bool)
     home = None if cfg.home_joints_rad is None else np.asarray(cfg.home_joints_rad, float)
@@ -640,11 +672,13 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     base = w
     levels: dict[int, int] = {}
     turned: set[int] = set()
+    measured: dict = {}   # moves measured in an earlier round (most stay as they were)
     for _ in range(max_rounds):
         built, base_of, gap_of = _with_lifts(base, levels, tcp2flange, cell, cfg)
         joints = _joints(cell, built, tcp2flange, cfg)
         report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints,
-                                     joint_moves(built.segment, built.entry_joints_rad)), cell, tcp2flange, cfg)
+                                     joint_moves(built.segment, built.entry_joints_rad)), cell, tcp2flange, cfg,
+                              measured)
         bad = _failing(report, cfg)
         if not len(bad):
             if levels:
