@@ -115,3 +115,22 @@ def test_contact_time_matches_the_mujoco_execution():
     est = cycle_time(traj, params=MotionParams(home_joints_rad=None)).segments[0].contact_s
     assert est == pytest.approx(sim_contact_s, rel=0.02)
     assert sim_contact_s == pytest.approx(0.1 / 0.02, rel=0.02)   # 100 mm of path at 20 mm/s
+
+
+def test_a_segment_entered_in_another_configuration_is_a_joint_move():
+    """A segment with an entry configuration (robot.configuration) is reached by movej from where
+    the previous one ended, timed by its leading joint, not as a movel."""
+    from dataclasses import replace
+
+    a, b = _one_pass(seg=0, label="a"), _one_pass(x0=0.04, x1=0.08, seg=1, label="b")
+    traj = Trajectory(np.vstack([a.positions_m, b.positions_m]), np.vstack([a.rotations, b.rotations]),
+                      np.r_[a.speed_m_s, b.speed_m_s], np.r_[a.force_n, b.force_n], np.r_[a.kind, b.kind],
+                      np.r_[a.segment, b.segment], TCP2FLANGE, 0.5, np.zeros(3), ("a", "b"))
+    q = check_reachable_path(traj)
+    first_b = int(np.flatnonzero(traj.segment == 1)[0])
+    entered = replace(traj, entry_joints_rad=np.vstack([np.full(6, np.nan), q[first_b]]))
+    ct = cycle_time(entered, q)
+    lead = float(np.abs(q[first_b] - q[first_b - 1]).max())
+    expected = lead / 0.5 + 0.5 / 0.8 if lead >= 0.5 ** 2 / 0.8 else 2 * math.sqrt(lead / 0.8)
+    assert ct.segments[1].approach_s == pytest.approx(expected)
+    assert cycle_time(traj, q).segments[1].approach_s == pytest.approx(2 * math.sqrt(0.02 / 0.5))   # movel

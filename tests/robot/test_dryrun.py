@@ -199,3 +199,20 @@ def test_dryrun_of_another_trajectory_is_refused():
 def test_dryrun_config_is_checked(kw, field):
     with pytest.raises(ConfigError, match=f"export.{field}"):
         DryRunConfig(**kw).check()
+
+
+def test_dryrun_enters_a_segment_in_the_programs_configuration():
+    """A segment the program enters by a joint move in another arm configuration
+    (robot.configuration) is entered so in the dry run too, with the same qnear."""
+    from dataclasses import replace
+
+    from cadless.robot.urscript import trajectory_to_dryrun_urscript, trajectory_to_urscript
+
+    entry = np.array([0.1, -1.2, 1.3, -1.4, -1.5, 0.6])
+    traj = replace(_passes(), entry_joints_rad=np.vstack([np.full(6, np.nan), entry]))
+    qnear = "qnear=[0.1, -1.2, 1.3, -1.4, -1.5, 0.6])"
+    for text in (trajectory_to_urscript(traj), trajectory_to_dryrun_urscript(dryrun_trajectory(traj))):
+        seg0, seg1 = text.split("# segment 1")[0].split("# segment 0")[1], text.split("# segment 1")[1]
+        first_move = next(ln.strip() for ln in seg1.splitlines() if ln.strip().startswith(("movej", "movel")))
+        assert first_move.startswith("movej(get_inverse_kin(") and qnear in first_move, first_move
+        assert qnear not in seg0

@@ -12,8 +12,9 @@ The program is read as the controller runs it, move by move (the model of every 
   (``L / sum(L_i / v_i)``), from rest (the touch-down) to rest (the last ``movep`` has
   ``r = 0``); a zero blend radius inside the chain is a stop. The path a blend cuts off
   (under 2 r per corner, r <= 2 mm) is ignored;
-* ``movej`` (from and back to the safe home): all joints arrive together, led by the
-  joint that turns the most, on a trapezoid with the joint speed and acceleration;
+* ``movej`` (from and back to the safe home, and into a segment entered in another arm
+  configuration, :mod:`cadless.robot.configuration`): all joints arrive together, led by
+  the joint that turns the most, on a trapezoid with the joint speed and acceleration;
 * the touch-stop (``speedl`` along tool z at the touch speed until ``tool_contact``): the
   nominal distance from the approach pose to the first contact waypoint at the touch
   speed, with its ramp at the ``speedl`` acceleration (0.5 m/s^2); the stop and the move
@@ -246,8 +247,9 @@ def _movej_s(q0: np.ndarray, q1: np.ndarray, params: MotionParams) -> float:
 
 def _segment_time(si: int, seg: Trajectory, prev_end: np.ndarray | None, q_from: np.ndarray | None,
                   q_first: np.ndarray | None, params: MotionParams) -> SegmentTime:
-    """One segment's time; ``prev_end``: where the previous segment ended (None: from home, by
-    ``movej`` from ``q_from`` to ``q_first``)."""
+    """One segment's time; ``prev_end``: where the previous segment ended, left by ``movel``
+    (None: reached by ``movej`` from ``q_from`` to ``q_first``, from home or into an entry
+    configuration; without joints that move counts 0 s)."""
     c = np.flatnonzero(seg.kind == CONTACT)
     a = np.flatnonzero(seg.kind == APPROACH)
     r = np.flatnonzero(seg.kind == RETRACT)
@@ -265,7 +267,8 @@ def _segment_time(si: int, seg: Trajectory, prev_end: np.ndarray | None, q_from:
         touch = ZERO_SETTLE_S + down / vt + vt / (2 * TOUCH_ACCEL_M_S2)
     else:
         touch = trapezoid_time_s(down, float(v[c[0]]), params.accel_m_s2)
-    contact = movep_chain_time_s(p[c], v[c], blend_radii(p[c], params.blend_fraction, params.max_blend_m), params.accel_m_s2)
+    radii = blend_radii(p[c], params.blend_fraction, params.max_blend_m)
+    contact = movep_chain_time_s(p[c], v[c], radii, params.accel_m_s2)
     ret = [p[c[-1]]] + [p[k] for k in r]
     retract = _movel_chain_s(ret, [0.0] + [float(v[k]) for k in r], params.accel_m_s2)
     length = float(np.linalg.norm(np.diff(p[c], axis=0), axis=1).sum()) if len(c) > 1 else 0.0
@@ -295,13 +298,19 @@ def cycle_time(traj: Trajectory, joints_rad: np.ndarray | None = None, params: M
     q = None if joints_rad is None else np.asarray(joints_rad, dtype=np.float64).reshape(-1, 6)
     rows: list[SegmentTime] = []
     prev_end: np.ndarray | None = None
+    q_prev = home
     for si, idx in enumerate(traj.segment_indices()):
         if not traj.contact[idx].any():
             continue
         seg = traj.subset(idx, (traj.labels[si],))
         q_first = None if q is None else q[idx[0]]
-        rows.append(_segment_time(si, seg, prev_end if rows or home is None else None, home, q_first, params))
+        # Reached by movej: the first segment from home, a segment with an entry configuration
+        # (robot.configuration) from where the previous one ended; else by movel from there.
+        by_joint = (not rows and home is not None) or (bool(rows) and bool(np.isfinite(traj.entry_joint(si)).all()))
+        rows.append(_segment_time(si, seg, None if by_joint else prev_end, q_prev if by_joint else None, q_first,
+                                  params))
         prev_end = traj.positions_m[idx[-1]]
+        q_prev = None if q is None else q[idx[-1]]
     back = 0.0
     if rows and home is not None and q is not None and np.isfinite(q[-1]).all():
         sols = robot.inverse(robot.forward(home), q[-1])   # the program's get_inverse_kin(home, qnear=current)

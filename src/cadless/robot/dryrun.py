@@ -35,10 +35,12 @@ from typing import Any
 import numpy as np
 
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
-from cadless.robot.collision import CellScene, CollisionConfig, Motion, check_motion
+from cadless.robot.collision import CellScene, CollisionConfig, Motion, chained_joints, check_motion, waypoints_of
 from cadless.robot.cycletime import CycleTime, MotionParams, cycle_time
 from cadless.robot.dryrun_config import DryRunConfig
-from cadless.robot.frames import HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, flange2base_from_tcp, tcp2base_matrices
+from cadless.robot.frames import (HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, flange2base_from_tcp, joint_moves,
+                                  tcp2base_matrices)
+from cadless.robot.kinematics import Reachability
 from cadless.robot.safety import SafetyLimitError, SafetyLimits, check_trajectory
 from cadless.trajectory import CONTACT, Trajectory
 
@@ -130,8 +132,9 @@ def _joints(traj: Trajectory, cell: CellModel, home_rad: np.ndarray, program_joi
     at the same waypoint (the dry run is 20 mm from it: the same arm configuration, which the
     program was checked in); else the chain starts at home."""
     flange2base = flange2base_from_tcp(tcp2base_matrices(traj.positions_m, traj.rotations), traj.tcp2flange)
-    if program_joints_rad is None:
-        res = cell.robot.check_reachable_chain(flange2base, home_rad)
+    if program_joints_rad is None:   # as the program executes: chained, a segment with an entry from it
+        q, ok = chained_joints(cell, waypoints_of(traj), traj.tcp2flange, home_rad)
+        res = [Reachability(bool(k), v, "" if k else "no inverse kinematics solution") for k, v in zip(ok, q)]
     else:
         qp = np.asarray(program_joints_rad, dtype=np.float64)
         res = []
@@ -217,8 +220,8 @@ def check_dryrun(dry: Trajectory, cell: CellModel, limits: SafetyLimits = Safety
         i = int(np.flatnonzero(~ok)[0])
         return DryRunCheck(f"{DRYRUN_FILE}: {_where(dry, i)} is not reachable by the {cell.robot.name} ({why[i]})",
                            joints_rad=q)
-    report = check_motion(Motion(dry.positions_m, dry.rotations, dry.kind, dry.segment, q), cell,
-                          dry.tcp2flange, collision)
+    report = check_motion(Motion(dry.positions_m, dry.rotations, dry.kind, dry.segment, q,
+                                 joint_moves(dry.segment, dry.entry_joints_rad)), cell, dry.tcp2flange, collision)
     near = _pass_moves(dry.kind, dry.segment) | (report.leg if report.leg is not None else False)
     clear, body, obj = report.clearance_m.copy(), report.body.copy(), report.obj.copy()
     # Nothing may touch in a dry run: the offset contact poses with the tool against the workpiece too.
@@ -299,5 +302,5 @@ def dryrun_in_scene(traj: Trajectory, workpiece_points_m: np.ndarray, scene: Cel
     return plan_dryrun(traj, cell, program, limits, cfg, collision, program_joints_rad)
 
 
-__all__ = ["DRYRUN_FILE", "DryRun", "DryRunCheck", "DryRunConfig", "check_dryrun", "dryrun_in_scene", "dryrun_trajectory",
-           "plan_dryrun"]
+__all__ = ["DRYRUN_FILE", "DryRun", "DryRunCheck", "DryRunConfig", "check_dryrun", "dryrun_in_scene",
+           "dryrun_trajectory", "plan_dryrun"]
