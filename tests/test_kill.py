@@ -23,8 +23,8 @@ from cadless.cli import main
 from cadless.scan.simulate import SimConfig, simulate
 
 pytestmark = pytest.mark.slow
-RUN_FILES = {"model.ply", "workpiece.ply", "trajectory.json", "program.script", "metrics.json", "report.html",
-             "config.yaml", "poses.json", "poses.tum", "gaps.json", "gaps-state.npz"}
+RUN_FILES = {"model.ply", "workpiece.ply", "trajectory.json", "program.script", "program-dryrun.script", "metrics.json",
+             "report.html", "config.yaml", "poses.json", "poses.tum", "gaps.json", "gaps-state.npz"}
 VOXEL = ["--voxel-mm", "3"]
 OLD_JOB = "area: {mode: center, size_mm: [40, 30]}\n"
 NEW_JOB = "area: {mode: center, size_mm: [20, 16]}\npath: {stepover_mm: 4}\n"
