@@ -11,7 +11,8 @@ A program's moves, as the URScript executes them (:mod:`cadless.robot.urscript`)
   linear). Nothing may come closer than ``min_clearance_m`` to the scene.
 
 Each move is sampled at a step derived from the clearance asked for (half of it, for the
-fastest-moving point of the arm, ``lever_m`` from a joint), not at a fixed count; every
+fastest-moving point of the arm: per joint, a bound on how far its outboard robot, tool
+and camera reach from its axis, :func:`joint_levers_m`), not at a fixed count; every
 sample's inverse kinematics is the solution nearest to the previous one, as the
 controller's would be. All samples of all moves are measured in one batched call of
 :meth:`cadless.robot.cellmodel.CellModel.clearance`.
@@ -53,9 +54,6 @@ class CollisionConfig:
     contact_clearance_m : float, metres
         Clearance of links, camera, and the tool against anything but the workpiece,
         during contact passes.
-    lever_m : float, metres
-        Distance of the farthest robot point from a joint axis (bounds how far any point
-        moves per radian): the UR5e's reach plus the tool.
     lift_extra_m : tuple of float, metres
         Extra heights tried, in order, above the lowest clear travel height.
     home_joints_rad : (6,) float, radians, or None
@@ -64,7 +62,6 @@ class CollisionConfig:
 
     min_clearance_m: float = 0.010
     contact_clearance_m: float = 0.002
-    lever_m: float = 1.0
     lift_extra_m: tuple[float, ...] = (0.0, 0.05, 0.10, 0.20)
     home_joints_rad: tuple[float, ...] | None = HOME_JOINTS_RAD
 
@@ -176,13 +173,66 @@ def _ik_chain(cell: CellModel, positions_m: np.ndarray, rotations: np.ndarray, t
     return q, ok
 
 
-def _densify_joints(q0: np.ndarray, q: np.ndarray, step_rad: float) -> np.ndarray:
-    """Joint samples from ``q0`` through ``q`` (K, 6), linear in joint space between them,
-    at most ``step_rad`` on any joint per sample (excluding ``q0``)."""
+def joint_levers_m(cell: CellModel) -> np.ndarray:
+    """(6,) metres: for each joint, a bound on the distance of any sphere of the robot, tool
+    and camera (its centre plus radius) that the joint moves from the joint's axis.
+
+    Joint ``j`` turns about the z axis through the origin of DH frame ``j - 1``; a sphere on
+    frame ``k >= j`` lies within ``|c| + r`` of frame ``k``'s origin, which is within the
+    links ``j .. k`` (each ``sqrt(a^2 + d^2)``) of frame ``j - 1``'s. A joint move of
+    ``dq`` moves no point of the robot by more than ``sum_j lever_j |dq_j|``.
+    """
+    link = np.hypot(np.asarray(cell.robot.a_m, float), np.asarray(cell.robot.d_m, float))   # frame m-1 -> m
+    reach = np.linalg.norm(cell.spheres.centers_m, axis=1) + cell.spheres.radii_m
+    out = np.zeros(6)
+    for j in range(1, 7):
+        moved = cell.spheres.frame >= j
+        if moved.any():
+            k = cell.spheres.frame[moved]
+            out[j - 1] = float((reach[moved] + np.array([link[j - 1:kk].sum() for kk in k])).max())
+    return out
+
+
+def axis_distances_m(cell: CellModel, joints_rad: np.ndarray) -> np.ndarray:
+    """(K, 6) metres: per configuration and joint, the largest distance of a sphere the joint
+    moves (its centre plus radius) from the joint's axis."""
+    q = np.atleast_2d(joints_rad)
+    frames = cell.robot.link_frames(q)                      # (K, 7, 4, 4)
+    c = cell.sphere_centers(q)                               # (K, S, 3)
+    r = cell.spheres.radii_m
+    out = np.zeros((len(q), 6))
+    for j in range(1, 7):
+        moved = np.flatnonzero(cell.spheres.frame >= j)
+        if not len(moved):
+            continue
+        v = c[:, moved] - frames[:, j - 1, None, :3, 3]
+        z = frames[:, j - 1, None, :3, 2]
+        radial = v - np.sum(v * z, axis=2, keepdims=True) * z
+        out[:, j - 1] = (np.linalg.norm(radial, axis=2) + r[moved]).max(axis=1)
+    return out
+
+
+def _densify_joints(q0: np.ndarray, q: np.ndarray, step_m: float, levers_m: np.ndarray,
+                    cell: CellModel | None = None) -> np.ndarray:
+    """Joint samples from ``q0`` through ``q`` (K, 6), linear in joint space between them, no
+    point of the robot moving more than ``step_m`` per sample (excluding ``q0``).
+
+    A joint move of ``dq`` moves no point by more than ``sum_j lever_j |dq_j|``; with
+    ``cell`` the lever of each step is the robot's own distance from each axis at the step's
+    start (:func:`axis_distances_m`) plus the most it can change on the way (the bound of
+    ``levers_m``, :func:`joint_levers_m`), else ``levers_m`` itself.
+    """
     pts = np.vstack([q0, q])
+    dq = np.abs(np.diff(pts, axis=0))
+    lever = np.broadcast_to(levers_m, dq.shape)
+    finite = np.isfinite(pts).all(axis=1)
+    if cell is not None and finite.all():
+        grow = dq @ levers_m
+        lever = np.minimum(axis_distances_m(cell, pts[:-1]) + grow[:, None], levers_m)
+    counts = np.einsum("ij,ij->i", np.nan_to_num(dq), lever)
     out = []
-    for a, b in zip(pts[:-1], pts[1:]):
-        n = max(1, int(math.ceil(float(np.nanmax(np.abs(b - a))) / step_rad))) if np.isfinite(b).all() else 1
+    for a, b, reach in zip(pts[:-1], pts[1:], counts):
+        n = max(1, int(math.ceil(float(reach) / step_m))) if np.isfinite(b).all() else 1
         t = np.arange(1, n + 1) / n
         out.append(a + t[:, None] * (b - a))
     return np.vstack(out)
@@ -211,6 +261,7 @@ class MoveSampler:
         self.owner: list[np.ndarray] = []
         self.unreachable: set[int] = set()
         self.cache = {} if cache is None else cache
+        self.levers_m = joint_levers_m(cell)
         self.keys: dict[int, bytes] = {}       # move -> its cache key (measured here)
         self.ends: dict[int, np.ndarray] = {}  # move -> joints at its end (Cartesian moves)
         self.known: dict[int, tuple] = {}      # move -> its cached result
@@ -244,14 +295,14 @@ class MoveSampler:
         end = q[-1] if len(q) and ok[-1] else np.full(6, np.nan)
         self.ends[move] = end
         if len(q):
-            dense = _densify_joints(q0, q, step / self.cfg.lever_m)
+            dense = _densify_joints(q0, q, step, self.levers_m, self.cell)
             self._add(move, dense, contact)
         return end
 
     def add_movej(self, move: int, q0: np.ndarray, q1: np.ndarray) -> None:
         """Add a joint-space move."""
         if self._lookup(move, "j", q0, q1) is None:
-            self._add(move, _densify_joints(q0, q1[None], self.step_m(False) / self.cfg.lever_m), False)
+            self._add(move, _densify_joints(q0, q1[None], self.step_m(False), self.levers_m, self.cell), False)
 
     def add_configs(self, move: int, q: np.ndarray, contact: bool) -> None:
         """Add configurations as they are (contact waypoints, already closely spaced)."""
