@@ -36,7 +36,9 @@ class Job:
     """The job file (contracts section 5), with lengths converted to metres.
 
     ``area``, ``path`` and ``process`` are kept as written (millimetres) for the planner;
-    ``working_area`` is the ``cell.working_area`` box in the base frame, metres.
+    ``working_area`` is the ``cell.working_area`` box in the base frame, metres;
+    ``keep_out`` the ``cell.keep_out`` boxes (fixtures, a wall, a second machine: the robot,
+    the tool and the camera keep the motion clearance from them), base frame, metres.
     """
 
     area: dict[str, Any] = field(default_factory=lambda: {"mode": "center", "size_mm": [60, 40]})
@@ -44,6 +46,7 @@ class Job:
                                                           "point_spacing_mm": 2})
     process: dict[str, Any] = field(default_factory=lambda: {"speed_mm_s": 20, "force_n": 10})
     working_area: AxisBox | None = None
+    keep_out: tuple[AxisBox, ...] = ()
     #: Planning extras (issue 3), raw as written: several areas, the tool, safety limits.
     areas: list[Any] | None = None
     tool: dict[str, Any] | None = None
@@ -57,10 +60,13 @@ class Job:
 
     def to_yaml_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"area": self.area, "path": self.path, "process": self.process}
+        cell: dict[str, Any] = {}
         if self.working_area is not None:
-            # float(): numpy scalars are not plain YAML (yaml.safe_dump refuses np.float64)
-            d["cell"] = {"working_area": {"min_mm": [round(float(v) / MM, 3) for v in self.working_area.min_m],
-                                          "max_mm": [round(float(v) / MM, 3) for v in self.working_area.max_m]}}
+            cell["working_area"] = _box_yaml(self.working_area)
+        if self.keep_out:
+            cell["keep_out"] = [_box_yaml(b) for b in self.keep_out]
+        if cell:
+            d["cell"] = cell
         for key in ("areas", "tool", "limits"):
             if getattr(self, key) is not None:
                 d[key] = getattr(self, key)
@@ -97,9 +103,18 @@ def job_from_dict(doc: Any, where: str = "job") -> Job:
     cell = doc.get("cell") or {}
     if not isinstance(cell, dict):
         raise ConfigError(f"{where} cell: expected a mapping, got {short(cell)}")
+    if set(cell) - {"working_area", "keep_out"}:
+        raise ConfigError(f"{where} cell: unknown keys {_keys(set(cell) - {'working_area', 'keep_out'})}; "
+                          "expected working_area, keep_out")
     wa = cell.get("working_area")
     if wa is not None:
         kw["working_area"] = _box_mm(wa, f"{where} cell.working_area")
+    ko = cell.get("keep_out")
+    if ko is not None:
+        if not isinstance(ko, list) or len(ko) > MAX_KEEP_OUT:
+            raise ConfigError(f"{where} cell.keep_out: expected a list of at most {MAX_KEEP_OUT} boxes "
+                              f"{{min_mm: [x, y, z], max_mm: [x, y, z]}}, got {short(ko)}")
+        kw["keep_out"] = tuple(_box_mm(b, f"{where} cell.keep_out[{i}]") for i, b in enumerate(ko))
     for key in ("areas", "tool", "limits"):
         if doc.get(key) is not None:
             kw[key] = doc[key]
@@ -109,6 +124,15 @@ def job_from_dict(doc: Any, where: str = "job") -> Job:
     except ConfigError as exc:
         raise ConfigError(f"{where} {exc}") from None
     return job
+
+
+#: Most keep-out boxes one job may list.
+MAX_KEEP_OUT = 50
+
+
+def _box_yaml(box: AxisBox) -> dict[str, list[float]]:
+    # float(): numpy scalars are not plain YAML (yaml.safe_dump refuses np.float64)
+    return {"min_mm": [round(float(v) / MM, 3) for v in box.min_m], "max_mm": [round(float(v) / MM, 3) for v in box.max_m]}
 
 
 def _box_mm(wa: Any, where: str) -> AxisBox:

@@ -493,7 +493,7 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
                                        "has no robot.model); no tool path planned"}, [])
         else:
-            scene = _cell_scene(ext.result.table, model, scan)
+            scene = _cell_scene(ext.result.table, model, scan, ctx.cfg.job.keep_out)
             planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
@@ -917,7 +917,8 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     table = _table_from_metrics(metrics, folder)
-    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics))
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True,
+                              scene=_replan_scene(folder, table, metrics, cfg.job.keep_out))
     plaus.enforce(_below_table(planning.trajectory, table, cfg))
     from cadless.gaps.stage import gap_warnings, replan_gaps  # deferred: Open3D is imported while frames decode
     from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps  # deferred: as above
@@ -956,18 +957,20 @@ def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_w
     return m
 
 
-def _cell_scene(table: Any, model: Any, scan: Any) -> Any:
+def _cell_scene(table: Any, model: Any, scan: Any, keep_out: tuple = ()) -> Any:
     """The collision scene of planning (issue 14): the table plane, the fused model's vertices
-    (``model.vertices_m``; or a (N, 3) array), the camera of the scan (``scan.cam2flange``; or a matrix)."""
+    (``model.vertices_m``; or a (N, 3) array), the camera of the scan (``scan.cam2flange``; or a
+    matrix), the job's ``cell.keep_out`` boxes (AxisBox)."""
     from cadless.robot.collision import CellScene  # deferred: start-up time of every command
 
     plane = None if table is None else np.r_[table.normal, table.offset_m]
     points = getattr(model, "vertices_m", model)
     cam2flange = getattr(scan, "cam2flange", scan)
-    return CellScene(plane, None if points is None else np.asarray(points), cam2flange)
+    boxes = np.array([[b.min_m, b.max_m] for b in keep_out]).reshape(-1, 2, 3) if keep_out else None
+    return CellScene(plane, None if points is None else np.asarray(points), cam2flange, boxes)
 
 
-def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> Any:
+def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None, keep_out: tuple = ()) -> Any:
     """The collision scene of a finished run: its table, ``model.ply`` and the scan's camera."""
     from cadless import o3d_adapter  # deferred: start-up time of every command
     from cadless.errors import CadlessError
@@ -984,7 +987,7 @@ def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> A
             cam2flange = check_transform(read_json(scan_json, "scan.json").get("cam2flange"), "cam2flange")
         except (CadlessError, AttributeError):
             cam2flange = None   # the scan moved or changed: plan without the camera
-    return _cell_scene(table, points, cam2flange)
+    return _cell_scene(table, points, cam2flange, keep_out)
 
 
 def _check_workpiece(workpiece: Any, path: Path) -> Any:

@@ -72,3 +72,31 @@ def test_area_descriptions_for_messages():
     assert parse_area({"mode": "center"}).describe() == "center (size_mm [60.0, 40.0])"
     assert "tolerance 20" in parse_area({"mode": "color", "rgb": [1, 2, 3]}).describe()
     assert parse_tool(None).tcp2flange[2, 3] == pytest.approx(0.1)
+
+
+def test_keep_out_boxes_of_the_job_reach_the_collision_check():
+    """``cell.keep_out`` (issue 14): parsed, written back to config.yaml, and the planner keeps
+    the robot out of them (a box over the top face: the centre job is refused naming it)."""
+    from cadless.config import job_from_dict
+    from cadless.pipeline import _cell_scene, plan_workpiece
+    from synthetic_scenes import box_points
+
+    doc = {"cell": {"keep_out": [{"min_mm": [-80, -540, 0], "max_mm": [80, -400, 1000]}]}}
+    job = job_from_dict(doc)
+    assert len(job.keep_out) == 1 and np.allclose(job.keep_out[0].min_m, [-0.08, -0.54, 0.0])
+    assert job_from_dict(job.to_yaml_dict()).keep_out[0].max_m.tolist() == pytest.approx([0.08, -0.40, 1.0])
+    wp = box_points()
+    free = plan_workpiece(wp, job_from_dict({}).plan_job(), raise_errors=False, scene=_cell_scene(None, None, None))
+    assert free.trajectory is not None
+    blocked = plan_workpiece(wp, job.plan_job(), raise_errors=False, scene=_cell_scene(None, None, None, job.keep_out))
+    assert blocked.trajectory is None and "keep-out box" in blocked.info["error"]
+
+
+@pytest.mark.parametrize("cell, field", [({"keep_out": {"min_mm": [0, 0, 0]}}, "cell.keep_out"),
+                                         ({"keep_out": [{"min_mm": [0, 0, 0]}]}, r"cell.keep_out\[0\]"),
+                                         ({"keepout": []}, "unknown keys")])
+def test_bad_keep_out_names_the_field(cell, field):
+    from cadless.config import job_from_dict
+    from cadless.errors import ConfigError
+    with pytest.raises(ConfigError, match=field):
+        job_from_dict({"cell": cell})
