@@ -9,6 +9,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from cadless.camera import CameraIntrinsics
 from cadless.errors import InputError
 from cadless.evaluate.distance import (
     CadModel,
@@ -55,14 +56,14 @@ def area_sides() -> float:
 
 def top_down_view(max_incidence_deg: float = 75.0) -> CameraView:
     cam2base = look_at(CENTRE + [0.0, 0.0, 0.46], CENTRE, up=(1.0, 0.0, 0.0))
-    return CameraView(cam2base, 640, 480, 600.0, 600.0, 319.5, 239.5, 0.1, 1.5, max_incidence_deg)
+    return CameraView(cam2base, CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5), 0.1, 1.5, max_incidence_deg)
 
 
 def ring_views(n: int = 4, radius: float = 0.35, height: float = 0.40) -> list[CameraView]:
     views = []
     for a in np.linspace(0.0, 2 * np.pi, n, endpoint=False):
         eye = CENTRE + [radius * np.cos(a), radius * np.sin(a), height]
-        views.append(CameraView(look_at(eye, CENTRE), 1280, 720, 920.0, 920.0, 639.5, 359.5, 0.15, 2.0))
+        views.append(CameraView(look_at(eye, CENTRE), CameraIntrinsics(1280, 720, 920.0, 920.0, 639.5, 359.5), 0.15, 2.0))
     return views
 
 
@@ -194,7 +195,7 @@ def test_incidence_limit_decides_a_side_face(cad):
     px_face = SIZE[1] * SIZE[2] / spacing**2
 
     def sides_seen(max_incidence_deg):
-        view = CameraView(cam2base, 640, 480, 600.0, 600.0, 319.5, 239.5, 0.1, 1.5, max_incidence_deg)
+        view = CameraView(cam2base, CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5), 0.1, 1.5, max_incidence_deg)
         vis = visible_surface_samples(cad, [view], spacing, (TablePlane(),), rng=18)
         side = vis[(vis[:, 2] < TOP_Z - 1e-6)]
         return side, vis
@@ -211,7 +212,7 @@ def test_bottom_never_visible_with_table(cad):
     samples, normals = cad.sample_surface(0.001, rng=18)
     bottom = (samples[:, 2] < 1e-9) & (normals[:, 2] < -0.5)
     below = CameraView(look_at(CENTRE - [0.0, 0.0, 0.4], CENTRE, up=(1.0, 0.0, 0.0)),
-                       1280, 720, 920.0, 920.0, 639.5, 359.5, 0.1, 2.0)
+                       CameraIntrinsics(1280, 720, 920.0, 920.0, 639.5, 359.5), 0.1, 2.0)
     views = ring_views() + [top_down_view(), below]
     no_table = visible_mask(cad, samples, normals, views)
     assert no_table[bottom].mean() > 0.9  # a camera under a glass table would see it

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from cadless.camera import CameraIntrinsics, project
 from cadless.errors import EmptyRegionError, InputError, StageError
 from cadless.evaluate import registration
 from cadless.evaluate.units import cad_unit_scale
@@ -356,15 +357,15 @@ def load_cad(path: str | os.PathLike, cad2base: Any = None, unit_scale: float = 
 
 @dataclass(frozen=True, eq=False)
 class CameraView:
-    """One camera view for visibility: pose, pinhole intrinsics and working range.
+    """One camera view for visibility: pose, the pinhole camera and working range.
 
     Parameters
     ----------
     cam2base : (4, 4) float64
         Camera optical frame (x right, y down, z forward) -> base frame.
-    width, height : int, pixels
-    fx, fy, cx, cy : float, pixels
-        Pinhole intrinsics; pixel ``(u, v)`` covers ``[u - 0.5, u + 0.5)``.
+    camera : CameraIntrinsics
+        The pinhole camera (:mod:`cadless.camera`); pixel ``(u, v)`` covers
+        ``[u - 0.5, u + 0.5)``.
     min_range_m, max_range_m : float, metres
         Working range of the depth sensor, measured as depth (optical-axis z), the way a
         depth image is truncated.
@@ -374,12 +375,7 @@ class CameraView:
     """
 
     cam2base: np.ndarray
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+    camera: CameraIntrinsics
     min_range_m: float = 0.0
     max_range_m: float = math.inf
     max_incidence_deg: float = 75.0
@@ -387,7 +383,7 @@ class CameraView:
     def __post_init__(self) -> None:
         object.__setattr__(self, "cam2base", check_transform(self.cam2base, "CameraView.cam2base"))
         for name in ("width", "height", "fx", "fy"):
-            check_positive(getattr(self, name), f"CameraView.{name}")
+            check_positive(getattr(self.camera, name), f"CameraView.camera.{name}")
         if not 0.0 <= self.min_range_m < self.max_range_m:
             raise InputError(
                 f"CameraView: need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}"
@@ -398,13 +394,13 @@ class CameraView:
     @classmethod
     def from_intrinsics(cls, cam2base: Any, intrinsics: Any, min_range_m: float = 0.0,
                         max_range_m: float = math.inf, max_incidence_deg: float = 75.0) -> CameraView:
-        """Build from any intrinsics object with ``width height fx fy cx cy`` attributes.
-
-        (e.g. :class:`cadless.scan.CameraIntrinsics`).
-        """
-        return cls(np.asarray(cam2base, dtype=np.float64), int(intrinsics.width), int(intrinsics.height),
-                   float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
-                   float(min_range_m), float(max_range_m), float(max_incidence_deg))
+        """Build from any intrinsics object with ``width height fx fy cx cy`` attributes
+        (a :class:`~cadless.camera.CameraIntrinsics`, a simulator's sensor mode)."""
+        cam = intrinsics if isinstance(intrinsics, CameraIntrinsics) else CameraIntrinsics(
+            int(intrinsics.width), int(intrinsics.height), float(intrinsics.fx), float(intrinsics.fy),
+            float(intrinsics.cx), float(intrinsics.cy))
+        return cls(np.asarray(cam2base, dtype=np.float64), cam, float(min_range_m), float(max_range_m),
+                   float(max_incidence_deg))
 
 
 @dataclass(frozen=True)
@@ -477,10 +473,8 @@ def visible_mask(cad: CadModel, samples_base: np.ndarray, normals_base: np.ndarr
         p_cam = transform_points(invert_transform(view.cam2base), pts[idx])
         z = p_cam[:, 2]
         ok = (z > max(view.min_range_m, 1e-9)) & (z <= view.max_range_m)
-        zs = np.where(ok, z, 1.0)
-        u = view.fx * p_cam[:, 0] / zs + view.cx
-        v = view.fy * p_cam[:, 1] / zs + view.cy
-        ok &= (u >= -0.5) & (u < view.width - 0.5) & (v >= -0.5) & (v < view.height - 0.5)
+        u, v = project(view.camera, np.column_stack([p_cam[:, :2], np.where(ok, z, 1.0)]))
+        ok &= (u >= -0.5) & (u < view.camera.width - 0.5) & (v >= -0.5) & (v < view.camera.height - 0.5)
         to_cam = cam_base - pts[idx]
         dist = np.linalg.norm(to_cam, axis=1)
         cos_inc = np.abs(np.einsum("ij,ij->i", nrm[idx], to_cam)) / np.maximum(dist, 1e-12)
@@ -1079,8 +1073,8 @@ def read_truth(truth_dir: str | os.PathLike) -> Truth:
             raise InputError(f"{f} frames[{i}]: missing cam2base")
         cam2base = check_transform(fr["cam2base"], f"{f} frames[{i}].cam2base")
         try:
-            views.append(CameraView(cam2base, int(intr["width"]), int(intr["height"]), intr["fx"], intr["fy"],
-                                    intr["cx"], intr["cy"], min_r, max_r, max_inc))
+            views.append(CameraView(cam2base, CameraIntrinsics(int(intr["width"]), int(intr["height"]), intr["fx"],
+                                                               intr["fy"], intr["cx"], intr["cy"]), min_r, max_r, max_inc))
         except InputError as exc:
             raise InputError(f"{f} camera: {exc}") from None
     return Truth(stl_path, table, tuple(views))

@@ -59,12 +59,11 @@ class SensorMode:
 
     Attributes
     ----------
-    width, height : int
-        Image size in pixels (colour and depth are pixel-aligned).
-    fx, fy, cx, cy : float
-        Pinhole intrinsics of the aligned colour/depth image, pixels. Pixel ``(u, v)``
-        (integer column, row) looks along ``((u - cx) / fx, (v - cy) / fy, 1)`` in the
-        camera optical frame (x right, y down, z forward), as in OpenCV and Open3D.
+    camera : CameraIntrinsics
+        The aligned colour/depth image's pinhole camera (its ``width``, ``height``, ``fx``,
+        ``fy``, ``cx``, ``cy`` and ``model`` are read through as this mode's). Pixel
+        ``(u, v)`` (integer column, row) looks along ``((u - cx) / fx, (v - cy) / fy, 1)`` in
+        the camera optical frame (x right, y down, z forward), as in OpenCV and Open3D.
     depth_focal_px : float
         Focal length of the stereo imagers at the native resolution of this mode, pixels;
         it sets the depth noise (disparity error of ``subpixel`` pixels).
@@ -72,26 +71,26 @@ class SensorMode:
         No depth is reported nearer than ``min_range_m`` or beyond ``max_range_m``, metres.
     name : str
         Human-readable name, e.g. ``"D415 1280x720"``.
-    model : str
-        The camera model written to ``scan.json`` (``camera.model``).
     """
 
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+    camera: CameraIntrinsics
     depth_focal_px: float
     min_range_m: float
     max_range_m: float
     name: str = "D415"
-    model: str = "Intel RealSense D415"
+
+    # The pinhole camera's own fields, read through (one camera type: cadless.camera).
+    width = property(lambda self: self.camera.width)
+    height = property(lambda self: self.camera.height)
+    fx = property(lambda self: self.camera.fx)
+    fy = property(lambda self: self.camera.fy)
+    cx = property(lambda self: self.camera.cx)
+    cy = property(lambda self: self.camera.cy)
+    model = property(lambda self: self.camera.model)
 
     def intrinsics(self, depth_scale: float = 1000.0) -> CameraIntrinsics:
         """The scan-folder intrinsics of this mode (``depth_scale`` units per metre)."""
-        return CameraIntrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy,
-                                float(depth_scale), self.model)
+        return replace(self.camera, depth_scale=float(depth_scale))
 
     def scaled(self, factor: float) -> SensorMode:
         """The same sensor rendered at ``factor`` times the image size (tests, previews).
@@ -101,14 +100,15 @@ class SensorMode:
         """
         if not (isinstance(factor, (int, float)) and 0.0 < factor <= 4.0):
             raise ConfigError(f"image scale: expected a number in (0, 4], got {factor!r}")
-        k = self.intrinsics().scaled(float(factor))
-        return SensorMode(k.width, k.height, k.fx, k.fy, k.cx, k.cy, self.depth_focal_px,
-                          self.min_range_m, self.max_range_m,
-                          f"{self.name} scaled x{factor:g} ({k.width}x{k.height})", self.model)
+        k = self.camera.scaled(float(factor))
+        return SensorMode(k, self.depth_focal_px, self.min_range_m, self.max_range_m,
+                          f"{self.name} scaled x{factor:g} ({k.width}x{k.height})")
 
     def to_json(self) -> dict[str, Any]:
-        """Plain-JSON form (all fields, SI units)."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """Plain-JSON form (all fields, SI units; the camera's flattened in)."""
+        cam = {k: getattr(self.camera, k) for k in ("width", "height", "fx", "fy", "cx", "cy")}
+        return {**cam, **{f.name: getattr(self, f.name) for f in fields(self) if f.name != "camera"},
+                "model": self.model}
 
 
 def d415_mode(width: int, height: int, min_range_m: float, max_range_m: float = 3.0) -> SensorMode:
@@ -186,9 +186,11 @@ class SensorSpec:
         fx = (width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
         fy = (height / 2.0) / math.tan(math.radians(self.vfov_deg) / 2.0)
         f_depth = (width / 2.0) / math.tan(math.radians(self.depth_hfov_deg) / 2.0)
-        return SensorMode(int(width), int(height), fx, fy, (width - 1) / 2.0, (height - 1) / 2.0, f_depth,
-                          float(min_range_m), float(self.max_range_m if max_range_m is None else max_range_m),
-                          f"{self.key.upper()} {width}x{height}", self.model)
+        camera = CameraIntrinsics(int(width), int(height), fx, fy, (width - 1) / 2.0, (height - 1) / 2.0,
+                                  model=self.model)
+        return SensorMode(camera, f_depth, float(min_range_m),
+                          float(self.max_range_m if max_range_m is None else max_range_m),
+                          f"{self.key.upper()} {width}x{height}")
 
     @functools.cached_property
     def resolutions(self) -> dict[tuple[int, int], SensorMode]:
