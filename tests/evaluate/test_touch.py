@@ -95,3 +95,15 @@ def test_touch_verdicts(offset_m, tilts, problem):
         assert not verdict["ok"] and len(verdict["problems"]) == 1 and problem in verdict["problems"][0], verdict
     # The angle is not judged where the caller says so (edge passes).
     assert touch_report(res, judge_angle=np.zeros(len(res.hit), bool))["verdict"]["ok"] == (offset_m < 0.003)
+
+
+def test_edge_areas_are_found_by_their_labels_in_the_config(tmp_path):
+    from cadless.evaluate.touch import edge_area_labels
+
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text("job:\n  area: {mode: center}\n  areas:\n  - {mode: edges, label: rim}\n  - {mode: face, face: top}\n"
+                   "  - {mode: edges}\n")
+    assert edge_area_labels(cfg) == {"rim", "edges"}
+    cfg.write_text("job:\n  area: {mode: center}\n")
+    assert edge_area_labels(cfg) == {"edges"}
+    assert edge_area_labels(tmp_path / "missing.yaml") == {"edges"}

@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from cadless.errors import EmptyRegionError, InputError
+from cadless.errors import CadlessError, EmptyRegionError, InputError
 from cadless.geometry import check_points, check_positive
+from cadless.safeio import load_yaml
 from cadless.trajectory import read_trajectory
 
 log = logging.getLogger(__name__)
@@ -276,6 +277,21 @@ def touch_curves(res: TouchResult, max_points: int = 2000) -> dict[str, list[flo
     return out
 
 
+def edge_area_labels(config_yaml: str | os.PathLike) -> frozenset[str]:
+    """The labels of the job's ``edges`` areas in a run's ``config.yaml`` (their segments are
+    ``label[k]``): the passes whose tool sits on the bisector of two faces by design. Read as
+    plain YAML (the evaluation does not load the run configuration); ``{"edges"}`` (the
+    default label) when the file is missing or has no readable job."""
+    try:
+        doc = load_yaml(config_yaml, "config.yaml")
+    except CadlessError:
+        return frozenset({"edges"})
+    job = doc.get("job") if isinstance(doc, dict) else None
+    areas = ([job.get("area")] + list(job.get("areas") or [])) if isinstance(job, dict) else []
+    labels = {str(a.get("label", "edges")) for a in areas if isinstance(a, dict) and a.get("mode") == "edges"}
+    return frozenset(labels or {"edges"})
+
+
 def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLike,
                           cfg: TouchConfig = TouchConfig()) -> tuple[dict[str, Any], dict[str, Any]]:
     """Touch-stop ``OUT/trajectory.json`` on the true surface.
@@ -302,7 +318,8 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     if not c.any():
         raise EmptyRegionError(f"{Path(out_dir) / 'trajectory.json'}: no contact waypoint (force_n > 0)")
     res = touch_stop(traj.positions_m[c], traj.tool_z[c], cad.vertices, cad.triangles, cfg)
-    edge = np.array([traj.labels[int(s)].startswith("edges") for s in traj.segment[c]], bool)
+    edges = edge_area_labels(Path(out_dir) / "config.yaml")
+    edge = np.array([traj.labels[int(s)].split("[")[0].split("/")[0] in edges for s in traj.segment[c]], bool)
     rep = touch_report(res, cfg, judge_angle=~edge)
     log.info("touch-stop: %d waypoints, |error| mean %.3f mm, max %.3f mm; along tool z mean %.3f mm, max %.3f mm",
              rep["touched"], 1e3 * rep["abs_error_m"]["mean"], 1e3 * rep["abs_error_m"]["max"],
@@ -310,5 +327,5 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     return rep, touch_curves(res)
 
 
-__all__ = ["TouchConfig", "TouchResult", "evaluate_touch_output", "touch_curves", "touch_report", "touch_stop",
-           "touch_verdicts"]
+__all__ = ["TouchConfig", "TouchResult", "edge_area_labels", "evaluate_touch_output", "touch_curves", "touch_report",
+           "touch_stop", "touch_verdicts"]
