@@ -144,6 +144,24 @@ def test_3d_view_separates_contact_from_travel_and_labels_segments(small_run):
     assert np.ptp(z) < 1.0  # mm
 
 
+def test_3d_view_marks_the_closest_approach_of_the_robot(small_run):
+    """Issue 14: the closest approach of the free moves and of the contact passes, as the
+    collision check measured it (metrics.json planning.motion), marked where the TCP was."""
+    metrics = json.loads((small_run / "metrics.json").read_text())
+    motion = {"min_free_clearance_m": 0.0142, "min_contact_clearance_m": 0.0271,
+              "closest_free": {"move": 0, "body": "tool", "object": "workpiece", "tcp_m": [-0.01, -0.47, 0.06]},
+              "closest_contact": {"move": 3, "body": "shoulder", "object": "table", "tcp_m": [0.01, -0.47, 0.04]}}
+    metrics["planning"] = {"ok": True, "motion": motion}
+    (small_run / "metrics.json").write_text(json.dumps(metrics))
+    page = write_report(small_run).read_text()
+    layers = json.loads(re.search(r'id="view3d-data">(.*?)</script>', page).group(1))["layers"]
+    marks = next(ly for ly in layers if ly["name"].startswith("closest approach: labels"))
+    free = motion["closest_free"]
+    assert marks["text"][0] == (f"closest, free moves: {free['body']} - {free['object']} "
+                                f"{1e3 * motion['min_free_clearance_m']:.1f} mm")
+    assert np.allclose(np.asarray(marks["p"][:3]), np.asarray(free["tcp_m"]) * 1000.0, atol=0.01)
+
+
 def test_config_dump_links_every_key_to_its_meaning(small_run):
     from cadless.config import RunConfig
 

@@ -202,7 +202,7 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
     parts += poses_section(metrics)
     parts += _execution_figures(ta, fo)
     parts += _view_section(model_points, model_colors, workpiece_points, trajectory_points, trajectory, cfg, gen,
-                           gaps)
+                           gaps, (metrics.get("planning") or {}).get("motion"))
     parts += gaps_section(metrics, gaps)
     parts += clearance_section((metrics.get("planning") or {}).get("motion"), ev.get("waypoints"))
     if acc:
@@ -246,8 +246,9 @@ def _execution_figures(ta: dict[str, Any] | None, fo: dict[str, Any] | None) -> 
 def _view_section(model_points: np.ndarray | None, model_colors: np.ndarray | None,
                   workpiece_points: np.ndarray | None, trajectory_points: np.ndarray | None,
                   trajectory: Trajectory | None, cfg: ReportConfig, gen: np.random.Generator,
-                  gaps: dict[str, Any] | None = None) -> list[str]:
-    """The 3D view of model, workpiece, tool path and what the scan missed (hidden at first)."""
+                  gaps: dict[str, Any] | None = None, motion: dict[str, Any] | None = None) -> list[str]:
+    """The 3D view of model, workpiece, tool path, the closest approaches of the robot to the
+    cell (``motion``: ``metrics.json`` ``planning.motion``) and what the scan missed (hidden at first)."""
     layers = []
     if model_points is not None and len(model_points):
         i = _subsample(len(model_points), cfg.max_model_points, gen)
@@ -260,6 +261,7 @@ def _view_section(model_points: np.ndarray | None, model_colors: np.ndarray | No
         layers += _path_layers(trajectory)
     elif trajectory_points is not None and len(trajectory_points):
         layers.append(_layer("trajectory", trajectory_points, color="#e02020", kind="line", size=2))
+    layers += _closest_layers(motion)
     layers += [_layer(name, pts, color=c, size=3, visible=False) for name, pts, c in gap_point_sets(gaps)]
     if not layers:
         return []
@@ -377,6 +379,24 @@ def _tail(timings: dict[str, float], config_text: str) -> list[str]:
                   "text as docs/config.md and docs/jobs.md of cadless).</p>", config_dump(config_text)]
     parts.append(f"<script>{VIEWER_JS}</script></body></html>")
     return parts
+
+
+def _closest_layers(motion: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The TCP where the robot came closest to the cell, free moves and contact moves, labelled
+    with the body, the object and the clearance (issue 14)."""
+    pts, text = [], []
+    for kind, label in (("free", "free moves"), ("contact", "contact passes")):
+        c = (motion or {}).get(f"closest_{kind}")
+        clear = (motion or {}).get(f"min_{kind}_clearance_m")
+        if not isinstance(c, dict) or not isinstance(c.get("tcp_m"), list) or len(c["tcp_m"]) != 3:
+            continue
+        pts.append(np.asarray(c["tcp_m"], dtype=np.float64))
+        gap = f" {1e3 * clear:.1f} mm" if isinstance(clear, (int, float)) else ""
+        text.append(f"closest, {label}: {c.get('body', '?')} - {c.get('object', '?')}{gap}")
+    if not pts:
+        return []
+    return [_layer("closest approach of the robot (TCP there)", np.array(pts), color="#c05000", size=7),
+            {**_layer("closest approach: labels", np.array(pts), color="#c05000", kind="labels"), "text": text}]
 
 
 def _path_layers(traj: Trajectory) -> list[dict[str, Any]]:
