@@ -195,7 +195,7 @@ def test_plan_rewrites_the_report_and_sets_old_measurements_aside(small_run, tmp
     assert main(["plan", str(small_run), "--job", str(job), "--overwrite"]) == 0
     after = (small_run / "report.html").read_text()
     layers = json.loads(re.search(r'id="view3d-data">(.*?)</script>', after).group(1))["layers"]
-    assert [ly["text"] for ly in layers if ly["kind"] == "labels"] == [["0: face top"]]
+    assert [ly["text"] for ly in layers if ly["kind"] == "labels" and ly["name"] == "segment labels"] == [["0: face top"]]
     # the touch-stop and force figures measured the previous program: not shown for the new one
     assert "Trajectory accuracy (touch-stop)" not in after and "re-planned after evaluation" in after
     m = json.loads((small_run / "metrics.json").read_text())
