@@ -200,6 +200,9 @@ def test_plan_on_a_corrupt_metrics_file(good_run, tmp_path, capsys):
     (run / "metrics.json").write_text('{"format": "cadless-metrics", ')
     _one_line(capsys, main(["plan", str(run), "--overwrite"]), 2, "metrics.json: invalid JSON")
     assert (run / "program.script").read_text() == (good_run / "program.script").read_text()
+    (run / "metrics.json").write_text("null")   # the CLI fuzzer's case 81: valid JSON, not an object
+    _one_line(capsys, main(["plan", str(run), "--overwrite"]), 2, "metrics.json: expected a JSON object")
+    assert (run / "program.script").read_text() == (good_run / "program.script").read_text()
 
 
 # ---------------------------------------------------------------- programs and output folders

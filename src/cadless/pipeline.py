@@ -912,8 +912,9 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
     if job is not None:
         cfg = dataclasses.replace(cfg, job=job)
     plan_job = cfg.job.plan_job()
-    metrics = read_json(folder / "metrics.json") if (folder / "metrics.json").exists() else None
-    if metrics is not None and not isinstance(metrics, dict):
+    has_metrics = (folder / "metrics.json").exists()
+    metrics = read_json(folder / "metrics.json") if has_metrics else None
+    if has_metrics and not isinstance(metrics, dict):
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     table = _table_from_metrics(metrics, folder)

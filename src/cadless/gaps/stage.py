@@ -109,6 +109,8 @@ def replan_gaps(folder: str | os.PathLike, cfg: Any, table: Any) -> Any:
         return None
     try:
         metrics = read_json(folder / "metrics.json")
+        if not isinstance(metrics, dict):
+            raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
         workpiece = o3d_adapter.read_points(folder / "workpiece.ply")
         grid, views = read_gap_state(folder, len(workpiece))
     except InputError as exc:
