@@ -26,6 +26,9 @@ DEG = math.pi / 180.0
 #: Largest length a job may give, mm: twice the UR5e's 850 mm reach covers any area or
 #: box it can work; a larger value is a typo (or metres read as micrometres).
 MAX_LENGTH_MM = 2000.0
+#: Where path lengths are measured (``path.layout``), and the orders of raster lines (``path.order``).
+PATH_LAYOUTS = ("surface", "chart")
+PATH_ORDERS = ("snake", "raster")
 
 #: A value a job file may hold (after YAML): what the ``read_*`` helpers take apart.
 JobValue = object
@@ -150,6 +153,23 @@ class PathSpec:
         Most contact waypoints in one segment; a longer pass gets a larger spacing.
     approach_m : float, metres
         Distance of the approach and retract poses from the surface, along tool z.
+    layout : str
+        ``surface``: stepover, spacing and inset measured on the surface (the region
+        developed, :mod:`cadless.toolpath.develop`); ``chart``: on the flat projection of
+        the region (the planners before issue 14; the stepover grows on slopes).
+    order : str
+        ``snake``: the raster lines of an area in one pass, alternating direction;
+        ``raster``: every line its own pass, all in the same direction (a retract and an
+        approach between lines).
+    lead_m : float, metres
+        Radius of the lead-in and lead-out arcs (0: none): the first and last contact
+        waypoints of each pass come in and go out along a quarter arc on the surface, so
+        the touch-down and lift-off fall inside the area, off the pass.
+    min_segment_m : float, metres
+        Passes shorter than this (in contact) are dropped, unless none would be left.
+    join_m : float, metres
+        Consecutive passes of an area whose end and start are closer than this along the
+        surface are joined into one (the gap followed in contact; 0: never).
     """
 
     pattern: str = "zigzag"
@@ -159,6 +179,11 @@ class PathSpec:
     margin_m: float | None = None
     max_waypoints: int = 1000
     approach_m: float = 0.020
+    layout: str = "surface"
+    order: str = "snake"
+    lead_m: float = 0.0
+    min_segment_m: float = 0.0
+    join_m: float = 0.0
 
     @property
     def inset_m(self) -> float:

@@ -8,10 +8,14 @@ smoothed outward normals; the modifiers then snap them to the reconstructed surf
 space them uniformly, attach speed and force and add approach and retract moves.
 
 Area planners work in a 2D chart of the region: the plane through its centroid normal to
-its mean outward normal, with ``u`` along the long side (or ``path_spec.angle_rad``). The
-region's footprint in the chart is rasterised (0.5 mm cells), closed over the point
-spacing, and eroded by the inset (half the stepover by default, so a tool as wide as the
-stepover stays inside the area). Heights and normals come from the nearest region points.
+its mean outward normal, with ``u`` along the long side (or ``path_spec.angle_rad``),
+developed onto the surface (:mod:`cadless.toolpath.develop`: ``(u, v)`` -> arc lengths
+``(U, S)`` along the chart's rows and columns), so that the stepover between raster lines,
+the spacing along them and the inset from the border are measured on the surface, not on
+the projection (``path.layout: chart`` keeps the flat chart). The region's footprint in
+those coordinates is rasterised (0.5 mm cells), closed over the point spacing, and eroded
+by the inset (half the stepover by default, so a tool as wide as the stepover stays inside
+the area). Heights and normals come from the nearest region points.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from cadless.errors import EmptyRegionError
 from cadless.jobspec import PathSpec
 from cadless.select.types import Region
 from cadless.spatial import KDTree
-from cadless.toolpath.types import ToolPath, reference_x
+from cadless.toolpath.develop import Development, develop
+from cadless.toolpath.types import Chart, ToolPath, reference_x
 
 #: Cell of the 2D footprint raster, metres.
 GRID_M = 0.0005
@@ -44,23 +49,6 @@ class WaypointEstimate(Protocol):
     """``(extent along, extent across the raster lines, spec) -> raw waypoints`` (an upper estimate)."""
 
     def __call__(self, extent_u_m: float, extent_v_m: float, spec: PathSpec) -> float: ...
-
-
-@dataclass(frozen=True, eq=False)
-class Chart:
-    """A 2D chart of a region: ``p = origin + u e_u + v e_v + w normal``."""
-
-    origin: np.ndarray
-    e_u: np.ndarray
-    e_v: np.ndarray
-    normal: np.ndarray
-
-    def to_uvw(self, p: np.ndarray) -> np.ndarray:
-        d = p - self.origin
-        return np.stack([d @ self.e_u, d @ self.e_v, d @ self.normal], axis=1)
-
-    def to_xyz(self, uvw: np.ndarray) -> np.ndarray:
-        return self.origin + uvw[:, :1] * self.e_u + uvw[:, 1:2] * self.e_v + uvw[:, 2:3] * self.normal
 
 
 def make_chart(region: Region, angle_rad: float | None) -> Chart:
@@ -158,14 +146,50 @@ def _line(a: float, b: float, spacing: float) -> np.ndarray:
     return np.linspace(a, b, n + 1)
 
 
-def plan_zigzag(region: Region, spec: PathSpec) -> list[ToolPath]:
-    """Zigzag raster: lines ``stepover`` apart along ``u``, alternating direction; one pass."""
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Where an area planner lays its pattern out: the region's chart, developed onto the surface.
+
+    Attributes
+    ----------
+    chart : Chart
+    development : Development or None
+        None for ``path.layout: chart`` (lengths measured in the chart plane).
+    points_us : (N, 2) float64, metres
+        The region's points in the layout's coordinates (developed ``(U, S)``, or chart
+        ``(u, v)``).
+    """
+
+    chart: Chart
+    development: Development | None
+    points_us: np.ndarray
+
+    def lift(self, region: Region, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """3D points and normals over layout coordinates (see :func:`lift`)."""
+        uv = us if self.development is None else self.development.inverse(us)
+        return lift(self.chart, region, uv)
+
+
+def layout(region: Region, spec: PathSpec) -> Layout:
+    """The region's :class:`Layout` for ``spec`` (``spec.layout``: ``surface`` or ``chart``)."""
     chart = make_chart(region, spec.angle_rad)
     uv = chart.to_uvw(region.points.points_m)[:, :2]
-    fp = footprint(uv, spec.inset_m)
+    if spec.layout == "chart":
+        return Layout(chart, None, uv)
+    dev = develop(chart, region)
+    return Layout(chart, dev, dev.forward(uv))
+
+
+def raster_lines(fp: Footprint, spec: PathSpec, label: str) -> list[np.ndarray]:
+    """The raster lines over a footprint: (K, 2) layout points each, ``stepover`` apart, in order.
+
+    Every line runs along ``u`` (the first coordinate) in the same direction; a line crossing a
+    gap of the footprint keeps its pieces in one array (the jump is split off later, where
+    projection finds no surface or the step is long).
+    """
     cols = np.flatnonzero(fp.inner.any(axis=0))
     if len(cols) == 0:
-        raise EmptyRegionError(f"area {region.label}: narrower than twice the inset "
+        raise EmptyRegionError(f"area {label}: narrower than twice the inset "
                                f"({spec.inset_m * 1e3:.1f} mm); nothing to cover with a zigzag")
     v_lo, v_hi = fp.v0 + cols[0] * GRID_M, fp.v0 + cols[-1] * GRID_M
     # The footprint's border is ragged by the depth noise: keep the outer lines 1 mm inside.
@@ -173,7 +197,7 @@ def plan_zigzag(region: Region, spec: PathSpec) -> list[ToolPath]:
         v_lo, v_hi = v_lo + EDGE_TOL_M, v_hi - EDGE_TOL_M
     n_lines = max(1, int(math.ceil((v_hi - v_lo) / spec.stepover_m - 1e-6)) + 1)
     vs = np.linspace(v_lo, v_hi, n_lines) if n_lines > 1 else np.array([(v_lo + v_hi) / 2])
-    pieces = []
+    lines = []
     for v in vs:
         j = int(round((v - fp.v0) / GRID_M))
         runs = _runs(fp.inner[:, j])
@@ -184,23 +208,33 @@ def plan_zigzag(region: Region, spec: PathSpec) -> list[ToolPath]:
             continue
         us = np.concatenate([_line(fp.u0 + a * GRID_M, fp.u0 + b * GRID_M, spec.point_spacing_m)
                              for a, b in runs])
-        if len(pieces) % 2:
-            us = us[::-1]
-        pieces.append(np.column_stack([us, np.full(len(us), v)]))
-    pts, nrm = lift(chart, region, np.vstack(pieces))
+        lines.append(np.column_stack([us, np.full(len(us), v)]))
+    return lines
+
+
+def plan_zigzag(region: Region, spec: PathSpec) -> list[ToolPath]:
+    """Zigzag raster: lines ``stepover`` apart along ``u``, measured on the surface.
+
+    ``spec.order``: ``snake`` joins the lines into one pass, alternating direction;
+    ``raster`` makes every line its own pass, all in the same direction.
+    """
+    lay = layout(region, spec)
+    lines = raster_lines(footprint(lay.points_us, spec.inset_m), spec, region.label)
+    if spec.order == "raster":
+        return [ToolPath.contact_only(*lay.lift(region, line), region.label) for line in lines]
+    snake = [line[::-1] if k % 2 else line for k, line in enumerate(lines)]
+    pts, nrm = lay.lift(region, np.vstack(snake))
     return [ToolPath.contact_only(pts, nrm, region.label)]
 
 
 def plan_spot(region: Region, spec: PathSpec) -> list[ToolPath]:
     """Spot coverage: an Archimedean spiral from the region's centre, ``stepover`` per turn."""
-    chart = make_chart(region, spec.angle_rad)
-    uv = chart.to_uvw(region.points.points_m)[:, :2]
+    lay = layout(region, spec)
+    uv = lay.points_us
     fp = footprint(uv, spec.inset_m)
     ii, jj = np.nonzero(fp.inner)
     if len(ii) == 0:
-        c = uv.mean(axis=0, keepdims=True)
-        pts, nrm = lift(chart, region, c)
-        return [ToolPath.contact_only(pts, nrm, region.label)]
+        return [ToolPath.contact_only(*lay.lift(region, uv.mean(axis=0, keepdims=True)), region.label)]
     cu, cv = fp.uv(ii, jj)
     centre = np.array([cu.mean(), cv.mean()])
     r_max = float(np.sqrt((cu - centre[0]) ** 2 + (cv - centre[1]) ** 2).max())
@@ -213,8 +247,7 @@ def plan_spot(region: Region, spec: PathSpec) -> list[ToolPath]:
         out.append(centre + r * np.array([math.cos(theta), math.sin(theta)]))
     q = np.array(out)
     q = q[fp.contains(q[:, 0], q[:, 1]) | (np.arange(len(q)) == 0)]
-    pts, nrm = lift(chart, region, q)
-    return [ToolPath.contact_only(pts, nrm, region.label)]
+    return [ToolPath.contact_only(*lay.lift(region, q), region.label)]
 
 
 def plan_edge(region: Region, spec: PathSpec) -> list[ToolPath]:

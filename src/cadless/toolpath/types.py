@@ -13,7 +13,7 @@ import numpy as np
 
 from cadless.trajectory import APPROACH, CONTACT, KIND_NAMES, RETRACT
 
-__all__ = ["APPROACH", "CONTACT", "KIND_NAMES", "RETRACT", "ToolPath", "reference_x"]
+__all__ = ["APPROACH", "CONTACT", "KIND_NAMES", "RETRACT", "Chart", "ToolPath", "reference_x"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,3 +94,20 @@ def reference_x(mean_tool_z: np.ndarray) -> np.ndarray:
     z = np.asarray(mean_tool_z, dtype=np.float64)
     z = z / np.linalg.norm(z)
     return np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.8 else np.array([0.0, 0.0, -1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class Chart:
+    """A 2D chart of a region: ``p = origin + u e_u + v e_v + w normal``."""
+
+    origin: np.ndarray
+    e_u: np.ndarray
+    e_v: np.ndarray
+    normal: np.ndarray
+
+    def to_uvw(self, p: np.ndarray) -> np.ndarray:
+        d = p - self.origin
+        return np.stack([d @ self.e_u, d @ self.e_v, d @ self.normal], axis=1)
+
+    def to_xyz(self, uvw: np.ndarray) -> np.ndarray:
+        return self.origin + uvw[:, :1] * self.e_u + uvw[:, 1:2] * self.e_v + uvw[:, 2:3] * self.normal
