@@ -74,6 +74,78 @@ def cylinder_top_points(radius_m=0.1, length_m=0.12, width_m=0.08, height_m=0.06
     return PointSet(pts, nrm, np.tile(GREY, (len(pts), 1)))
 
 
+def cylinder_side_points(radius_m=0.035, length_m=0.16, half_angle_deg=60.0, centre_xy=(0.0, -0.47), step_m=0.001,
+                         noise_m=0.0, rng=0) -> PointSet:
+    """The side of a cylinder lying on the table (axis along x), within +-half_angle of its top.
+
+    Sampled every ``step_m`` along the axis and around it (uniform on the surface); exact
+    outward normals; the axis is ``radius_m`` above the table.
+    """
+    x = np.arange(-length_m / 2, length_m / 2 + 1e-9, step_m)
+    a = math.radians(half_angle_deg)
+    phi = np.arange(-a, a + 1e-9, step_m / radius_m)
+    gx, gp = (g.ravel() for g in np.meshgrid(x, phi, indexing="ij"))
+    nrm = np.column_stack([np.zeros(gx.size), np.sin(gp), np.cos(gp)])
+    pts = np.column_stack([gx + centre_xy[0], centre_xy[1] + radius_m * nrm[:, 1], radius_m * (1 + nrm[:, 2])])
+    if noise_m:
+        pts = pts + np.random.default_rng(rng).normal(0, noise_m, pts.shape)
+    return PointSet(pts, nrm, np.tile(GREY, (len(pts), 1)))
+
+
+def roof_points(flat_m=0.040, slope_m=0.030, slope_deg=60.0, length_m=0.10, height_m=0.06, centre_xy=(0.0, -0.47),
+                step_m=0.001, noise_m=0.0, rng=0) -> tuple[PointSet, np.ndarray]:
+    """A flat top ``flat_m`` wide (across y) and a ``slope_deg`` chamfer ``slope_m`` long below its +y edge.
+
+    Returns the points (exact normals) and each point's distance across the faces, measured
+    on the surface from the flat top's centre line (metres): the true surface coordinate.
+    """
+    x = np.arange(-length_m / 2, length_m / 2 + 1e-9, step_m)
+    s = np.arange(-flat_m / 2, flat_m / 2 + slope_m + 1e-9, step_m)
+    gx, gs = (g.ravel() for g in np.meshgrid(x, s, indexing="ij"))
+    a = math.radians(slope_deg)
+    on = gs > flat_m / 2
+    y = np.where(on, flat_m / 2 + (gs - flat_m / 2) * math.cos(a), gs)
+    z = np.where(on, height_m - (gs - flat_m / 2) * math.sin(a), height_m)
+    nrm = np.where(on[:, None], [0.0, math.sin(a), math.cos(a)], [0.0, 0.0, 1.0])
+    pts = np.column_stack([gx + centre_xy[0], y + centre_xy[1], z])
+    if noise_m:
+        pts = pts + np.random.default_rng(rng).normal(0, noise_m, pts.shape)
+    return PointSet(pts, nrm, np.tile(GREY, (len(pts), 1))), gs
+
+
+def dome_points(radius_m=0.077, height_m=0.045, centre_xy=(0.0, -0.47), step_m=0.001) -> PointSet:
+    """A spherical cap (the ``sphere_cap`` part's top: 140 mm across, 45 mm high), about ``step_m`` apart."""
+    rings = []
+    for th in np.arange(0.0, math.acos(1 - height_m / radius_m), step_m / radius_m):
+        k = max(1, int(2 * math.pi * radius_m * math.sin(th) / step_m))
+        ph = np.linspace(0.0, 2 * math.pi, k, endpoint=False)
+        rings.append(np.column_stack([math.sin(th) * np.cos(ph), math.sin(th) * np.sin(ph), np.full(k, math.cos(th))]))
+    nrm = np.vstack(rings)
+    pts = nrm * radius_m + [centre_xy[0], centre_xy[1], height_m - radius_m]
+    return PointSet(pts, nrm, np.tile(GREY, (len(pts), 1)))
+
+
+def coverage(truth_m: np.ndarray, passes: list[np.ndarray], radius_m: float) -> float:
+    """Fraction of the true surface points within ``radius_m`` of a pass (polylines, densified to 0.2 mm)."""
+    from cadless.spatial import KDTree
+
+    dense = []
+    for c in passes:
+        for a, b in zip(c[:-1], c[1:]):
+            k = max(1, int(np.ceil(np.linalg.norm(b - a) / 0.0002)))
+            dense.append(a + (b - a) * np.linspace(0.0, 1.0, k + 1)[:, None])
+        dense.append(c)
+    d, _ = KDTree(np.vstack(dense)).query(truth_m, k=1)
+    return float((d <= radius_m).mean())
+
+
+def pass_offsets(coord_m: np.ndarray, tol_m: float = 0.0015, min_points: int = 10) -> np.ndarray:
+    """Positions of the raster lines along a surface coordinate: clusters (gaps above ``tol_m``) of waypoints."""
+    v = np.sort(coord_m)
+    groups = np.split(v, np.flatnonzero(np.diff(v) > tol_m) + 1)
+    return np.array([g.mean() for g in groups if len(g) >= min_points])
+
+
 # A force-controlled zigzag on a horizontal plate (execution and report tests).
 
 #: A straight 150 mm tool along the flange z axis (a 3D-printed probe like the papers').

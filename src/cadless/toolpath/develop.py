@@ -146,24 +146,32 @@ def develop(chart: Chart, region: Region, k: int = 8) -> Development:
     idx = idx.reshape(len(cu.ravel()), -1)
     n = region.points.normals[idx].mean(axis=1)
     n = np.stack([n @ chart.e_u, n @ chart.e_v, n @ chart.normal], axis=1).reshape(*shape, 3)
-    arc_u = _cumulative(_stretch(n[..., 0], n[..., 2]), cell, axis=0, zero=_index(0.0, lo[0], cell, shape[0]))
-    arc_s = _cumulative(_stretch(n[..., 1], n[..., 2]), cell, axis=1, zero=_index(0.0, lo[1], cell, shape[1]))
+    arc_u = _cumulative(stretch(n[..., 0], n[..., 2]), cell, axis=0, zero=-lo[0] / cell)
+    arc_s = _cumulative(stretch(n[..., 1], n[..., 2]), cell, axis=1, zero=-lo[1] / cell)
     return Development(chart, float(lo[0]), float(lo[1]), cell, arc_u, arc_s)
 
 
-def _stretch(n_along: np.ndarray, n_w: np.ndarray) -> np.ndarray:
-    """Surface length per chart length along one axis: ``sqrt(1 + slope^2)`` from the normal."""
+def stretch(n_along: np.ndarray, n_w: np.ndarray) -> np.ndarray:
+    """Surface length per chart length along one chart axis: ``sqrt(1 + slope^2)`` from the normal.
+
+    Parameters
+    ----------
+    n_along, n_w : (...) float64
+        Components of the outward unit normal along that axis and along the chart's normal.
+
+    Returns
+    -------
+    (...) float64, at least 1; slopes above :data:`MAX_SLOPE_RAD` count as that slope.
+    """
     r = np.hypot(n_along, n_w)
     return r / np.maximum(n_w, math.cos(MAX_SLOPE_RAD) * np.maximum(r, 1e-12))
 
 
-def _index(x: float, x0: float, cell: float, n: int) -> int:
-    return int(np.clip(round((x - x0) / cell), 0, n - 1))
-
-
-def _cumulative(stretch: np.ndarray, cell: float, axis: int, zero: int) -> np.ndarray:
-    """Trapezoidal running integral of ``stretch`` along ``axis``, 0 at index ``zero``."""
-    g = np.moveaxis(stretch, axis, 0)
+def _cumulative(rate: np.ndarray, cell: float, axis: int, zero: float) -> np.ndarray:
+    """Trapezoidal running integral of ``rate`` along ``axis``, 0 at the fractional index ``zero``."""
+    g = np.moveaxis(rate, axis, 0)
     steps = 0.5 * (g[1:] + g[:-1]) * cell
     c = np.concatenate([np.zeros((1,) + g.shape[1:]), np.cumsum(steps, axis=0)], axis=0)
-    return np.moveaxis(c - c[zero], 0, axis)
+    i = int(np.clip(math.floor(zero), 0, len(c) - 2))
+    f = zero - i
+    return np.moveaxis(c - ((1 - f) * c[i] + f * c[i + 1]), 0, axis)

@@ -20,6 +20,8 @@ from cadless.jobspec import (
     DEG,
     MAX_LENGTH_MM,
     MM,
+    PATH_LAYOUTS,
+    PATH_ORDERS,
     AreaJob,
     AreaSpec,
     JobValue,
@@ -42,7 +44,7 @@ __all__ = ["AreaJob", "AreaSpec", "PathSpec", "PlanJob", "ProcessSpec", "ToolSpe
            "parse_area", "parse_path", "parse_process", "parse_tool", "plan_job_from"]
 
 PATH_KEYS = ("pattern", "stepover_mm", "point_spacing_mm", "angle_deg", "margin_mm", "max_waypoints",
-             "approach_mm")
+             "approach_mm", "layout", "order", "lead_mm", "min_segment_mm", "join_mm")
 PROCESS_KEYS = ("speed_mm_s", "force_n", "approach_speed_mm_s", "retract_speed_mm_s", "travel_speed_mm_s")
 TOOL_KEYS = ("tcp_mm", "tcp_rotvec_deg", "payload_kg", "cog_mm", "radius_mm", "length_mm")
 
@@ -103,7 +105,19 @@ def parse_path(d: JobValue, where: str = "path") -> PathSpec:
         pattern=pattern, stepover_m=stepover, point_spacing_m=spacing,
         angle_rad=None if angle is None else read_angle(d, "angle_deg", where, 0.0),
         margin_m=None if margin is None else read_length(d, "margin_mm", where, 0.0, strict=False),
-        max_waypoints=mw, approach_m=read_length(d, "approach_mm", where, base.approach_m / MM))
+        max_waypoints=mw, approach_m=read_length(d, "approach_mm", where, base.approach_m / MM),
+        layout=_read_choice(d, "layout", where, PATH_LAYOUTS), order=_read_choice(d, "order", where, PATH_ORDERS),
+        lead_m=read_length(d, "lead_mm", where, 0.0, strict=False),
+        min_segment_m=read_length(d, "min_segment_mm", where, 0.0, strict=False),
+        join_m=read_length(d, "join_mm", where, 0.0, strict=False))
+
+
+def _read_choice(d: dict, key: str, where: str, choices: tuple[str, ...]) -> str:
+    """``d[key]`` as one of ``choices`` (the first when absent)."""
+    v = d.get(key, choices[0])
+    if not isinstance(v, str) or v not in choices:
+        raise ConfigError(f"{where}.{key}: expected one of {', '.join(choices)}, got {short(v)}")
+    return v
 
 
 def parse_process(d: JobValue, where: str = "process") -> ProcessSpec:

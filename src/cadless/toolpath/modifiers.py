@@ -229,7 +229,58 @@ class ApproachRetract:
             np.concatenate([[0.0], path.force_n, [0.0]]),
             np.concatenate([[APPROACH], path.kind, [RETRACT]]).astype(np.int8),
             np.concatenate([path.rotations[a:a + 1], path.rotations, path.rotations[b:b + 1]]),
-            path.label)
+            path.label, path.tags)
+
+
+@dataclass(frozen=True, eq=False)
+class LeadArcs:
+    """Lead-in and lead-out arcs: a quarter circle of ``radius_m`` on the surface at each end.
+
+    The lead-in ends at the pass's first contact waypoint, tangent to its first step; the
+    lead-out starts at the last one, tangent to its last step. Both lie in the tangent plane
+    there, curving towards the side of the pass's body (into the area, where the next lines
+    run), are ``spacing_m`` apart and are projected onto the surface by ``project``; an arc
+    that leaves the surface (projection drops a waypoint) is not added. So the touch-down
+    (the first waypoint of the arc, ``radius_m`` before the pass and ``radius_m`` to its side)
+    and the lift-off happen off the pass, with the tool already moving along it (noether's
+    lead-in / lead-out modifiers, on the surface because the pass is under force control).
+    A pass that has its arcs (tagged :data:`LEAD_TAG`) is returned unchanged.
+    """
+
+    radius_m: float
+    spacing_m: float
+    project: Modifier | None = None
+
+    def __call__(self, path: ToolPath) -> ToolPath:
+        if self.radius_m <= 0 or LEAD_TAG in path.tags or path.contact.sum() < 2 or not path.contact.all():
+            return path
+        p, n = path.positions_m, path.normals
+        k = max(2, int(math.ceil(0.5 * math.pi * self.radius_m / self.spacing_m)))
+        theta = np.linspace(-0.5 * math.pi, 0.0, k + 1)[:-1]            # lead-in angles, the pass start excluded
+        lead_in = self._arc(p[0], n[0], p[1] - p[0], p.mean(axis=0) - p[0], theta)
+        lead_out = self._arc(p[-1], n[-1], p[-1] - p[-2], p.mean(axis=0) - p[-1], -theta[::-1])
+        parts = [x for x in (lead_in, path, lead_out) if x is not None]
+        return ToolPath.contact_only(np.vstack([x.positions_m for x in parts]), np.vstack([x.normals for x in parts]),
+                                     path.label).with_(tags=path.tags + (LEAD_TAG,))
+
+    def _arc(self, p0: np.ndarray, n0: np.ndarray, step: np.ndarray, inward: np.ndarray, theta: np.ndarray
+             ) -> ToolPath | None:
+        t = step - (step @ n0) * n0
+        if np.linalg.norm(t) < 1e-9:
+            return None
+        t /= np.linalg.norm(t)
+        b = np.cross(n0, t)
+        side = 1.0 if float(inward @ b) >= 0 else -1.0
+        centre = p0 + side * self.radius_m * b
+        q = centre + self.radius_m * (-side * np.cos(theta)[:, None] * b + np.sin(theta)[:, None] * t)
+        arc = ToolPath.contact_only(q, np.tile(n0, (len(q), 1)))
+        if self.project is not None:
+            arc = self.project(arc)
+        return arc if len(arc) == len(theta) else None
+
+
+#: Tag of a pass that has its lead arcs (:attr:`ToolPath.tags`; the modifier is idempotent).
+LEAD_TAG = "leads"
 
 
 #: Modifiers by name; a new one is one new entry.
@@ -240,7 +291,8 @@ MODIFIERS: dict[str, type] = {
     "process": AttachProcess,
     "orient": Orient,
     "approach_retract": ApproachRetract,
+    "lead": LeadArcs,
 }
 
-__all__ = ["CONTACT", "MODIFIERS", "AttachProcess", "ApproachRetract", "Modifier", "Orient",
+__all__ = ["CONTACT", "MODIFIERS", "AttachProcess", "ApproachRetract", "LeadArcs", "Modifier", "Orient",
            "ProjectToSurface", "Resample", "SmoothNormals", "SurfaceIndex"]

@@ -1,11 +1,13 @@
 """Planning: workpiece surface + job -> :class:`~cadless.trajectory.Trajectory`.
 
 For each area of the job, in order: select its regions (``cadless.select``), plan each
-region with the pattern's planner, run the modifier chain (project onto the surface,
-resample uniformly, project again, smooth the normals along the path, split where the
-normal turns sharply, attach speed and force, orient the tool, add approach
-and retract), and order the passes to shorten the free travel between them. Every region
-becomes its own segment.
+region with the pattern's planner (laid out on the surface), run the modifier chain on
+every pass (project onto the surface, resample uniformly, project again, smooth the
+normals along the path), split where the normal turns sharply or a hole interrupts it, run
+the pass modifiers on the area's passes (:mod:`cadless.toolpath.passes`: order them to
+shorten the free travel, join close ones, drop short ones), then finish each pass (lead
+arcs, speed and force, tool orientation, approach and retract). Every pass becomes its own
+segment.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from cadless.toolpath.job import AreaJob, PlanJob, check_waypoint_budget
 from cadless.toolpath.modifiers import (
     ApproachRetract,
     AttachProcess,
+    LeadArcs,
     Modifier,
     Orient,
     ProjectToSurface,
@@ -29,7 +32,8 @@ from cadless.toolpath.modifiers import (
     SmoothNormals,
     SurfaceIndex,
 )
-from cadless.toolpath.planners import PLANNERS, make_chart
+from cadless.toolpath.passes import JoinClose, MinSegmentLength, OrderPasses, PassModifier
+from cadless.toolpath.planners import PLANNERS, surface_extents
 from cadless.toolpath.types import ToolPath
 from cadless.trajectory import Trajectory
 
@@ -41,19 +45,41 @@ MAX_TURN_RAD = np.radians(10.0)
 
 
 def modifier_chain(aj: AreaJob, surface: SurfaceIndex) -> list[Modifier]:
-    """The modifiers applied to every pass of an area, in order."""
+    """The modifiers applied to every pass of an area, in order (see :func:`plan_area`)."""
     edge = follows_sharp_edge(aj.area)
-    # On an edge, a wide position neighbourhood would pull the waypoint inside the rounded
-    # corner: average positions over 1.5 mm there, over 3 mm on faces.
-    project = ProjectToSurface(surface, position_radius_m=0.0015 if edge else 0.003, normal_radius_m=0.004,
-                               agree_rad=np.radians(60.0 if edge else 20.0))
+    project = _projection(aj, surface)
     return [project, Resample(aj.path.point_spacing_m, aj.path.max_waypoints), project,
-            SmoothNormals(0.010 if edge else 0.006), AttachProcess(aj.process), Orient(),
+            SmoothNormals(0.010 if edge else 0.006), LeadArcs(aj.path.lead_m, aj.path.point_spacing_m, project),
+            AttachProcess(aj.process), Orient(),
             ApproachRetract(aj.path.approach_m, aj.process.travel_speed_m_s, aj.process.retract_speed_m_s)]
 
 
+def _projection(aj: AreaJob, surface: SurfaceIndex) -> ProjectToSurface:
+    """Projection onto the reconstructed surface, narrower along a sharp edge."""
+    edge = follows_sharp_edge(aj.area)
+    # On an edge, a wide position neighbourhood would pull the waypoint inside the rounded
+    # corner: average positions over 1.5 mm there, over 3 mm on faces.
+    return ProjectToSurface(surface, position_radius_m=0.0015 if edge else 0.003, normal_radius_m=0.004,
+                            agree_rad=np.radians(60.0 if edge else 20.0))
+
+
+def pass_chain(aj: AreaJob, surface: SurfaceIndex) -> list[PassModifier]:
+    """The pass modifiers applied to the contact passes of an area, in order."""
+    p = aj.path
+    return [OrderPasses(reverse=p.order != "raster"),
+            JoinClose(p.join_m, p.point_spacing_m, _projection(aj, surface), MAX_TURN_RAD, p.max_waypoints),
+            MinSegmentLength(p.min_segment_m)]
+
+
 def plan_area(workpiece: PointSet, aj: AreaJob, surface: SurfaceIndex | None = None) -> list[ToolPath]:
-    """The passes (one per region) of one area of the job.
+    """The passes of one area of the job, in execution order.
+
+    Each region is planned with the area's pattern; every pass is projected onto the
+    surface, resampled, projected again and its normals smoothed; it is split where the
+    normal turns sharply or a hole interrupts it; the contact passes of the area are then
+    ordered (shortest travel), joined where close and filtered by length
+    (:func:`pass_chain`); last each gets its lead arcs, speed and force, orientation,
+    approach and retract.
 
     Raises
     ------
@@ -63,38 +89,39 @@ def plan_area(workpiece: PointSet, aj: AreaJob, surface: SurfaceIndex | None = N
     surface = surface or SurfaceIndex(workpiece)
     planner = PLANNERS[planner_of(aj.area, aj.path.pattern)]
     chain = modifier_chain(aj, surface)
-    paths = []
     pre, post = chain[:4], chain[4:]
+    pieces = []
     for region in select_regions(workpiece, aj.area):
         _check_budget(region, aj)  # before any path is built
         for path in planner(region, aj.path):
             for mod in pre:
                 path = mod(path)
-            for piece in split_at_turns(path, MAX_TURN_RAD, aj.path.point_spacing_m):
-                if not piece.contact.any():  # projection dropped every waypoint: nothing to orient
-                    continue
-                for mod in post:
-                    piece = mod(piece)
-                if piece.contact.sum() >= 1:
-                    paths.append(piece)
+            pieces += [p for p in split_at_turns(path, MAX_TURN_RAD, aj.path.point_spacing_m) if p.contact.any()]
+    for mod in pass_chain(aj, surface):
+        pieces = mod(pieces)
+    paths = []
+    for piece in pieces:
+        for mod in post:
+            piece = mod(piece)
+        paths.append(piece)
     if not paths:
         raise EmptyRegionError(f"area {aj.area.describe()}: no waypoint left on the reconstructed surface")
-    return order_passes(paths)
+    return paths
 
 
 def _check_budget(region: Region, aj: AreaJob) -> int:
     """Refuse a region whose path would have more waypoints than the planner may build.
 
-    The extent comes from the region's own chart (the plane the planners rasterise), or
-    from the edge polyline's length. Raises ResourceLimitError with the estimate.
+    The extent comes from the region's own chart (the plane the planners rasterise),
+    stretched to the surface (:func:`~cadless.toolpath.planners.surface_extents`), or from
+    the edge polyline's length. Raises ResourceLimitError with the estimate.
     """
     where = f"area {aj.area.describe()}"
     if region.polyline_m is not None and planner_of(aj.area, aj.path.pattern) == "edge":
         length = float(np.linalg.norm(np.diff(region.polyline_m, axis=0), axis=1).sum())
         return check_waypoint_budget(length / 2, 0.0, aj.path.with_pattern("edge"), where)
-    uvw = make_chart(region, aj.path.angle_rad).to_uvw(region.points.points_m)
-    ext = uvw.max(axis=0) - uvw.min(axis=0)
-    return check_waypoint_budget(float(ext[0]), float(ext[1]), aj.path, where)
+    ext_u, ext_v = surface_extents(region, aj.path)
+    return check_waypoint_budget(ext_u, ext_v, aj.path, where)
 
 
 def split_at_turns(path: ToolPath, max_turn_rad: float, spacing_m: float, min_waypoints: int = 3
@@ -125,32 +152,8 @@ def split_at_turns(path: ToolPath, max_turn_rad: float, spacing_m: float, min_wa
 
 
 def order_passes(paths: list[ToolPath]) -> list[ToolPath]:
-    """Greedy nearest-next order of passes (each may be reversed) to shorten free travel."""
-    if len(paths) <= 1:
-        return paths
-    left = list(paths)
-    out = [left.pop(0)]
-    while left:
-        end = out[-1].positions_m[-1]
-        best = min(range(len(left)), key=lambda i: min(np.linalg.norm(left[i].positions_m[0] - end),
-                                                       np.linalg.norm(left[i].positions_m[-1] - end)))
-        p = left.pop(best)
-        if np.linalg.norm(p.positions_m[-1] - end) < np.linalg.norm(p.positions_m[0] - end):
-            p = _reversed(p)
-        out.append(p)
-    return out
-
-
-def _reversed(p: ToolPath) -> ToolPath:
-    """The pass run backwards, with approach/retract and the touch-stop speed swapped to fit."""
-    q = p.subset(np.arange(len(p))[::-1])
-    kind = q.kind.copy()
-    kind[0], kind[-1] = p.kind[0], p.kind[-1]
-    speed = p.speed_m_s[::-1].copy()
-    # the touch-stop (first contact) speed and the travel/retract speeds keep their roles
-    speed[0], speed[-1] = p.speed_m_s[0], p.speed_m_s[-1]
-    speed[1], speed[-2] = p.speed_m_s[1], p.speed_m_s[-2]
-    return q.with_(kind=kind, speed_m_s=speed)
+    """Passes ordered to shorten the free travel (each may be reversed): :class:`OrderPasses`."""
+    return OrderPasses()(paths)
 
 
 def plan_trajectory(workpiece: PointSet, job: PlanJob) -> Trajectory:

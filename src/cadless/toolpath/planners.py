@@ -30,7 +30,7 @@ from cadless.errors import EmptyRegionError
 from cadless.jobspec import PathSpec
 from cadless.select.types import Region
 from cadless.spatial import KDTree
-from cadless.toolpath.develop import Development, develop
+from cadless.toolpath.develop import Development, develop, stretch
 from cadless.toolpath.types import Chart, ToolPath, reference_x
 
 #: Cell of the 2D footprint raster, metres.
@@ -71,6 +71,22 @@ def make_chart(region: Region, angle_rad: float | None) -> Chart:
         e_u = math.cos(angle_rad) * x + math.sin(angle_rad) * y
     e_u /= np.linalg.norm(e_u)
     return Chart(o, e_u, np.cross(n, e_u), n)
+
+
+def surface_extents(region: Region, spec: PathSpec) -> tuple[float, float]:
+    """The region's extent along and across the raster lines, metres, for the waypoint budget.
+
+    The chart's extents, each stretched by the region's mean surface length per chart length
+    along that axis (from the normals: about the developed extent, without developing).
+    """
+    chart = make_chart(region, spec.angle_rad)
+    uvw = chart.to_uvw(region.points.points_m)
+    ext = uvw.max(axis=0) - uvw.min(axis=0)
+    if spec.layout == "chart":
+        return float(ext[0]), float(ext[1])
+    n = region.points.normals
+    nu, nv, nw = n @ chart.e_u, n @ chart.e_v, n @ chart.normal
+    return float(ext[0] * stretch(nu, nw).mean()), float(ext[1] * stretch(nv, nw).mean())
 
 
 @dataclass(frozen=True, eq=False)

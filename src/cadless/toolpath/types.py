@@ -37,6 +37,8 @@ class ToolPath:
         None until the orientation modifier has run.
     label : str
         Where the pass came from (``"center"``, ``"edges[2]"``), for messages.
+    tags : tuple of str
+        What modifiers have added (``"leads"``: :class:`~cadless.toolpath.modifiers.LeadArcs`).
     """
 
     positions_m: np.ndarray
@@ -46,6 +48,7 @@ class ToolPath:
     kind: np.ndarray
     rotations: np.ndarray | None = None
     label: str = ""
+    tags: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.positions_m)
@@ -59,7 +62,7 @@ class ToolPath:
         z = np.zeros(len(p))
         return cls(p, n, z, z.copy(), np.full(len(p), CONTACT, np.int8), None, label)
 
-    def with_(self, **changes: np.ndarray | str | None) -> ToolPath:
+    def with_(self, **changes: np.ndarray | str | tuple[str, ...] | None) -> ToolPath:
         """A copy with some fields replaced (``dataclasses.replace``)."""
         return replace(self, **changes)
 
@@ -67,7 +70,7 @@ class ToolPath:
         """The waypoints selected by an index or mask, in that order."""
         rot = None if self.rotations is None else self.rotations[index]
         return ToolPath(self.positions_m[index], self.normals[index], self.speed_m_s[index],
-                        self.force_n[index], self.kind[index], rot, self.label)
+                        self.force_n[index], self.kind[index], rot, self.label, self.tags)
 
     @property
     def contact(self) -> np.ndarray:
