@@ -139,11 +139,27 @@ def coverage(truth_m: np.ndarray, passes: list[np.ndarray], radius_m: float) -> 
     return float((d <= radius_m).mean())
 
 
-def pass_offsets(coord_m: np.ndarray, tol_m: float = 0.0015, min_points: int = 10) -> np.ndarray:
-    """Positions of the raster lines along a surface coordinate: clusters (gaps above ``tol_m``) of waypoints."""
-    v = np.sort(coord_m)
-    groups = np.split(v, np.flatnonzero(np.diff(v) > tol_m) + 1)
-    return np.array([g.mean() for g in groups if len(g) >= min_points])
+def line_offsets(passes: list[np.ndarray], coord, min_points: int = 10, corner_deg: float = 45.0,
+                 merge_m: float = 0.0015) -> np.ndarray:
+    """Sorted positions of the raster lines of some passes along a surface coordinate.
+
+    Each pass (K, 3) is cut at its corners (the snake's turns: the direction turns by more
+    than ``corner_deg``); every piece of at least ``min_points`` waypoints is a line, at the
+    median of ``coord`` (a function (K, 3) -> (K,), metres) over its middle half; lines
+    closer than ``merge_m`` are one.
+    """
+    out = []
+    for c in passes:
+        d = np.diff(c, axis=0)
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        turn = np.einsum("ij,ij->i", d[1:], d[:-1]) < math.cos(math.radians(corner_deg))
+        for piece in np.split(c, np.flatnonzero(turn) + 1):
+            if len(piece) >= min_points:
+                k = len(piece) // 4
+                out.append(float(np.median(coord(piece[k:len(piece) - k]))))
+    v = np.sort(np.array(out))
+    groups = np.split(v, np.flatnonzero(np.diff(v) > merge_m) + 1) if len(v) else []
+    return np.array([g.mean() for g in groups])     # a line cut in two by a turn is one line
 
 
 # A force-controlled zigzag on a horizontal plate (execution and report tests).

@@ -69,6 +69,8 @@ def test_min_segment_length_drops_short_passes():
     assert MinSegmentLength(0.01)([long_, short]) == [long_]
     assert MinSegmentLength(0.01)([short]) == [short]                      # never all of them
     assert MinSegmentLength(0.0)([long_, short]) == [long_, short]
+    once = MinSegmentLength(0.01)([long_, short, long_])
+    assert MinSegmentLength(0.01)(once) == once                            # idempotent
 
 
 def test_lead_arcs_are_tangent_quarter_circles_on_the_surface(noisy_box):

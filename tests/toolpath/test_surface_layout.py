@@ -18,7 +18,7 @@ from synthetic_scenes import (
     coverage,
     cylinder_side_points,
     dome_points,
-    pass_offsets,
+    line_offsets,
     roof_points,
 )
 
@@ -27,7 +27,7 @@ from cadless.spatial import KDTree
 from cadless.toolpath.develop import develop
 from cadless.toolpath.job import plan_job_from
 from cadless.toolpath.plan import plan_area
-from cadless.toolpath.planners import layout, make_chart, plan_zigzag
+from cadless.toolpath.planners import layout, make_chart, plan_zigzag, surface_extents
 
 STEPOVER = 0.005
 R_CYL = 0.035
@@ -58,7 +58,7 @@ def test_cylinder_side_stepover_and_coverage_on_the_surface(cylinder):
     c = np.vstack(passes)
     # On the surface: the waypoints sit on the true cylinder (depth noise 0.3 mm averaged out).
     assert np.abs(np.hypot(c[:, 1] + 0.47, c[:, 2] - R_CYL) - R_CYL).max() < 3e-4
-    lines = pass_offsets(_cylinder_arc_m(c))
+    lines = line_offsets(passes, _cylinder_arc_m)
     gaps = np.diff(lines)
     # Lines run along the axis across the whole 120 deg (73 mm) of arc, 5 mm apart on the
     # surface (spread evenly: 4.8 mm here), also on the flanks that slope 50-60 deg.
@@ -73,7 +73,7 @@ def test_the_flat_chart_layout_misses_the_stepover_on_the_cylinder(cylinder):
     """The layout before issue 14: the test above fails on it (the stepover grows to 7 mm)."""
     pts, truth = cylinder
     passes = _plan(pts, CYL_AREA, layout="chart")
-    gaps = np.diff(pass_offsets(_cylinder_arc_m(np.vstack(passes))))
+    gaps = np.diff(line_offsets(passes, _cylinder_arc_m))
     assert gaps.max() > 1.3 * STEPOVER
     assert coverage(truth.points_m, passes, STEPOVER / 2) < 0.9
 
@@ -83,7 +83,7 @@ def test_cylinder_passes_around_the_axis(cylinder):
     pts, truth = cylinder
     passes = _plan(pts, CYL_AREA, angle_deg=90)
     c = np.vstack(passes)
-    gaps = np.diff(pass_offsets(c[:, 0]))
+    gaps = np.diff(line_offsets(passes, lambda p: p[:, 0]))
     assert len(gaps) >= 28 and np.all(np.abs(gaps - STEPOVER) <= 0.1 * STEPOVER)
     arc = _cylinder_arc_m(c)
     assert arc.min() < -0.030 and arc.max() > 0.030           # each line wraps over the 120 deg
@@ -96,12 +96,12 @@ def test_60_degree_slope_beside_a_flat_top():
     truth, _ = roof_points(step_m=0.0005)
     area = {"mode": "face", "face": "top", "top_tolerance_deg": 70}
     passes = _plan(pts, area)
-    lines = pass_offsets(_roof_s(np.vstack(passes)))
+    lines = line_offsets(passes, _roof_s)
     gaps = np.diff(lines)
     assert (lines > 0.022).sum() >= 4                          # lines on the slope
     assert np.all(np.abs(gaps - STEPOVER) <= 0.1 * STEPOVER), gaps
     assert coverage(truth.points_m, passes, STEPOVER / 2) >= 0.95
-    chart = np.diff(pass_offsets(_roof_s(np.vstack(_plan(pts, area, layout="chart")))))
+    chart = np.diff(line_offsets(_plan(pts, area, layout="chart"), _roof_s))
     assert chart.max() > 1.1 * STEPOVER                        # the flat projection: up to 6 mm
 
 
@@ -153,6 +153,12 @@ def test_development_is_an_isometry_of_the_cylinder_and_inverts():
     np.testing.assert_allclose(dev.inverse(us), uv, atol=2e-6)
     lay = layout(region, aj.path)
     np.testing.assert_allclose(lay.points_us, us)
+    # The waypoint budget is checked on the surface's extent (the arc, not its chord).
+    ext_u, ext_v = surface_extents(region, aj.path)
+    # (+-60 deg of arc; from the mean slope, an over-estimate by 4 % here)
+    assert ext_u == pytest.approx(0.16, rel=0.01) and ext_v == pytest.approx(2 * R_CYL * math.radians(60), rel=0.06)
+    assert surface_extents(region, replace(aj.path, layout="chart"))[1] == pytest.approx(2 * R_CYL * math.sin(
+        math.radians(60)), rel=0.01)
 
 
 def test_development_inverts_on_a_dome():
