@@ -69,43 +69,61 @@ class OrderPasses:
     """
 
     reverse: bool = True
-    max_rounds: int = 50
+    max_rounds: int = 200
 
     def __call__(self, paths: list[ToolPath]) -> list[ToolPath]:
         if len(paths) <= 1:
             return list(paths)
-        left = list(paths)
-        out = [left.pop(0)]
-        while left:
-            end = out[-1].positions_m[-1]
-            d_start = [float(np.linalg.norm(p.positions_m[0] - end)) for p in left]
-            d_end = [float(np.linalg.norm(p.positions_m[-1] - end)) if self.reverse else math.inf for p in left]
-            best = int(np.argmin(np.minimum(d_start, d_end)))
-            p = left.pop(best)
-            out.append(reversed_pass(p) if d_end[best] < d_start[best] else p)
-        return self._two_opt(out) if self.reverse else out
+        first, last = _ends(paths)
+        order, flip = self._nearest(first, last)
+        if self.reverse:
+            order, flip = self._two_opt(first, last, order, flip)
+        return [reversed_pass(paths[k]) if f else paths[k] for k, f in zip(order, flip)]
 
-    def _two_opt(self, paths: list[ToolPath]) -> list[ToolPath]:
-        """Open-path 2-opt: reversing passes ``i+1 .. j`` (a prefix or suffix too) while it pays."""
-        order = list(paths)
+    def _nearest(self, first: np.ndarray, last: np.ndarray) -> tuple[list[int], list[bool]]:
+        """Nearest neighbour from pass 0: (order, run backwards) of every pass."""
+        left = np.ones(len(first), bool)
+        left[0] = False
+        order, flip = [0], [False]
+        while left.any():
+            end = first[order[-1]] if flip[-1] else last[order[-1]]
+            d_start = np.where(left, np.linalg.norm(first - end, axis=1), np.inf)
+            d_end = np.where(left, np.linalg.norm(last - end, axis=1), np.inf) if self.reverse else np.full(len(left),
+                                                                                                             np.inf)
+            k = int(np.argmin(np.minimum(d_start, d_end)))
+            order.append(k)
+            flip.append(bool(d_end[k] < d_start[k]))
+            left[k] = False
+        return order, flip
+
+    def _two_opt(self, first: np.ndarray, last: np.ndarray, order: list[int], flip: list[bool]
+                 ) -> tuple[list[int], list[bool]]:
+        """Open-path 2-opt: reverse the passes ``i .. j`` (each run backwards) while that pays.
+
+        The change of travel of every move at once: the links into ``i`` and out of ``j`` are
+        replaced by ``end(i - 1) -> end(j)`` and ``start(i) -> start(j + 1)`` (no link before
+        the first pass or after the last one).
+        """
+        n = len(order)
+        order, flip = np.array(order), np.array(flip)
         for _ in range(self.max_rounds):
-            a, b = _ends(order)
-            n, best, move = len(order), -1e-9, None
-            for i in range(-1, n - 1):
-                for j in range(i + 1, n):
-                    if i == -1 and j == n - 1:
-                        continue                     # the whole path backwards: the same travel
-                    old = (np.linalg.norm(b[i] - a[i + 1]) if i >= 0 else 0.0) + \
-                        (np.linalg.norm(b[j] - a[j + 1]) if j + 1 < n else 0.0)
-                    new = (np.linalg.norm(b[i] - b[j]) if i >= 0 else 0.0) + \
-                        (np.linalg.norm(a[i + 1] - a[j + 1]) if j + 1 < n else 0.0)
-                    if new - old < best:
-                        best, move = new - old, (i, j)
-            if move is None:
+            a = np.where(flip[:, None], last[order], first[order])
+            b = np.where(flip[:, None], first[order], last[order])
+            link = np.linalg.norm(b[:-1] - a[1:], axis=1)                     # end(k) -> start(k + 1)
+            into = np.r_[0.0, link]                                            # the link into pass i
+            out = np.r_[link, 0.0]                                             # the link out of pass j
+            bb = np.zeros((n, n))
+            bb[1:] = np.linalg.norm(b[:-1, None, :] - b[None, :, :], axis=2)   # end(i - 1) -> end(j)
+            aa = np.zeros((n, n))
+            aa[:, :-1] = np.linalg.norm(a[:, None, :] - a[None, 1:, :], axis=2)  # start(i) -> start(j + 1)
+            delta = bb + aa - into[:, None] - out[None, :]
+            delta[np.tril_indices(n, -1)] = np.inf                             # j >= i
+            delta[0, n - 1] = np.inf                                           # all backwards: the same travel
+            i, j = np.unravel_index(int(np.argmin(delta)), delta.shape)
+            if delta[i, j] >= -1e-9:
                 break
-            i, j = move
-            order[i + 1:j + 1] = [reversed_pass(p) for p in order[i + 1:j + 1][::-1]]
-        return order
+            order[i:j + 1], flip[i:j + 1] = order[i:j + 1][::-1].copy(), ~flip[i:j + 1][::-1]
+        return order.tolist(), flip.tolist()
 
 
 @dataclass(frozen=True)
