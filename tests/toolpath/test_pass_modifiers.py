@@ -129,3 +129,5 @@ def test_new_path_keys_are_read_and_checked():
         parse_path({"layout": 3})
     with pytest.raises(ValueError, match=r"path.lead_mm: expected a number >= 0"):
         parse_path({"lead_mm": -1})
+    with pytest.raises(ValueError, match=r"path.lead_mm: expected .*50"):
+        parse_path({"lead_mm": 2000})

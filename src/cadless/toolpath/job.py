@@ -63,6 +63,9 @@ MIN_TCP_MM = 10.0
 MAX_TCP_MM = 500.0
 #: UR5e rated payload, kg.
 MAX_PAYLOAD_KG = 5.0
+#: Largest lead-in / lead-out arc radius, mm: a lead arc is a few tool widths; one of
+#: decimetres would run off any part a UR5e polishes (and costs a long projection).
+MAX_LEAD_MM = 50.0
 #: Most raw waypoints a planner may lay out for one region before resampling (the
 #: estimate from the region's extent, stepover and spacing is checked before any path is
 #: built); 100,000 waypoints cost about 0.5 GB while they are projected onto the surface.
@@ -107,7 +110,7 @@ def parse_path(d: JobValue, where: str = "path") -> PathSpec:
         margin_m=None if margin is None else read_length(d, "margin_mm", where, 0.0, strict=False),
         max_waypoints=mw, approach_m=read_length(d, "approach_mm", where, base.approach_m / MM),
         layout=_read_choice(d, "layout", where, PATH_LAYOUTS), order=_read_choice(d, "order", where, PATH_ORDERS),
-        lead_m=read_length(d, "lead_mm", where, 0.0, strict=False),
+        lead_m=read_number(d, "lead_mm", where, 0.0, strict=False, hi=MAX_LEAD_MM) * MM,
         min_segment_m=read_length(d, "min_segment_mm", where, 0.0, strict=False),
         join_m=read_length(d, "join_mm", where, 0.0, strict=False))
 
