@@ -115,6 +115,13 @@ def test_raster_order_and_leads_in_a_plan(noisy_box):
         assert main[-1, 0] > main[0, 0]                     # all the same direction (+u: base +x)
     snake = plan_trajectory(noisy_box, plan_job_from(area={"mode": "center", "size_mm": [40, 30]}))
     assert snake.n_segments == 1
+    # The waypoint bound of a segment holds with the arcs.
+    (seg,) = plan_trajectory(noisy_box, plan_job_from(area={"mode": "center", "size_mm": [40, 30]},
+                                                      path={"lead_mm": 10, "max_waypoints": 100})).split()
+    assert 80 <= seg.contact.sum() <= 100
+    # ... and the arcs are there: the first contact is 10 mm off the first line's start, across it.
+    c = seg.positions_m[seg.contact]
+    assert abs(abs(c[0, 1] - c[8, 1]) - 0.010) < 0.002
 
 
 def test_new_path_keys_are_read_and_checked():

@@ -255,13 +255,19 @@ class LeadArcs:
         if self.radius_m <= 0 or LEAD_TAG in path.tags or path.contact.sum() < 2 or not path.contact.all():
             return path
         p, n = path.positions_m, path.normals
-        k = max(2, int(math.ceil(0.5 * math.pi * self.radius_m / self.spacing_m)))
+        k = self.points_per_arc()
         theta = np.linspace(-0.5 * math.pi, 0.0, k + 1)[:-1]            # lead-in angles, the pass start excluded
         lead_in = self._arc(p[0], n[0], p[1] - p[0], p.mean(axis=0) - p[0], theta)
         lead_out = self._arc(p[-1], n[-1], p[-1] - p[-2], p.mean(axis=0) - p[-1], -theta[::-1])
         parts = [x for x in (lead_in, path, lead_out) if x is not None]
         return ToolPath.contact_only(np.vstack([x.positions_m for x in parts]), np.vstack([x.normals for x in parts]),
                                      path.label).with_(tags=path.tags + (LEAD_TAG,))
+
+    def points_per_arc(self) -> int:
+        """Waypoints each arc adds (0 without arcs)."""
+        if self.radius_m <= 0:
+            return 0
+        return max(2, int(math.ceil(0.5 * math.pi * self.radius_m / self.spacing_m)))
 
     def _arc(self, p0: np.ndarray, n0: np.ndarray, step: np.ndarray, inward: np.ndarray, theta: np.ndarray
              ) -> ToolPath | None:

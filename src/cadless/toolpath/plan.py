@@ -48,9 +48,11 @@ def modifier_chain(aj: AreaJob, surface: SurfaceIndex) -> list[Modifier]:
     """The modifiers applied to every pass of an area, in order (see :func:`plan_area`)."""
     edge = follows_sharp_edge(aj.area)
     project = _projection(aj, surface)
-    return [project, Resample(aj.path.point_spacing_m, aj.path.max_waypoints), project,
-            SmoothNormals(0.010 if edge else 0.006), LeadArcs(aj.path.lead_m, aj.path.point_spacing_m, project),
-            AttachProcess(aj.process), Orient(),
+    lead = LeadArcs(aj.path.lead_m, aj.path.point_spacing_m, project)
+    # the bound on a segment's waypoints holds with the lead arcs added
+    bound = max(2, aj.path.max_waypoints - 2 * lead.points_per_arc())
+    return [project, Resample(aj.path.point_spacing_m, bound), project,
+            SmoothNormals(0.010 if edge else 0.006), lead, AttachProcess(aj.process), Orient(),
             ApproachRetract(aj.path.approach_m, aj.process.travel_speed_m_s, aj.process.retract_speed_m_s)]
 
 
