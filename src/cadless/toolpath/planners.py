@@ -30,7 +30,7 @@ from cadless.errors import EmptyRegionError
 from cadless.jobspec import PathSpec
 from cadless.select.types import Region
 from cadless.spatial import KDTree
-from cadless.toolpath.develop import Development, develop, stretch
+from cadless.toolpath.develop import MAX_SLOPE_RAD, Development, develop, stretch
 from cadless.toolpath.types import Chart, ToolPath, reference_x
 
 #: Cell of the 2D footprint raster, metres.
@@ -141,12 +141,22 @@ def _distance_to_false(mask: np.ndarray) -> np.ndarray:
 
 
 def lift(chart: Chart, region: Region, uv: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """3D points and normals over chart coordinates from the k nearest region points."""
+    """3D points and normals over chart coordinates from the k nearest region points.
+
+    The height is the mean of the neighbours' heights, each carried to the query along its
+    tangent plane (the slope its normal gives, at most :data:`~cadless.toolpath.develop.MAX_SLOPE_RAD`):
+    on a steep flank the neighbours lie a millimetre or two away in the chart, and their
+    plain mean would put the point off the surface, which the projection along the tilted
+    normal would turn into a sideways shift of the pass.
+    """
     uvw = chart.to_uvw(region.points.points_m)
     _, idx = KDTree(uvw[:, :2]).query(uv, k=min(k, len(uvw)))
     idx = np.atleast_2d(idx.T).T if idx.ndim == 1 else idx
-    w = uvw[idx, 2].mean(axis=1)
-    nrm = region.points.normals[idx].mean(axis=1)
+    n = region.points.normals[idx]
+    n_w = np.maximum(n @ chart.normal, math.cos(MAX_SLOPE_RAD))
+    grad = -np.stack([n @ chart.e_u, n @ chart.e_v], axis=-1) / n_w[..., None]   # dw/du, dw/dv per neighbour
+    w = (uvw[idx, 2] + np.einsum("qkj,qkj->qk", grad, uv[:, None, :] - uvw[idx, :2])).mean(axis=1)
+    nrm = n.mean(axis=1)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     return chart.to_xyz(np.column_stack([uv, w])), nrm
 
