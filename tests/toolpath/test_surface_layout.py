@@ -1,7 +1,7 @@
 """Passes laid out on the surface (issue 14 item 6): stepover and coverage measured on the true surface.
 
-Exact synthetic surfaces (tests/synthetic_scenes.py) with depth-like noise on the points; the
-truth is the analytic surface. Targets: stepover within 10 % of the requested value on a
+Exact synthetic surfaces (tests/synthetic_scenes.py) with depth-like noise on the points, and
+one small simulated scan of ``cylinder_lying``; the truth is the analytic surface. Targets: stepover within 10 % of the requested value on a
 60 deg slope and on a cylinder's side, coverage of the selected area >= 95 % at the tool
 width (a round pad as wide as the stepover, centred on the path).
 """
@@ -22,6 +22,9 @@ from synthetic_scenes import (
     roof_points,
 )
 
+from cadless import o3d_adapter
+from cadless.cli import main
+from cadless.scan.simulate import SimConfig, simulate
 from cadless.select.registry import select_regions
 from cadless.spatial import KDTree
 from cadless.toolpath.develop import develop
@@ -174,3 +177,27 @@ def test_development_inverts_on_a_dome():
     r = np.abs(us[:, 1]) / np.maximum(np.abs(uv[:, 1]), 1e-9)
     big = np.abs(uv[:, 1]) > 0.01
     assert np.all(r[big] >= 1 - 1e-3) and np.all(r[big] <= 1 / math.cos(math.radians(62)))
+
+
+@pytest.fixture(scope="module")
+def reconstructed_cylinder(tmp_path_factory):
+    """A reconstructed ``cylinder_lying`` (the analytic part of the tests above, scanned: d415, 5 views)."""
+    root = tmp_path_factory.mktemp("cylinder-scan")
+    scan, out = root / "scan", root / "run"
+    simulate(scan, SimConfig(workpiece="cylinder_lying", views=5, image_scale=0.35, preset="d415", seed=3),
+             progress=False)
+    assert main(["run", str(scan), "--out", str(out), "--voxel-mm", "2"]) == 0
+    return o3d_adapter.read_points(out / "workpiece.ply")
+
+
+def test_reconstructed_cylinder_side_stepover(reconstructed_cylinder):
+    """On the scan: lines 5 mm +-10 % apart on the true cylinder; the uncovered rest lies at the
+    selection's borders (the reconstruction rounds the end caps), so coverage is a little lower."""
+    truth = cylinder_side_points(step_m=0.0005)
+    passes = _plan(reconstructed_cylinder, {"mode": "face", "face": "top", "top_tolerance_deg": 60})
+    lines = line_offsets(passes, _cylinder_arc_m)
+    gaps = np.diff(lines)
+    assert len(lines) >= 14 and np.all(np.abs(gaps - STEPOVER) <= 0.1 * STEPOVER), gaps
+    assert coverage(truth.points_m, passes, STEPOVER / 2) >= 0.93
+    flat = _plan(reconstructed_cylinder, {"mode": "face", "face": "top", "top_tolerance_deg": 60}, layout="chart")
+    assert np.diff(line_offsets(flat, _cylinder_arc_m)).max() > 1.3 * STEPOVER
