@@ -11,7 +11,8 @@ A program's moves, as the URScript executes them (:mod:`cadless.robot.urscript`)
   linear). Nothing may come closer than ``min_clearance_m`` to the scene.
 
 Each move is sampled at a step derived from the clearance asked for (half of it, for the
-fastest-moving point of the arm, ``lever_m`` from a joint), not at a fixed count; every
+fastest-moving point of the arm: per joint, a bound on how far its outboard robot, tool
+and camera reach from its axis, :func:`joint_levers_m`), not at a fixed count; every
 sample's inverse kinematics is the solution nearest to the previous one, as the
 controller's would be. All samples of all moves are measured in one batched call of
 :meth:`cadless.robot.cellmodel.CellModel.clearance`.
@@ -32,7 +33,9 @@ import numpy as np
 from cadless.errors import StageError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
-from cadless.robot.frames import HOME_JOINTS_RAD, flange2base_from_tcp, tcp2base_matrices
+from cadless.robot.configuration import first_jump
+from cadless.robot.frames import (HOME_JOINTS_RAD, entry_blocks, flange2base_from_tcp, joint_moves,
+                                  tcp2base_matrices)
 from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
 
@@ -51,9 +54,6 @@ class CollisionConfig:
     contact_clearance_m : float, metres
         Clearance of links, camera, and the tool against anything but the workpiece,
         during contact passes.
-    lever_m : float, metres
-        Distance of the farthest robot point from a joint axis (bounds how far any point
-        moves per radian): the UR5e's reach plus the tool.
     lift_extra_m : tuple of float, metres
         Extra heights tried, in order, above the lowest clear travel height.
     home_joints_rad : (6,) float, radians, or None
@@ -62,7 +62,6 @@ class CollisionConfig:
 
     min_clearance_m: float = 0.010
     contact_clearance_m: float = 0.002
-    lever_m: float = 1.0
     lift_extra_m: tuple[float, ...] = (0.0, 0.05, 0.10, 0.20)
     home_joints_rad: tuple[float, ...] | None = HOME_JOINTS_RAD
 
@@ -78,6 +77,9 @@ class Motion:
     kind : (N,) int8 (contact, approach, retract)
     segment : (N,) int64
     joints_rad : (N, 6) float64, radians
+    joint_move : (N,) bool or None
+        Waypoints reached by a joint move (``movej``: a segment entered in another arm
+        configuration) rather than a linear one.
     """
 
     positions_m: np.ndarray
@@ -85,6 +87,7 @@ class Motion:
     kind: np.ndarray
     segment: np.ndarray
     joints_rad: np.ndarray
+    joint_move: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,13 +173,66 @@ def _ik_chain(cell: CellModel, positions_m: np.ndarray, rotations: np.ndarray, t
     return q, ok
 
 
-def _densify_joints(q0: np.ndarray, q: np.ndarray, step_rad: float) -> np.ndarray:
-    """Joint samples from ``q0`` through ``q`` (K, 6), linear in joint space between them,
-    at most ``step_rad`` on any joint per sample (excluding ``q0``)."""
+def joint_levers_m(cell: CellModel) -> np.ndarray:
+    """(6,) metres: for each joint, a bound on the distance of any sphere of the robot, tool
+    and camera (its centre plus radius) that the joint moves from the joint's axis.
+
+    Joint ``j`` turns about the z axis through the origin of DH frame ``j - 1``; a sphere on
+    frame ``k >= j`` lies within ``|c| + r`` of frame ``k``'s origin, which is within the
+    links ``j .. k`` (each ``sqrt(a^2 + d^2)``) of frame ``j - 1``'s. A joint move of
+    ``dq`` moves no point of the robot by more than ``sum_j lever_j |dq_j|``.
+    """
+    link = np.hypot(np.asarray(cell.robot.a_m, float), np.asarray(cell.robot.d_m, float))   # frame m-1 -> m
+    reach = np.linalg.norm(cell.spheres.centers_m, axis=1) + cell.spheres.radii_m
+    out = np.zeros(6)
+    for j in range(1, 7):
+        moved = cell.spheres.frame >= j
+        if moved.any():
+            k = cell.spheres.frame[moved]
+            out[j - 1] = float((reach[moved] + np.array([link[j - 1:kk].sum() for kk in k])).max())
+    return out
+
+
+def axis_distances_m(cell: CellModel, joints_rad: np.ndarray) -> np.ndarray:
+    """(K, 6) metres: per configuration and joint, the largest distance of a sphere the joint
+    moves (its centre plus radius) from the joint's axis."""
+    q = np.atleast_2d(joints_rad)
+    frames = cell.robot.link_frames(q)                      # (K, 7, 4, 4)
+    c = cell.sphere_centers(q)                               # (K, S, 3)
+    r = cell.spheres.radii_m
+    out = np.zeros((len(q), 6))
+    for j in range(1, 7):
+        moved = np.flatnonzero(cell.spheres.frame >= j)
+        if not len(moved):
+            continue
+        v = c[:, moved] - frames[:, j - 1, None, :3, 3]
+        z = frames[:, j - 1, None, :3, 2]
+        radial = v - np.sum(v * z, axis=2, keepdims=True) * z
+        out[:, j - 1] = (np.linalg.norm(radial, axis=2) + r[moved]).max(axis=1)
+    return out
+
+
+def _densify_joints(q0: np.ndarray, q: np.ndarray, step_m: float, levers_m: np.ndarray,
+                    cell: CellModel | None = None) -> np.ndarray:
+    """Joint samples from ``q0`` through ``q`` (K, 6), linear in joint space between them, no
+    point of the robot moving more than ``step_m`` per sample (excluding ``q0``).
+
+    A joint move of ``dq`` moves no point by more than ``sum_j lever_j |dq_j|``; with
+    ``cell`` the lever of each step is the robot's own distance from each axis at the step's
+    start (:func:`axis_distances_m`) plus the most it can change on the way (the bound of
+    ``levers_m``, :func:`joint_levers_m`), else ``levers_m`` itself.
+    """
     pts = np.vstack([q0, q])
+    dq = np.abs(np.diff(pts, axis=0))
+    lever = np.broadcast_to(levers_m, dq.shape)
+    finite = np.isfinite(pts).all(axis=1)
+    if cell is not None and finite.all():
+        grow = dq @ levers_m
+        lever = np.minimum(axis_distances_m(cell, pts[:-1]) + grow[:, None], levers_m)
+    counts = np.einsum("ij,ij->i", np.nan_to_num(dq), lever)
     out = []
-    for a, b in zip(pts[:-1], pts[1:]):
-        n = max(1, int(math.ceil(float(np.nanmax(np.abs(b - a))) / step_rad))) if np.isfinite(b).all() else 1
+    for a, b, reach in zip(pts[:-1], pts[1:], counts):
+        n = max(1, int(math.ceil(float(reach) / step_m))) if np.isfinite(b).all() else 1
         t = np.arange(1, n + 1) / n
         out.append(a + t[:, None] * (b - a))
     return np.vstack(out)
@@ -190,15 +246,34 @@ class MoveSampler:
     cell : CellModel
     tcp2flange : (4, 4) float64
     cfg : CollisionConfig
+    cache : dict
+        Results of moves measured before (by the move's own inputs: its kind, end poses and
+        start joints), shared over the rounds of :func:`check_and_repair`, where most moves
+        stay as they were; a move found there is neither sampled nor measured again.
     """
 
-    def __init__(self, cell: CellModel, tcp2flange: np.ndarray, cfg: CollisionConfig) -> None:
+    def __init__(self, cell: CellModel, tcp2flange: np.ndarray, cfg: CollisionConfig,
+                 cache: dict | None = None) -> None:
         self.cell, self.tcp2flange, self.cfg = cell, tcp2flange, cfg
         self.joints: list[np.ndarray] = []
         self.tcp: list[np.ndarray] = []
         self.contact: list[np.ndarray] = []
         self.owner: list[np.ndarray] = []
         self.unreachable: set[int] = set()
+        self.cache = {} if cache is None else cache
+        self.levers_m = joint_levers_m(cell)
+        self.keys: dict[int, bytes] = {}       # move -> its cache key (measured here)
+        self.ends: dict[int, np.ndarray] = {}  # move -> joints at its end (Cartesian moves)
+        self.known: dict[int, tuple] = {}      # move -> its cached result
+
+    def _lookup(self, move: int, *parts: object) -> tuple | None:
+        key = b"|".join(p.tobytes() if isinstance(p, np.ndarray) else str(p).encode() for p in parts)
+        hit = self.cache.get(key)
+        if hit is not None:
+            self.known[move] = hit
+        else:
+            self.keys[move] = key
+        return hit
 
     def step_m(self, contact: bool) -> float:
         need = self.cfg.contact_clearance_m if contact else self.cfg.min_clearance_m
@@ -207,6 +282,9 @@ class MoveSampler:
     def add_movel(self, move: int, p0: np.ndarray, r0: np.ndarray, q0: np.ndarray, p1: np.ndarray,
                   r1: np.ndarray, contact: bool) -> np.ndarray:
         """Add a Cartesian move; returns the joints at its end (NaN if unreachable)."""
+        hit = self._lookup(move, "l", contact, p0, r0, q0, p1, r1)
+        if hit is not None:
+            return hit[4]
         step = self.step_m(contact)
         ps, rs = sample_movel(p0, r0, p1, r1, step)
         q, ok = _ik_chain(self.cell, ps, rs, self.tcp2flange, q0)
@@ -214,18 +292,23 @@ class MoveSampler:
             self.unreachable.add(move)
             q = q[ok] if ok.any() else np.zeros((0, 6))
             ps = ps[ok]
+        end = q[-1] if len(q) and ok[-1] else np.full(6, np.nan)
+        self.ends[move] = end
         if len(q):
-            dense = _densify_joints(q0, q, step / self.cfg.lever_m)
+            dense = _densify_joints(q0, q, step, self.levers_m, self.cell)
             self._add(move, dense, contact)
-        return q[-1] if len(q) and ok[-1] else np.full(6, np.nan)
+        return end
 
     def add_movej(self, move: int, q0: np.ndarray, q1: np.ndarray) -> None:
         """Add a joint-space move."""
-        self._add(move, _densify_joints(q0, q1[None], self.step_m(False) / self.cfg.lever_m), False)
+        if self._lookup(move, "j", q0, q1) is None:
+            self._add(move, _densify_joints(q0, q1[None], self.step_m(False), self.levers_m, self.cell), False)
 
     def add_configs(self, move: int, q: np.ndarray, contact: bool) -> None:
         """Add configurations as they are (contact waypoints, already closely spaced)."""
-        self._add(move, np.atleast_2d(q), contact)
+        q = np.atleast_2d(q)
+        if self._lookup(move, "c", contact, q) is None:
+            self._add(move, q, contact)
 
     def _add(self, move: int, q: np.ndarray, contact: bool) -> None:
         self.joints.append(q)
@@ -251,6 +334,10 @@ class MoveSampler:
             closest[mv] = (fl @ self.tcp2flange)[:, :3, 3]
         for m in self.unreachable:
             clear[m] = -np.inf
+        for m, key in self.keys.items():
+            self.cache[key] = (clear[m], body[m], obj[m], closest[m].copy(), self.ends.get(m))
+        for m, (c, b, o, t, _) in self.known.items():
+            clear[m], body[m], obj[m], closest[m] = c, b, o, t
         return clear, body, obj, closest
 
 
@@ -262,7 +349,7 @@ def home_nearest(cell: CellModel, home_rad: np.ndarray, near_rad: np.ndarray) ->
 
 
 def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
-                 cfg: CollisionConfig = CollisionConfig()) -> MoveReport:
+                 cfg: CollisionConfig = CollisionConfig(), cache: dict | None = None) -> MoveReport:
     """Measure every move of a program (see the module docstring).
 
     Parameters
@@ -272,6 +359,8 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
     cell : CellModel
     tcp2flange : (4, 4) float64
     cfg : CollisionConfig
+    cache : dict, optional
+        Moves measured before (:class:`MoveSampler`); updated.
 
     Returns
     -------
@@ -279,7 +368,7 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
         Move ``i`` ends at waypoint ``i`` (move 0 from home, move ``N`` back home).
     """
     n = len(motion.positions_m)
-    sampler = MoveSampler(cell, tcp2flange, cfg)
+    sampler = MoveSampler(cell, tcp2flange, cfg, cache)
     kind, seg = motion.kind, motion.segment
     is_contact_move = np.zeros(n + 1, bool)
     home = None if cfg.home_joints_rad is None else np.asarray(cfg.home_joints_rad, float)
@@ -297,6 +386,8 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
                            or (a == RETRACT and i >= 2 and kind[i - 2] == CONTACT))
         if contact and a == CONTACT and b == CONTACT:
             sampler.add_configs(i, motion.joints_rad[i], True)
+        elif motion.joint_move is not None and motion.joint_move[i]:
+            sampler.add_movej(i, motion.joints_rad[i - 1], motion.joints_rad[i])
         else:
             sampler.add_movel(i, motion.positions_m[i - 1], motion.rotations[i - 1], motion.joints_rad[i - 1],
                               motion.positions_m[i], motion.rotations[i], contact)
@@ -320,6 +411,9 @@ class Waypoints:
     kind : (N,) int8
     segment : (N,) int64, non-decreasing from 0
     labels : tuple of str, one per segment
+    entry_joints_rad : (S, 6) float64 or None
+        Per segment, the configuration it is entered in by a joint move (NaN: a linear move
+        from the previous segment); see :attr:`cadless.trajectory.Trajectory.entry_joints_rad`.
     """
 
     positions_m: np.ndarray
@@ -329,10 +423,18 @@ class Waypoints:
     kind: np.ndarray
     segment: np.ndarray
     labels: tuple[str, ...]
+    entry_joints_rad: np.ndarray | None = None
 
     def take(self, index: np.ndarray) -> Waypoints:
         return Waypoints(self.positions_m[index], self.rotations[index], self.speed_m_s[index],
-                         self.force_n[index], self.kind[index], self.segment[index], self.labels)
+                         self.force_n[index], self.kind[index], self.segment[index], self.labels,
+                         self.entry_joints_rad)
+
+    def entry(self, segment: int) -> np.ndarray | None:
+        """The joint-move entry configuration of ``segment``, or None."""
+        if self.entry_joints_rad is None or not np.isfinite(self.entry_joints_rad[segment]).all():
+            return None
+        return self.entry_joints_rad[segment]
 
 
 def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
@@ -395,7 +497,8 @@ def _with_lifts(base: Waypoints, levels: dict[int, int], tcp2flange: np.ndarray,
     pos = np.array([o[2] if o[2] is not None else base.positions_m[o[0]] for o in order]).reshape(-1, 3)
     travel = np.array([base.speed_m_s[min(o[1], n - 1)] if o[1] >= 0 else base.speed_m_s[o[0]] for o in order])
     built = Waypoints(pos, base.rotations[src], travel, np.where(gap >= 0, 0.0, base.force_n[src]),
-                      np.array([o[3] for o in order], np.int8), base.segment[src], base.labels)
+                      np.array([o[3] for o in order], np.int8), base.segment[src], base.labels,
+                      base.entry_joints_rad)
     return built, np.where(gap >= 0, -1, src), gap
 
 
@@ -431,6 +534,7 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
     becomes several passes, each with its approach and retract at the original distance."""
     rows: list[tuple] = []
     labels: list[str] = []
+    entries: list[np.ndarray] = []
     notes: list[str] = []
     for s in range(len(w.labels)):
         idx = np.flatnonzero(w.segment == s)
@@ -454,6 +558,8 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
         for k, run in enumerate(runs):
             seg = len(labels)
             labels.append(label if len(runs) == 1 else f"{label}/{k}")
+            entry = w.entry(s) if k == 0 else None   # the pieces after the first continue linearly
+            entries.append(np.full(6, np.nan) if entry is None else entry)
             z0, z1 = w.rotations[run[0]][:, 2], w.rotations[run[-1]][:, 2]
             rows.append((w.positions_m[run[0]] - d_app * z0, w.rotations[run[0]], v_app, 0.0, APPROACH, seg))
             for j, i in enumerate(run):
@@ -464,8 +570,9 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
         return Waypoints(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0), np.zeros(0, np.int8),
                          np.zeros(0, np.int64), ()), notes
     cols = list(zip(*rows))
+    entry_rows = np.array(entries) if w.entry_joints_rad is not None else None
     return Waypoints(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]),
-                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels)), notes
+                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels), entry_rows), notes
 
 
 def _rz(angle: float) -> np.ndarray:
@@ -486,17 +593,20 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
     rot = w.rotations.copy()
     notes = []
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q_all, ok_all = _ik_chain(cell, w.positions_m, rot, tcp2flange, start)
+    q_all, ok_all = chained_joints(cell, w, tcp2flange, start)
     for seg in segments:
         idx = np.flatnonzero(w.segment == seg)
         prev = idx[0] - 1
-        # The pass starts from where the previous one ended (its turn, if any, changes little there).
-        near = q_all[prev] if prev >= 0 and ok_all[prev] else start
+        # The pass starts from where the previous one ended (its turn, if any, changes little
+        # there), or from its joint-move entry.
+        near = w.entry(seg)
+        if near is None:
+            near = q_all[prev] if prev >= 0 and ok_all[prev] else start
         best = None
         for angle in (0.0,) + TOOL_TURNS_RAD:
             r = w.rotations[idx] @ _rz(angle)
             q, ok = _ik_chain(cell, w.positions_m[idx], r, tcp2flange, near)
-            if not ok.all():
+            if first_jump(q, ok, w.kind[idx]) is not None:   # unreachable, or the arm would flip in the pass
                 continue
             c, _, _ = cell.clearance(q, w.kind[idx] == CONTACT)
             c = c - cell.model_error_m
@@ -507,7 +617,8 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
             rot[idx] = best[2]
             notes.append(f"segment {seg} ({w.labels[seg] or 'pass'}): tool turned {math.degrees(best[1]):.0f} deg "
                          "about its axis to keep the robot clear of the scene")
-    return Waypoints(w.positions_m, rot, w.speed_m_s, w.force_n, w.kind, w.segment, w.labels), notes
+    return Waypoints(w.positions_m, rot, w.speed_m_s, w.force_n, w.kind, w.segment, w.labels,
+                     w.entry_joints_rad), notes
 
 
 @dataclass(frozen=True, eq=False)
@@ -533,12 +644,27 @@ class Repaired:
 
 def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: CollisionConfig) -> np.ndarray:
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q, ok = _ik_chain(cell, w.positions_m, w.rotations, tcp2flange, start)
+    q, ok = chained_joints(cell, w, tcp2flange, start)
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         raise CollisionError(f"collision check: waypoint {i} (segment {int(w.segment[i])}, "
                              f"{w.labels[int(w.segment[i])] or 'pass'}) is not reachable by the {cell.robot.name}")
     return q
+
+
+def chained_joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, start_rad: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(joints (N, 6), ok (N,)) of a program as it executes: each waypoint's solution nearest to
+    the previous one, and a segment entered by a joint move from its entry configuration."""
+    qs, oks = [], []
+    for lo, hi, entry in entry_blocks(w.segment, w.entry_joints_rad):
+        near = entry if entry is not None else (qs[-1][-1] if qs and oks[-1][-1] else start_rad)
+        q, ok = _ik_chain(cell, w.positions_m[lo:hi], w.rotations[lo:hi], tcp2flange, near)
+        qs.append(q)
+        oks.append(ok)
+    if not qs:
+        return np.zeros((0, 6)), np.zeros(0, bool)
+    return np.vstack(qs), np.concatenate(oks)
 
 
 def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
@@ -597,11 +723,13 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     base = w
     levels: dict[int, int] = {}
     turned: set[int] = set()
+    measured: dict = {}   # moves measured in an earlier round (most stay as they were)
     for _ in range(max_rounds):
         built, base_of, gap_of = _with_lifts(base, levels, tcp2flange, cell, cfg)
         joints = _joints(cell, built, tcp2flange, cfg)
-        report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints),
-                              cell, tcp2flange, cfg)
+        report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints,
+                                     joint_moves(built.segment, built.entry_joints_rad)), cell, tcp2flange, cfg,
+                              measured)
         bad = _failing(report, cfg)
         if not len(bad):
             if levels:
@@ -655,14 +783,14 @@ class CellScene:
 def waypoints_of(traj: Trajectory) -> Waypoints:
     """The :class:`Waypoints` of a planned trajectory."""
     return Waypoints(traj.positions_m, traj.rotations, traj.speed_m_s, traj.force_n, traj.kind.astype(np.int8),
-                     traj.segment.astype(np.int64), tuple(traj.labels))
+                     traj.segment.astype(np.int64), tuple(traj.labels), traj.entry_joints_rad)
 
 
 def trajectory_of(w: Waypoints, like: Trajectory, clearance_m: np.ndarray | None = None) -> Trajectory:
     """A :class:`cadless.trajectory.Trajectory` of ``w`` with the tool (``tcp2flange``,
     payload) of ``like`` and the clearance of the move into each waypoint."""
     return Trajectory(w.positions_m, w.rotations, w.speed_m_s, w.force_n, w.kind, w.segment, like.tcp2flange,
-                      like.payload_kg, like.cog_m, w.labels, clearance_m)
+                      like.payload_kg, like.cog_m, w.labels, clearance_m, w.entry_joints_rad)
 
 
 def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None = None,
