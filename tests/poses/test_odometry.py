@@ -57,6 +57,40 @@ def test_working_resolution_does_not_depend_on_the_sensor():
     assert OdometryConfig(stride_px=4, leaf_stride_factor=1).leaf_stride(1280) == 4
 
 
+@pytest.mark.parametrize("options", [{"model": True}, {"photometric": "highpass"}])
+def test_the_options_follow_the_sweep_too(sweep, options):
+    # Frame-to-model tracking (a TSDF of the tracked frames, rendered at the prediction) and
+    # the photometric term on the lighting-free intensity: same precision as the default.
+    cfg = dataclasses.replace(CFG, **options)
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, cfg)
+    assert frames == tuple(range(12)) and info["skipped_frames"] == []
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    assert err[:, 0].max() < 3.0 and err[:, 1].max() < 0.3, err
+    if options.get("model"):
+        # Every frame after the first aligned to the model, and fused into it.
+        assert info["attempts"].get("model", 0) >= 9 and info["model"]["frames"] == 12
+        assert "frame-to-model" in info["method"]
+    else:
+        assert info["model"] is None
+
+
+def test_highpass_colour_is_the_lighting_free_intensity():
+    from cadless.poses.consistency import highpass_gray
+    from cadless.poses.odometry import highpass_color
+
+    y, x = np.mgrid[0:60, 0:80]
+    shading = 60 + 2 * x                                   # a light's smooth gradient
+    texture = 20 * ((x // 4 + y // 4) % 2)                 # a 4-pixel checker
+    color = np.repeat((shading + texture).astype(np.uint8)[..., None], 3, axis=2)
+    out = highpass_color(color)
+    assert out.dtype == np.uint8 and out.shape == color.shape and (out[..., 0] == out[..., 2]).all()
+    inner = (slice(16, -16), slice(16, -16))              # away from the filter's border
+    assert np.abs(out[..., 0].astype(float) - (128 + 255 * highpass_gray(color)))[inner].max() <= 0.5
+    # The gradient is gone: the checker's two levels stay 20 grey levels apart about 128.
+    assert abs(float(np.median(out[..., 0][inner])) - 128) <= 11
+    assert np.ptp(out[..., 0][inner]) <= 22
+
+
 def test_leaves_refined_when_imprecise(sweep):
     # Every leaf refused (its correlation never reaches 1.01): each is re-aligned at the
     # keyframes' resolution; the result matches tracking every frame at that resolution.
@@ -145,7 +179,8 @@ def test_motion_size_and_config_checks():
     m, d = motion_size(t)
     assert m == pytest.approx(0.005) and d == pytest.approx(3.0)
     for bad in ({"stride_px": 3}, {"method": "icp"}, {"on_failure": "ignore"}, {"min_overlap": 1.5},
-                {"leaf_stride_factor": 3}, {"depth_max_m": -1.0}):
+                {"leaf_stride_factor": 3}, {"depth_max_m": -1.0}, {"photometric": "gray"},
+                {"model_voxel_px": 0.0}):
         with pytest.raises(ConfigError, match="odometry."):
             OdometryConfig(**bad).check()
 

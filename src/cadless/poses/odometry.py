@@ -47,11 +47,16 @@ import numpy as np
 
 from cadless.errors import ConfigError, OdometryFailedError, ScanFormatError
 from cadless.geometry import invert_transform, make_transform, matrix_to_rotvec, rotation_angle_rad, rotvec_to_matrix
-from cadless.poses.consistency import associate, depth_view, sample_pixels, texture_correlation, textured, view_agreement
+from cadless.poses.consistency import (associate, depth_view, highpass_gray, sample_pixels, texture_correlation,
+                                      textured, view_agreement)
+from cadless.poses.model import TrackingModel, model_voxel_m, scan_median_depth_m
 from cadless.scan.folder import Scan
 from cadless.progress import progress
 
 log = logging.getLogger(__name__)
+
+#: The target of a frame-to-model attempt (not a frame index).
+MODEL = -1
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,22 @@ class OdometryConfig:
         A loop edge that disagrees more than this with the chain is rejected.
     information_distance_m : float
         Correspondence distance of the edges' information matrices.
+    photometric : str
+        What the photometric term compares: ``"raw"`` (the colour images' intensity) or
+        ``"highpass"`` (intensity minus its 31-pixel local mean,
+        :func:`cadless.poses.consistency.highpass_gray`: a light that moves with the camera
+        shades the surface differently in every frame, and on a low-contrast texture that
+        shading moves the photometric term's minimum by millimetres).
+    model : bool
+        Frame-to-model tracking (:mod:`cadless.poses.model`): each frame is first aligned
+        to a TSDF of the frames tracked so far, rendered at its predicted pose; the
+        keyframe and recovery attempts follow when that fails the checks.
+    model_voxel_px : float
+        The model's voxel in pixels of the keyframes' grid at the scan's median depth
+        (clamped to 1.5-8 mm).
+    model_depth_factor : float
+        The model holds depth up to this times the scan's median depth (and never beyond
+        ``depth_max_m``).
     """
 
     stride_px: int | None = None
@@ -152,6 +173,10 @@ class OdometryConfig:
     loop_max_correction_m: float = 0.01
     loop_max_correction_deg: float = 1.5
     information_distance_m: float = 0.01
+    photometric: str = "raw"
+    model: bool = False
+    model_voxel_px: float = 2.0
+    model_depth_factor: float = 3.0
 
     def check(self) -> OdometryConfig:
         """Validate; returns self. Raises :class:`ConfigError` naming the field."""
@@ -163,12 +188,16 @@ class OdometryConfig:
             raise ConfigError(f"odometry.iterations: expected positive counts, got {self.iterations!r}")
         if self.method not in ("hybrid", "intensity", "point_to_plane"):
             raise ConfigError(f"odometry.method: expected hybrid, intensity or point_to_plane, got {self.method!r}")
+        if self.photometric not in ("raw", "highpass"):
+            raise ConfigError(f"odometry.photometric: expected raw or highpass, got {self.photometric!r}")
         if self.on_failure not in ("error", "skip"):
             raise ConfigError(f"odometry.on_failure: expected 'error' or 'skip', got {self.on_failure!r}")
         if not (0.0 < self.min_overlap < 1.0):
             raise ConfigError(f"odometry.min_overlap: expected 0-1, got {self.min_overlap!r}")
         if self.depth_max_m is not None and not (math.isfinite(self.depth_max_m) and self.depth_max_m > 0):
             raise ConfigError(f"odometry.depth_max_m: expected null or a positive number, got {self.depth_max_m!r}")
+        if not (math.isfinite(self.model_voxel_px) and self.model_voxel_px > 0):
+            raise ConfigError(f"odometry.model_voxel_px: expected a positive number, got {self.model_voxel_px!r}")
         if self.keyframe_max_gap < 1 or self.max_skipped < 0:
             raise ConfigError("odometry.keyframe_max_gap >= 1 and odometry.max_skipped >= 0 expected")
         return self
@@ -238,6 +267,14 @@ def scan_depth_max_m(scan: Scan, depths: list, frames: int = 5) -> float:
     return float(1.2 * np.percentile(z, 99.5) / scan.camera.depth_scale)
 
 
+def highpass_color(color: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8: :func:`~cadless.poses.consistency.highpass_gray` (lighting removed) as
+    a grey colour image about 128, one grey level per 1/255 of intensity (as the raw image)."""
+    g = highpass_gray(color)
+    v = np.clip(np.rint(128.0 + 255.0 * g), 0, 255).astype(np.uint8)
+    return np.repeat(v[..., None], 3, axis=2)
+
+
 def _power(a2b: np.ndarray, k: float) -> np.ndarray:
     """``a2b`` raised to a real power ``k`` (k = 1 returns a copy)."""
     if abs(k - 1.0) < 1e-9:
@@ -259,10 +296,61 @@ class _Odometer:
         self._K: dict[int, Any] = {}
         self._views: dict[int, Any] = {}
         self.calls, self.seconds = 0, 0.0
+        self.model: TrackingModel | None = None
+        self.model_seconds = 0.0
+        if cfg.model:
+            h, w = depths[0][::self.stride, ::self.stride].shape
+            voxel = model_voxel_m(scan.camera, self.stride, depths, cfg.model_voxel_px, (0.0015, 0.008))
+            # The model stops at model_depth_factor x the median depth: farther depth is noise
+            # (it grows with the square of the distance) and most of the model's blocks.
+            model_max = min(depth_max_m, cfg.model_depth_factor * scan_median_depth_m(scan.camera, depths))
+            self.model = TrackingModel(scan.camera, self.stride, w, h, model_max, voxel)
+
+    def fuse(self, i: int, cam2world: np.ndarray) -> None:
+        """Add frame i, tracked at ``cam2world``, to the tracking model (if there is one)."""
+        if self.model is not None:
+            t0 = time.perf_counter()
+            self.model.integrate(self.image(i, self.stride), cam2world)
+            self.model_seconds += time.perf_counter() - t0
+
+    def pair_to_model(self, source: int, prev: int, prev2world: np.ndarray, predicted: np.ndarray,
+                      iterations: tuple[int, ...], method: str | None, attempt: str) -> PairResult:
+        """Align frame ``source`` to the model rendered at ``predicted`` (camera -> world); the
+        result is expressed as an edge to the previous tracked frame ``prev`` (whose view
+        the checks compare with)."""
+        t0 = time.perf_counter()
+        rendered = None
+        if self.model is not None:
+            rendered = self.model.render(predicted, self.image(source, self.stride).color.as_tensor().numpy())
+        self.model_seconds += time.perf_counter() - t0
+        if rendered is None:
+            return PairResult(source, prev, np.full((4, 4), np.nan), 0.0, math.inf, self.stride, 0.0, None, attempt)
+        if self.stride not in self._K:
+            self._K[self.stride] = self.adapter.odometry_intrinsic_tensor(self.scan.camera, self.stride)
+        t0 = time.perf_counter()
+        s2r, fit, rmse = self.adapter.rgbd_odometry_source2target(
+            self.image(source, self.stride), rendered, self._K[self.stride], np.eye(4),
+            self.scan.camera.depth_scale, self.depth_max_m, tuple(iterations), method or self.cfg.method)
+        self.calls += 1
+        self.seconds += time.perf_counter() - t0
+        return self.checked(source, prev, invert_transform(prev2world) @ predicted @ s2r, fit, rmse,
+                            self.stride, attempt)
+
+    def checked(self, source: int, target: int, s2t: np.ndarray, fit: float, rmse: float, stride: int,
+                attempt: str) -> PairResult:
+        """The pair with our own measures: overlap and texture correlation of the two views."""
+        overlap, corr = 0.0, None
+        if np.all(np.isfinite(s2t)):
+            (vs, samples), (vt, _) = self.view(source), self.view(target)
+            m = associate(vs, vt, s2t, samples, 0.01)
+            overlap = len(m) / max(1, len(samples))
+            corr = texture_correlation(vs, vt, m) if textured(vs) and textured(vt) else None
+        return PairResult(source, target, s2t, fit, rmse, stride, overlap, corr, attempt)
 
     def image(self, i: int, stride: int) -> Any:
         if (i, stride) not in self._images:
-            self._images[i, stride] = self.adapter.odometry_frame(self.colors[i], self.depths[i], stride)
+            color = self.colors[i] if self.cfg.photometric == "raw" else highpass_color(self.colors[i])
+            self._images[i, stride] = self.adapter.odometry_frame(color, self.depths[i], stride)
         return self._images[i, stride]
 
     def view(self, i: int) -> tuple[Any, np.ndarray]:
@@ -283,13 +371,7 @@ class _Odometer:
             self.scan.camera.depth_scale, self.depth_max_m, tuple(iterations), method or self.cfg.method)
         self.calls += 1
         self.seconds += time.perf_counter() - t0
-        overlap, corr = 0.0, None
-        if np.all(np.isfinite(s2t)):
-            (vs, samples), (vt, _) = self.view(source), self.view(target)
-            m = associate(vs, vt, s2t, samples, 0.01)
-            overlap = len(m) / max(1, len(samples))
-            corr = texture_correlation(vs, vt, m) if textured(vs) and textured(vt) else None
-        return PairResult(source, target, s2t, fit, rmse, stride, overlap, corr, attempt)
+        return self.checked(source, target, s2t, fit, rmse, stride, attempt)
 
     def information(self, p: PairResult) -> np.ndarray:
         return self.adapter.odometry_information(
@@ -396,6 +478,9 @@ class KeyframeTracker:
 
     def _align(self, i: int, target: int, start: np.ndarray, stride: int, iterations: tuple[int, ...],
                method: str | None, name: str) -> PairResult:
+        if target == MODEL:
+            prev = self.order[-1]
+            return self.odo.pair_to_model(i, prev, self.cam2world[prev], start, iterations, method, name)
         return self.odo.pair(i, target, invert_transform(self.cam2world[target]) @ start, stride, iterations,
                              method, name)
 
@@ -406,7 +491,8 @@ class KeyframeTracker:
         leaf = i - kf < cfg.keyframe_max_gap and len(self.order) >= 2
         ks = self.odo.stride
         s = self.odo.leaf_stride if leaf else ks
-        out = [("keyframe", kf, predicted, s, cfg.iterations, None)]
+        out = [("model", MODEL, predicted, ks, cfg.iterations, None)] if self.odo.model is not None else []
+        out.append(("keyframe", kf, predicted, s, cfg.iterations, None))
         if prev != kf:
             out.append(("previous frame", prev, predicted, ks, cfg.iterations, None))
         out += [("previous frame, longer", prev, predicted, ks, cfg.retry_iterations, None),
@@ -465,7 +551,7 @@ class KeyframeTracker:
 
     def _accept(self, i: int, p: PairResult) -> None:
         cfg = self.cfg
-        if p.target != self.keyframes[-1]:
+        if p.target != self.keyframes[-1] and p.attempt != "model":
             # Aligned to the previous frame: it becomes a keyframe (its error now chains).
             e = self.edges.get(p.target)
             if e is not None:
@@ -486,6 +572,7 @@ class KeyframeTracker:
                 self.edges[i] = p2
                 self.cam2world[i] = self.cam2world[p2.target] @ p2.source2target
             self.keyframes.append(i)
+        self.odo.fuse(i, self.cam2world[i])
         self.odo.forget({self.keyframes[-1], i})
 
     def _fail(self, i: int, target: int, why: str) -> bool:
@@ -587,6 +674,7 @@ def odometry_camera_poses(scan: Scan, colors: list, depths: list, cfg: OdometryC
     depth_max = cfg.depth_max_m if cfg.depth_max_m is not None else scan_depth_max_m(scan, depths)
     odo = _Odometer(scan, colors, depths, cfg, depth_max)
     tr = KeyframeTracker(odo, cfg)
+    odo.fuse(0, tr.cam2world[0])
     n = len(scan.frames)
     for i in progress(range(1, n), "odometry", n - 1):
         tr.track(i)
@@ -617,7 +705,8 @@ def _info(scan: Scan, tr: KeyframeTracker, frames: tuple[int, ...], cam2base: np
     kfs = set(tr.keyframes)
     stride, leaf = tr.odo.stride, tr.odo.leaf_stride
     info: dict[str, Any] = {
-        "method": f"rgbd odometry ({cfg.method}, frame-to-keyframe with recovery"
+        "method": f"rgbd odometry ({cfg.method}, {'frame-to-model, then ' if cfg.model else ''}"
+                  f"frame-to-keyframe with recovery"
                   f"{', pose graph with loop closures' if loops[2] else ''})",
         "resolution_px": [scan.camera.width // stride, scan.camera.height // stride],
         "leaf_resolution_px": [scan.camera.width // leaf, scan.camera.height // leaf],
@@ -637,6 +726,10 @@ def _info(scan: Scan, tr: KeyframeTracker, frames: tuple[int, ...], cam2base: np
         "pairs_computed": tr.odo.calls,
         "retries": tr.retries,
         "odometry_s": round(tr.odo.seconds, 3),
+        "photometric": cfg.photometric,
+        "model": None if tr.odo.model is None else {
+            "voxel_m": round(tr.odo.model.voxel_m, 5), "depth_max_m": round(tr.odo.model.depth_max_m, 4),
+            "frames": tr.odo.model.frames, "blocks": tr.odo.model.blocks, "seconds": round(tr.odo.model_seconds, 3)},
         "time_s": round(time.perf_counter() - t_start, 3),
         "failures": tr.failures,
         "skipped_frames": tr.skipped,
