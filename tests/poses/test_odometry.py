@@ -31,6 +31,7 @@ def _relative_errors(cam2base, frames, truth):
 def test_odometry_follows_the_sweep(sweep):
     cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, CFG)
     assert frames == tuple(range(12)) and info["skipped_frames"] == [] and info["failures"] == []
+    assert info["photometric"].startswith("highpass (auto")      # a cell at 0.5 m
     err = _relative_errors(cam2base, frames, sweep.cam2base_true)
     # 12 frames x 14 mm = 154 mm of camera travel, tracked to ~1-2 mm at 320x180.
     assert err[:, 0].max() < 3.0, err
@@ -57,10 +58,10 @@ def test_working_resolution_does_not_depend_on_the_sensor():
     assert OdometryConfig(stride_px=4, leaf_stride_factor=1).leaf_stride(1280) == 4
 
 
-@pytest.mark.parametrize("options", [{"model": True}, {"photometric": "highpass"}])
+@pytest.mark.parametrize("options", [{"model": True}, {"photometric": "raw"}])
 def test_the_options_follow_the_sweep_too(sweep, options):
     # Frame-to-model tracking (a TSDF of the tracked frames, rendered at the prediction) and
-    # the photometric term on the lighting-free intensity: same precision as the default.
+    # the photometric term on the raw colour: same precision as the default.
     cfg = dataclasses.replace(CFG, **options)
     cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, cfg)
     assert frames == tuple(range(12)) and info["skipped_frames"] == []

@@ -58,6 +58,11 @@ log = logging.getLogger(__name__)
 #: The target of a frame-to-model attempt (not a frame index).
 MODEL = -1
 
+#: ``photometric: auto`` uses the lighting-free intensity below this median scan depth:
+#: a robot cell's scan at the near range of a D415/D435 (0.3-0.8 m on the randomized
+#: sweeps), not a room (2-3 m).
+HIGHPASS_BELOW_M = 1.0
+
 
 @dataclass(frozen=True)
 class OdometryConfig:
@@ -127,11 +132,15 @@ class OdometryConfig:
     information_distance_m : float
         Correspondence distance of the edges' information matrices.
     photometric : str
-        What the photometric term compares: ``"raw"`` (the colour images' intensity) or
-        ``"highpass"`` (intensity minus its 31-pixel local mean,
-        :func:`cadless.poses.consistency.highpass_gray`: a light that moves with the camera
-        shades the surface differently in every frame, and on a low-contrast texture that
-        shading moves the photometric term's minimum by millimetres).
+        What the photometric term compares: ``"highpass"`` (intensity minus its 31-pixel
+        local mean, :func:`cadless.poses.consistency.highpass_gray`; a light that moves with
+        the camera shades the surface differently in every frame, and on a low-contrast
+        texture that shading moves the photometric term's minimum by millimetres),
+        ``"raw"`` (the colour images' intensity) or ``"auto"``: highpass where the scan's
+        median depth is below :data:`HIGHPASS_BELOW_M` (a cell at the sensor's near range,
+        where a light on the camera dominates the shading), raw beyond (a room lit by
+        the room: the high-pass there removes the walls' shading edges, which carry the
+        motion; measured 1.30 against 0.63 % of the path).
     model : bool
         Frame-to-model tracking (:mod:`cadless.poses.model`): each frame is first aligned
         to a TSDF of the frames tracked so far, rendered at its predicted pose; the
@@ -173,7 +182,7 @@ class OdometryConfig:
     loop_max_correction_m: float = 0.01
     loop_max_correction_deg: float = 1.5
     information_distance_m: float = 0.01
-    photometric: str = "raw"
+    photometric: str = "auto"
     model: bool = False
     model_voxel_px: float = 2.0
     model_depth_factor: float = 3.0
@@ -188,8 +197,8 @@ class OdometryConfig:
             raise ConfigError(f"odometry.iterations: expected positive counts, got {self.iterations!r}")
         if self.method not in ("hybrid", "intensity", "point_to_plane"):
             raise ConfigError(f"odometry.method: expected hybrid, intensity or point_to_plane, got {self.method!r}")
-        if self.photometric not in ("raw", "highpass"):
-            raise ConfigError(f"odometry.photometric: expected raw or highpass, got {self.photometric!r}")
+        if self.photometric not in ("auto", "raw", "highpass"):
+            raise ConfigError(f"odometry.photometric: expected auto, raw or highpass, got {self.photometric!r}")
         if self.on_failure not in ("error", "skip"):
             raise ConfigError(f"odometry.on_failure: expected 'error' or 'skip', got {self.on_failure!r}")
         if not (0.0 < self.min_overlap < 1.0):
@@ -298,6 +307,10 @@ class _Odometer:
         self.calls, self.seconds = 0, 0.0
         self.model: TrackingModel | None = None
         self.model_seconds = 0.0
+        self.photometric = cfg.photometric
+        if cfg.photometric == "auto":
+            near = scan_median_depth_m(scan.camera, depths) < HIGHPASS_BELOW_M
+            self.photometric = "highpass" if near else "raw"
         if cfg.model:
             h, w = depths[0][::self.stride, ::self.stride].shape
             voxel = model_voxel_m(scan.camera, self.stride, depths, cfg.model_voxel_px, (0.0015, 0.008))
@@ -349,7 +362,7 @@ class _Odometer:
 
     def image(self, i: int, stride: int) -> Any:
         if (i, stride) not in self._images:
-            color = self.colors[i] if self.cfg.photometric == "raw" else highpass_color(self.colors[i])
+            color = self.colors[i] if self.photometric == "raw" else highpass_color(self.colors[i])
             self._images[i, stride] = self.adapter.odometry_frame(color, self.depths[i], stride)
         return self._images[i, stride]
 
@@ -726,7 +739,7 @@ def _info(scan: Scan, tr: KeyframeTracker, frames: tuple[int, ...], cam2base: np
         "pairs_computed": tr.odo.calls,
         "retries": tr.retries,
         "odometry_s": round(tr.odo.seconds, 3),
-        "photometric": cfg.photometric,
+        "photometric": tr.odo.photometric + (" (auto: by the median depth)" if cfg.photometric == "auto" else ""),
         "model": None if tr.odo.model is None else {
             "voxel_m": round(tr.odo.model.voxel_m, 5), "depth_max_m": round(tr.odo.model.depth_max_m, 4),
             "frames": tr.odo.model.frames, "blocks": tr.odo.model.blocks, "seconds": round(tr.odo.model_seconds, 3)},
