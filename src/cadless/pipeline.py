@@ -114,6 +114,14 @@ class RunContext:
         self.rng = np.random.default_rng(cfg.seed)
         self.volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
         self.gaps: Any = None  # issue 15: what the scan missed (cadless.gaps), once the workpiece is extracted
+        self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
+        self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
+
+    def finish_gaps(self) -> Any:
+        """Wait for the gap analysis started by :func:`start_gap_stage` (None when there is none)."""
+        if self.gap_job is not None:
+            self.gaps, self.gap_job = self.gap_job.result(), None
+        return self.gaps
 
 
 @dataclass(frozen=True, eq=False)
@@ -407,11 +415,7 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     ctx.observer.model(model)
     try:
         ext = extraction_stage(ctx, posed, decision, model)
-        with ctx.timer.stage("gaps"):  # issue 15: the job's work area first; its holes join ext.warnings
-            from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
-
-            ctx.gaps = gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
-                                 ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ext.warnings)
+        start_gap_stage(ctx, posed, decision, ext, model)  # alongside planning and export
         planning = planning_stage(ctx, posed.scan, ext, model)
     except StageError:
         if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
@@ -420,7 +424,7 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     if view_checks is not None:
         with ctx.timer.stage("plausibility"):
             ctx.plaus.enforce(view_checks.result())
-    warnings = ext.warnings + planning.warnings + ctx.plaus.warnings
+    warnings = planning.warnings + ctx.plaus.warnings  # the extraction's and the gaps' go first (_write_run)
     _keep_previous_program(out, planning)
     if into is not None:
         return _write_run(ctx, into, out, posed, decision, volume, model, ext, planning, warnings, live)
@@ -433,6 +437,7 @@ def _write_run(ctx: RunContext, tmp: Path, out: str | os.PathLike, posed: PosedF
                live: dict[str, Any] | None) -> RunResult:
     """Every file of the run folder into ``tmp``; metrics.json and the report last."""
     _export(ctx, tmp, posed, decision, ext, model, planning)
+    warnings = ext.warnings + ctx.gap_warnings + warnings
     if live is not None and "started_s" in live:  # a live run: the program is written now
         live = {**{k: v for k, v in live.items() if k != "started_s"},
                 "program_after_last_frame_s": round(time.perf_counter() - live["started_s"], 4)}
@@ -488,7 +493,7 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
                                        "has no robot.model); no tool path planned"}, [])
         else:
-            scene = _cell_scene(ext.result.table, model, scan)
+            scene = _cell_scene(ext.result.table, model, scan, ctx.cfg.job.keep_out)
             planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
@@ -513,7 +518,30 @@ def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDeci
         from cadless.gaps.stage import scan_context  # deferred: Open3D is imported while frames decode
         from cadless.gaps.store import write_gaps  # deferred: as above
 
-        write_gaps(tmp, ctx.gaps, {"scan": scan_context(scan, posed.cam2base)})
+        write_gaps(tmp, ctx.finish_gaps(), {"scan": scan_context(scan, posed.cam2base)})
+
+
+def start_gap_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, ext: Extraction,
+                    model: Any) -> None:
+    """Start the gap analysis (issue 15) on another thread; :meth:`RunContext.finish_gaps` waits
+    for it. It needs only the workpiece, the model and the frames, so it runs while the
+    path is planned and the other files are written (numpy and OpenCV release the GIL);
+    its ``timings_s`` entry is its own duration."""
+    from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
+
+    from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
+
+    def job() -> Any:
+        t = time.perf_counter()
+        try:
+            return gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
+                             ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ctx.gap_warnings)
+        finally:
+            ctx.timer.timings_s["gaps"] = time.perf_counter() - t
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-gaps")
+    ctx.gap_job = pool.submit(job)
+    pool.shutdown(wait=False)
 
 
 #: The stages of ``metrics.json`` ``timings_s``, in order.
@@ -792,6 +820,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
     from cadless.errors import StageError  # deferred: start-up time of every command
     from cadless.robot.cellmodel import ToolGeometry
     from cadless.robot.collision import repair_trajectory
+    from cadless.robot.configuration import resolve_configurations
     from cadless.robot.frames import check_reachable_path
     from cadless.robot.safety import check_trajectory
     from cadless.toolpath.plan import plan_trajectory
@@ -800,6 +829,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
     try:
         traj = plan_trajectory(workpiece, plan_job)
         check_trajectory(traj, plan_job.limits)
+        traj, config_notes = resolve_configurations(traj)  # no arm flip inside a pass (issue 14)
         check_reachable_path(traj)
         tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
         traj, motion = repair_trajectory(traj, workpiece.points_m, scene, tool)  # issue 14: collision-checked motion
@@ -815,7 +845,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
             "contact_waypoints": int(traj.contact.sum()),
             "contact_length_m": round(sum(traj.contact_length_m()), 4),
             "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json()}
-    return Planning(traj, info, list(motion.notes))
+    return Planning(traj, info, config_notes + list(motion.notes))
 
 
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
@@ -887,7 +917,8 @@ def replan(out: str | os.PathLike, job: Any = None, overwrite: bool = False,
         raise InputError(f"{folder / 'metrics.json'}: expected a JSON object")
     workpiece = _check_workpiece(o3d_adapter.read_points(folder / "workpiece.ply"), folder / "workpiece.ply")
     table = _table_from_metrics(metrics, folder)
-    planning = plan_workpiece(workpiece, plan_job, raise_errors=True, scene=_replan_scene(folder, table, metrics))
+    planning = plan_workpiece(workpiece, plan_job, raise_errors=True,
+                              scene=_replan_scene(folder, table, metrics, cfg.job.keep_out))
     plaus.enforce(_below_table(planning.trajectory, table, cfg))
     from cadless.gaps.stage import gap_warnings, replan_gaps  # deferred: Open3D is imported while frames decode
     from cadless.gaps.store import GAP_FILES, read_gaps_json, write_gaps  # deferred: as above
@@ -926,18 +957,20 @@ def _replanned_metrics(metrics: dict[str, Any], planning: Any, plaus: Any, gap_w
     return m
 
 
-def _cell_scene(table: Any, model: Any, scan: Any) -> Any:
+def _cell_scene(table: Any, model: Any, scan: Any, keep_out: tuple = ()) -> Any:
     """The collision scene of planning (issue 14): the table plane, the fused model's vertices
-    (``model.vertices_m``; or a (N, 3) array), the camera of the scan (``scan.cam2flange``; or a matrix)."""
+    (``model.vertices_m``; or a (N, 3) array), the camera of the scan (``scan.cam2flange``; or a
+    matrix), the job's ``cell.keep_out`` boxes (AxisBox)."""
     from cadless.robot.collision import CellScene  # deferred: start-up time of every command
 
     plane = None if table is None else np.r_[table.normal, table.offset_m]
     points = getattr(model, "vertices_m", model)
     cam2flange = getattr(scan, "cam2flange", scan)
-    return CellScene(plane, None if points is None else np.asarray(points), cam2flange)
+    boxes = np.array([[b.min_m, b.max_m] for b in keep_out]).reshape(-1, 2, 3) if keep_out else None
+    return CellScene(plane, None if points is None else np.asarray(points), cam2flange, boxes)
 
 
-def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> Any:
+def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None, keep_out: tuple = ()) -> Any:
     """The collision scene of a finished run: its table, ``model.ply`` and the scan's camera."""
     from cadless import o3d_adapter  # deferred: start-up time of every command
     from cadless.errors import CadlessError
@@ -954,7 +987,7 @@ def _replan_scene(folder: Path, table: Any, metrics: dict[str, Any] | None) -> A
             cam2flange = check_transform(read_json(scan_json, "scan.json").get("cam2flange"), "cam2flange")
         except (CadlessError, AttributeError):
             cam2flange = None   # the scan moved or changed: plan without the camera
-    return _cell_scene(table, points, cam2flange)
+    return _cell_scene(table, points, cam2flange, keep_out)
 
 
 def _check_workpiece(workpiece: Any, path: Path) -> Any:
