@@ -106,6 +106,9 @@ class TrackingModel:
             attr_channels=((1), (1), (3)), voxel_size=self.voxel_m, block_resolution=BLOCK_RESOLUTION,
             block_count=20000, device=o3c.Device("CPU:0"))
         self.frames = 0
+        # Open3D's ray casting does not return when its range map's factor does not divide
+        # the image (320x180 with 8): the largest of 8, 4, 2, 1 that divides both sides.
+        self._range_factor = next(f for f in (8, 4, 2, 1) if self.width % f == 0 and self.height % f == 0)
 
     def integrate(self, rgbd: Any, cam2world: np.ndarray) -> None:
         """Fuse one tracking image (an Open3D ``RGBDImage``: uint8 colour, uint16 depth) at
@@ -147,7 +150,7 @@ class TrackingModel:
                                    width=self.width, height=self.height, render_attributes=["depth", "color"],
                                    depth_scale=self.depth_scale, depth_min=0.05, depth_max=self.depth_max_m,
                                    weight_threshold=1.0, trunc_voxel_multiplier=self.trunc_voxels,
-                                   range_map_down_factor=8)
+                                   range_map_down_factor=self._range_factor)
         depth = r["depth"].numpy().reshape(self.height, self.width)
         color = r["color"].numpy().reshape(self.height, self.width, 3)
         d = np.where(np.isfinite(depth) & (depth > 0), np.rint(depth), 0.0)
