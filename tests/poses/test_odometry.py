@@ -31,6 +31,7 @@ def _relative_errors(cam2base, frames, truth):
 def test_odometry_follows_the_sweep(sweep):
     cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, CFG)
     assert frames == tuple(range(12)) and info["skipped_frames"] == [] and info["failures"] == []
+    assert info["photometric"].startswith("highpass (auto")      # a cell at 0.5 m
     err = _relative_errors(cam2base, frames, sweep.cam2base_true)
     # 12 frames x 14 mm = 154 mm of camera travel, tracked to ~1-2 mm at 320x180.
     assert err[:, 0].max() < 3.0, err
@@ -55,6 +56,45 @@ def test_working_resolution_does_not_depend_on_the_sensor():
     assert [cfg.leaf_stride(w) for w in (1280, 848, 640, 320)] == [4, 2, 2, 1]
     assert OdometryConfig().leaf_stride(1280) == 2
     assert OdometryConfig(stride_px=4, leaf_stride_factor=1).leaf_stride(1280) == 4
+
+
+def test_raw_colour_follows_the_sweep_too(sweep):
+    cfg = dataclasses.replace(CFG, photometric="raw")
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, cfg)
+    assert frames == tuple(range(12)) and info["skipped_frames"] == [] and info["photometric"] == "raw"
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    assert err[:, 0].max() < 3.0 and err[:, 1].max() < 0.3, err
+    assert info["model"] is None
+
+
+def test_frame_to_model_tracks_the_sweep_less_precisely(sweep):
+    # The option (off by default): every frame after the first aligned to the model and
+    # fused into it. Measured less precise than frame-to-keyframe here (5.7 mm / 0.9 deg
+    # at frame 10 against < 3 mm / 0.3 deg; docs/poses.md): the bound records that.
+    cfg = dataclasses.replace(CFG, model=True, photometric="raw")
+    cam2base, frames, info = odometry_camera_poses(sweep.scan, sweep.colors, sweep.depths, cfg)
+    assert frames == tuple(range(12)) and info["skipped_frames"] == []
+    assert info["attempts"].get("model", 0) >= 9 and info["model"]["frames"] == 12
+    assert "frame-to-model" in info["method"]
+    err = _relative_errors(cam2base, frames, sweep.cam2base_true)
+    assert err[:, 0].max() < 8.0 and err[:, 1].max() < 1.5, err
+
+
+def test_highpass_colour_is_the_lighting_free_intensity():
+    from cadless.poses.consistency import highpass_gray
+    from cadless.poses.odometry import highpass_color
+
+    y, x = np.mgrid[0:60, 0:80]
+    shading = 60 + 2 * x                                   # a light's smooth gradient
+    texture = 20 * ((x // 4 + y // 4) % 2)                 # a 4-pixel checker
+    color = np.repeat((shading + texture).astype(np.uint8)[..., None], 3, axis=2)
+    out = highpass_color(color)
+    assert out.dtype == np.uint8 and out.shape == color.shape and (out[..., 0] == out[..., 2]).all()
+    inner = (slice(16, -16), slice(16, -16))              # away from the filter's border
+    assert np.abs(out[..., 0].astype(float) - (128 + 255 * highpass_gray(color)))[inner].max() <= 0.5
+    # The gradient is gone: the checker's two levels stay 20 grey levels apart about 128.
+    assert abs(float(np.median(out[..., 0][inner])) - 128) <= 11
+    assert np.ptp(out[..., 0][inner]) <= 22
 
 
 def test_leaves_refined_when_imprecise(sweep):
@@ -145,7 +185,8 @@ def test_motion_size_and_config_checks():
     m, d = motion_size(t)
     assert m == pytest.approx(0.005) and d == pytest.approx(3.0)
     for bad in ({"stride_px": 3}, {"method": "icp"}, {"on_failure": "ignore"}, {"min_overlap": 1.5},
-                {"leaf_stride_factor": 3}, {"depth_max_m": -1.0}):
+                {"leaf_stride_factor": 3}, {"depth_max_m": -1.0}, {"photometric": "gray"},
+                {"model_voxel_px": 0.0}):
         with pytest.raises(ConfigError, match="odometry."):
             OdometryConfig(**bad).check()
 
