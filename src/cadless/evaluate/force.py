@@ -1,9 +1,13 @@
-"""Stability of the contact force along the path: the papers' 2 / 5 / 10 N zigzag test.
+"""Stability of the contact force along the path (the papers' 2 / 5 / 10 N zigzag test),
+and the collisions of the simulated execution.
 
 :func:`force_kpis` summarises an :class:`~cadless.robot.execution.ExecutionLog` over the
 phase where the contact waypoints are followed: force mean / std / min / max and the
 share of that phase (by time and by path length) with contact lost. :func:`force_sweep`
-runs one trajectory at several setpoints on an execution backend.
+runs one trajectory at several setpoints on an execution backend; the run at the
+program's own setpoint runs against the reconstructed scene
+(:mod:`cadless.robot.execution.scene`), and every collision it reports is a failed
+verdict (:func:`collision_verdicts`).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from cadless.errors import EmptyRegionError, InputError
 from cadless.liberrors import library_errors
 from cadless.metrics import update_metrics
 from cadless.outdir import write_atomic
+from cadless.robot.cellmodel import ToolGeometry
+from cadless.robot.execution.collisions import collision_line
 from cadless.robot.safety import SafetyLimits
 from cadless.trajectory import read_trajectory
 
@@ -70,6 +76,20 @@ def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
         if frac > cfg.max_outside_fraction:
             out.append(f"force {sp:g} N: outside {sp * (1 - cfg.band_fraction):.1f}..{sp * (1 + cfg.band_fraction):.1f} N "
                        f"for {100 * frac:.1f} % of the contact path (more than {100 * cfg.max_outside_fraction:g} %)")
+    return out
+
+
+#: Most collision lines among the verdicts (the rest is counted; all are in metrics.json).
+MAX_COLLISION_LINES = 10
+
+
+def collision_verdicts(collisions: Sequence[dict[str, Any]]) -> list[str]:
+    """One verdict line per collision of the simulated execution (``execution.collisions``
+    entries), at most :data:`MAX_COLLISION_LINES` and a count of the rest."""
+    out = [collision_line(c) for c in collisions[:MAX_COLLISION_LINES]]
+    if len(collisions) > MAX_COLLISION_LINES:
+        out.append(f"... and {len(collisions) - MAX_COLLISION_LINES} more collision(s) (metrics.json "
+                   "execution.collisions)")
     return out
 
 
@@ -135,13 +155,14 @@ def _run_one(backend: Any, trajectory: Any, force_n: float, cfg: ForceKpiConfig,
              progress: Callable[[float], None] | None = None) -> tuple[dict[str, Any], Any]:
     lg = backend.execute(trajectory.with_force(float(force_n)), progress)
     k = force_kpis(lg, cfg)
-    k["execution"] = lg.info
+    k["execution"] = {key: v for key, v in lg.info.items() if key != "collisions"}
     return k, lg
 
 
 def force_sweep(backend: Any, trajectory: Any, setpoints_n: Sequence[float] = PAPER_SETPOINTS_N,
                 cfg: ForceKpiConfig = ForceKpiConfig(),
-                progress: Callable[[float], None] | None = None) -> list[tuple[dict[str, Any], Any]]:
+                progress: Callable[[float], None] | None = None,
+                checked: tuple[Any, float] | None = None) -> list[tuple[dict[str, Any], Any]]:
     """Run ``trajectory`` on ``backend`` once per setpoint (every contact waypoint set to it).
 
     Parameters
@@ -152,17 +173,21 @@ def force_sweep(backend: Any, trajectory: Any, setpoints_n: Sequence[float] = PA
     cfg : ForceKpiConfig
     progress : callable, optional
         Called with the fraction done.
+    checked : (ExecutionBackend, float), optional
+        Another backend (one with the collision scene) for the run at that setpoint.
 
     Returns
     -------
     list of (kpis, ExecutionLog)
-        In the order of ``setpoints_n``; each ``kpis`` also holds the backend's info.
+        In the order of ``setpoints_n``; each ``kpis`` also holds the backend's info
+        (without its ``collisions``: the log's ``info`` has them).
     """
     n = len(setpoints_n)
     out = []
     for i, f in enumerate(setpoints_n):
         part = None if progress is None else (lambda fr, i=i: progress((i + fr) / n))
-        out.append(_run_one(backend, trajectory, f, cfg, part))
+        runner = checked[0] if checked is not None and abs(float(f) - checked[1]) < 1e-9 else backend
+        out.append(_run_one(runner, trajectory, f, cfg, part))
     for k, lg in out:
         log.info("force %.1f N: mean %.2f N, std %.2f N, contact lost %.1f %% of the path (%.1fx real time)",
                  k["setpoint_n"], k["mean_n"], k["std_n"], 100 * k["contact_lost_path_fraction"],
@@ -174,8 +199,10 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
                           setpoints_n: Sequence[float] | None = None, backend_cfg: object | None = None,
                           progress: Callable[[float], None] | None = None,
                           heightfield_cell_m: float = 0.001, backend_name: str = "mujoco",
-                          max_force_n: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Execute ``OUT/trajectory.json`` on the true workpiece at several setpoints (MuJoCo by default).
+                          max_force_n: float | None = None, tool: ToolGeometry | None = None,
+                          collisions: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Execute ``OUT/trajectory.json`` on the true workpiece at several setpoints (MuJoCo by default),
+    the run at the program's own setpoint against the run's reconstructed scene.
 
     Parameters
     ----------
@@ -198,11 +225,17 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
         0.5 mm is about 1.5 times slower than 1 mm).
     max_force_n : float, newtons, optional
         The job's ``limits.max_force_n`` for the verdicts (default: the default limit).
+    tool : ToolGeometry, optional
+        The job's ``tool:`` cylinder (default: the default tool).
+    collisions : bool
+        Check the collisions of the run nearest the program's own setpoint
+        (:func:`cadless.robot.execution.scene.scene_from_run`).
 
     Returns
     -------
     report : dict
-        ``{"backend", "trajectory_setpoint_n", "runs": [kpis per setpoint]}``.
+        ``{"backend", "trajectory_setpoint_n", "runs": [kpis per setpoint], "verdict",
+        "execution"}``; ``execution`` (None without a check) holds ``collisions``.
     curves : dict
         ``{"<setpoint>": force_curve}``.
 
@@ -214,6 +247,7 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     from cadless.evaluate.distance import load_cad  # start-up: CAD readers, Open3D registration
     from cadless.robot.execution import check_executable, get_backend  # start-up: execution backends (MuJoCo)
     from cadless.robot.execution.heightfield import heightfield_from_mesh  # start-up: with the backend
+    from cadless.robot.execution.scene import scene_from_run  # start-up: Open3D's PLY reader
 
     traj = check_executable(read_trajectory(Path(out_dir) / "trajectory.json"), str(Path(out_dir) / "trajectory.json"))
     if not traj.contact.any():
@@ -224,9 +258,15 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     cad = load_cad(truth_stl)
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
-    runs = force_sweep(backend, traj, setpoints_n, progress=progress)
+    scene = scene_from_run(out_dir, traj.tcp2flange, tool or ToolGeometry()) if collisions else None
+    checked = None if scene is None else \
+        (get_backend(backend_name, heightfield=hf, cfg=backend_cfg, scene=scene),
+         float(min(setpoints_n, key=lambda f: abs(float(f) - own))))
+    runs = force_sweep(backend, traj, setpoints_n, progress=progress, checked=checked)
+    execution = None if checked is None else _execution_report(runs, checked[1], scene)
     max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
     problems = force_verdicts([k for k, _ in runs], max_force_n)
+    problems += collision_verdicts(execution["collisions"] if execution else [])
     for line in problems:
         log.warning("%s", line)
     report = {"backend": backend.name, "trajectory_setpoint_n": own,
@@ -234,19 +274,37 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
               "verdict": {"ok": not problems, "problems": problems, "max_force_n": max_force_n,
                           "band_fraction": ForceKpiConfig().band_fraction},
               "definition": "over the following of the contact waypoints (after touch-down and settling); "
-                            "contact lost = no physical tip contact"}
+                            "contact lost = no physical tip contact", "execution": execution}
     curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}
     return report, curves
+
+
+def _execution_report(runs: list[tuple[dict[str, Any], Any]], setpoint_n: float, scene: Any) -> dict[str, Any]:
+    """``metrics.json`` ``execution``: the collisions of the checked run and how they were looked for."""
+    lg = next(lg for k, lg in runs if "collision_checks" in lg.info)
+    info = lg.info
+    return {"collisions": info.get("collisions", []), "setpoint_n": setpoint_n,
+            "collision_checks": info["collision_checks"], "collision_time_s": info.get("collision_time_s"),
+            "sim_time_s": round(float(info["sim_time_s"]), 3), "home_moves": info.get("home_moves"),
+            "scene": scene.describe(),
+            "definition": "MuJoCo collision of the arm's capsules, the tool cylinder and shaft and the camera box "
+                          "against the reconstructed scene (workpiece and other objects as height maps, table "
+                          "plane, keep-out boxes) along the whole executed program (home, approach, travel, "
+                          "passes, retract, home); allowed: the tool on the workpiece from the last approach "
+                          "waypoint to the first retract waypoint. Also: the simulated tip on the true "
+                          "workpiece outside those phases."}
 
 
 def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike, execution: bool = True,
                                setpoints_n: Sequence[float] | None = None,
                                progress: Callable[[float], None] | None = None,
-                               max_force_n: float | None = None) -> dict[str, Any]:
+                               max_force_n: float | None = None, tool: ToolGeometry | None = None
+                               ) -> dict[str, Any]:
     """Touch-stop and (optionally) force simulation of ``OUT/trajectory.json`` against the truth.
 
-    Fills ``metrics.json["trajectory_accuracy"]`` and ``["force"]`` (replaced atomically)
-    and writes the curves for the report to ``OUT/evaluation.json``.
+    Fills ``metrics.json["trajectory_accuracy"]``, ``["force"]`` and ``["execution"]`` (the
+    collisions; replaced atomically) and writes the curves for the report to
+    ``OUT/evaluation.json``.
 
     Parameters
     ----------
@@ -261,11 +319,14 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
     progress : callable, optional
     max_force_n : float, newtons, optional
         The job's ``limits.max_force_n`` for the force verdicts.
+    tool : ToolGeometry, optional
+        The job's tool cylinder, for the collision check.
 
     Returns
     -------
     dict
-        ``{"trajectory_accuracy": ..., "force": ... or None}``.
+        ``{"trajectory_accuracy": ..., "force": ... or None, "execution": ... or None}``;
+        ``force["verdict"]["problems"]`` lists the force and collision verdicts that failed.
 
     Raises
     ------
@@ -280,13 +341,14 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
     with library_errors("evaluate", "the touch-stop simulation (Open3D ray casting)"):
         touch, touch_c = evaluate_touch_output(out, truth.stl_path)
     curves: dict[str, Any] = {"touch": touch_c}
-    force = None
+    force = run = None
     if execution:
         with library_errors("evaluate", "the force-controlled execution in MuJoCo",
                             "run `cadless evaluate` with --no-execution to skip it"):
             force, force_c = evaluate_force_output(out, truth.stl_path, truth.table.height_m, setpoints_n,
-                                                   progress=progress, max_force_n=max_force_n)
+                                                   progress=progress, max_force_n=max_force_n, tool=tool)
         curves["force"] = force_c
-    update_metrics(out / "metrics.json", trajectory_accuracy=touch, force=force)
+        run = force.pop("execution")
+    update_metrics(out / "metrics.json", trajectory_accuracy=touch, force=force, execution=run)
     write_atomic(out / "evaluation.json", json.dumps({"format": "cadless-evaluation-curves", "version": 1, **curves}))
-    return {"trajectory_accuracy": touch, "force": force}
+    return {"trajectory_accuracy": touch, "force": force, "execution": run}

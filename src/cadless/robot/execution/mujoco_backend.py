@@ -36,14 +36,16 @@ import numpy as np
 from cadless.errors import InputError, StageError, UnreachableError
 from cadless.geometry import invert_transform, matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.execution.backend import ExecutionLog, check_executable
+from cadless.robot.execution.collisions import CONTACT_PHASE, FREE, CollisionMonitor, Where
 from cadless.robot.execution.heightfield import HeightField
+from cadless.robot.execution.mjcf import build_mjcf
+from cadless.robot.execution.scene import ExecutionScene
+from cadless.robot.frames import HOME_JOINTS_RAD
 from cadless.robot.kinematics import UR5E, DHRobot
 from cadless.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
-#: UR5e link masses (kg), Universal Robots' published dynamics parameters.
-UR5E_LINK_MASSES_KG = (3.761, 8.058, 2.846, 1.37, 1.3, 0.365)
 #: A joint configuration with the elbow up and the wrist pointing down (IK preference).
 ELBOW_UP_WRIST_DOWN_RAD = (-math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 
@@ -91,6 +93,14 @@ class MujocoConfig:
     contact_lost_n : float, newtons
         For real robots: force below which contact counts as lost (the simulation also
         knows it physically).
+    home_joints_rad : (6,) float, radians, or None
+        The safe home the program starts and ends at (``movej``, as the generated
+        URScript); the first waypoint is reached at its solution nearest the home. None:
+        start at the first waypoint (solution nearest ``joints_near_rad``), no home moves.
+    joints_near_rad : (6,) float, radians
+        Preferred first configuration without a home.
+    joint_speed_rad_s, joint_accel_rad_s2 : float
+        Speed and acceleration of the ``movej`` moves (the program's, ``URScriptConfig``).
     """
 
     timestep_s: float = 0.001
@@ -113,11 +123,16 @@ class MujocoConfig:
     joint_kp: float = 20000.0
     joint_kv: float = 400.0
     contact_lost_n: float = 0.2
+    home_joints_rad: tuple[float, ...] | None = HOME_JOINTS_RAD
+    joints_near_rad: tuple[float, ...] = ELBOW_UP_WRIST_DOWN_RAD
+    joint_speed_rad_s: float = 0.5
+    joint_accel_rad_s2: float = 0.8
 
     def check(self) -> MujocoConfig:
         """Return self or raise :class:`InputError` for a non-positive setting."""
         for name in ("timestep_s", "control_period_s", "tool_stiffness_n_m", "tool_mass_kg", "tip_radius_m",
-                     "force_gain_m_s_n", "max_compliant_speed_m_s", "approach_speed_m_s", "joint_kp"):
+                     "force_gain_m_s_n", "max_compliant_speed_m_s", "approach_speed_m_s", "joint_kp",
+                     "joint_speed_rad_s", "joint_accel_rad_s2"):
             if not getattr(self, name) > 0:
                 raise InputError(f"MujocoConfig.{name}: expected > 0, got {getattr(self, name)}")
         if self.control_period_s < self.timestep_s:
@@ -125,105 +140,315 @@ class MujocoConfig:
         return self
 
 
-def _quat(rot: np.ndarray) -> str:
-    """MuJoCo quaternion (w x y z) of a 3x3 rotation."""
-    rv = matrix_to_rotvec(rot)
-    angle = float(np.linalg.norm(rv))
-    if angle < 1e-12:
-        return "1 0 0 0"
-    axis = rv / angle
-    w, s = math.cos(angle / 2), math.sin(angle / 2)
-    return " ".join(f"{x:.12g}" for x in (w, *(axis * s)))
-
-
-def _vec(v: Any) -> str:
-    return " ".join(f"{float(x):.12g}" for x in v)
-
-
-def build_mjcf(tcp2flange: np.ndarray, heightfield: HeightField, cfg: MujocoConfig = MujocoConfig(),
-               robot: DHRobot = UR5E) -> str:
-    """The MJCF model of the cell: arm from the DH table, compliant tool, F/T sensor, workpiece.
-
-    Parameters
-    ----------
-    tcp2flange : (4, 4) float64
-        TCP in the flange frame (from ``trajectory.json``).
-    heightfield : HeightField
-        The true workpiece and table, base frame.
-    cfg : MujocoConfig
-    robot : DHRobot
-
-    Returns
-    -------
-    str
-        MJCF XML. Heights are loaded by :class:`MujocoBackend` into ``hfield_data``.
-    """
-    hf = heightfield
-    rx = (hf.xs_m[-1] - hf.xs_m[0]) / 2
-    ry = (hf.ys_m[-1] - hf.ys_m[0]) / 2
-    elev = max(float(hf.heights_m.max() - hf.table_z_m), 1e-4)
-    cx, cy = (hf.xs_m[-1] + hf.xs_m[0]) / 2, (hf.ys_m[-1] + hf.ys_m[0]) / 2
-    k = cfg.tool_stiffness_n_m
-    m_eff = cfg.tool_mass_kg + cfg.tool_armature_kg
-    c = 2 * cfg.tool_damping_ratio * math.sqrt(k * m_eff)
-    solref = f"{cfg.contact_timeconst_s:.6g} 1"
-    lines = [
-        '<mujoco model="cadless_ur5e">',
-        f'  <option timestep="{cfg.timestep_s}" integrator="implicitfast"/>',
-        '  <compiler angle="radian"/>',
-        f'  <asset><hfield name="workpiece" nrow="{len(hf.ys_m)}" ncol="{len(hf.xs_m)}" '
-        f'size="{rx:.9g} {ry:.9g} {elev:.9g} 0.01"/></asset>',
-        '  <worldbody>',
-        f'    <geom name="workpiece" type="hfield" hfield="workpiece" pos="{cx:.9g} {cy:.9g} {hf.table_z_m:.9g}" '
-        f'friction="{cfg.friction} 0.005 0.0001" solref="{solref}" contype="1" conaffinity="1"/>',
-    ]
-    indent = "    "
-    pos, quat = np.zeros(3), np.eye(3)
-    for i in range(6):
-        r = 0.05 if i < 3 else 0.04
-        lines.append(f'{indent}<body name="link{i + 1}" pos="{_vec(pos)}" quat="{_quat(quat)}" gravcomp="1">')
-        lines.append(f'{indent}  <inertial pos="0 0 0" mass="{UR5E_LINK_MASSES_KG[i]}" '
-                     f'diaginertia="0.02 0.02 0.02"/>')
-        lines.append(f'{indent}  <joint name="j{i + 1}" axis="0 0 1" damping="5" armature="0.5"/>')
-        # Visual link: from this joint to the next one (no collisions: only the tip touches).
-        a, d = robot.a_m[i], robot.d_m[i]
-        if abs(a) + abs(d) > 1e-9:
-            lines.append(f'{indent}  <geom type="capsule" fromto="0 0 0 {a:.6g} 0 {d:.6g}" size="{r}" '
-                         'contype="0" conaffinity="0" mass="0"/>')
-        pos = np.array([robot.a_m[i], 0.0, robot.d_m[i]])
-        ca, sa = math.cos(robot.alpha_rad[i]), math.sin(robot.alpha_rad[i])
-        quat = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-        indent += "  "
-    t_rot, t_pos = tcp2flange[:3, :3], tcp2flange[:3, 3]
-    lines += [
-        f'{indent}<body name="flange" pos="{_vec(pos)}" quat="{_quat(quat)}" gravcomp="1">',
-        f'{indent}  <inertial pos="0 0 0" mass="0.001" diaginertia="1e-6 1e-6 1e-6"/>',
-        f'{indent}  <site name="ft" pos="0 0 0" quat="{_quat(t_rot)}"/>',
-        (f'{indent}  <geom name="tool_shaft" type="capsule" fromto="0 0 0 {_vec(t_pos * 0.9)}" size="0.008" '
-         'contype="0" conaffinity="0" mass="0.15"/>') if np.linalg.norm(t_pos) > 0.002 else
-        f'{indent}  <geom name="tool_shaft" type="sphere" size="0.01" contype="0" conaffinity="0" mass="0.15"/>',
-        f'{indent}  <body name="tip" pos="{_vec(t_pos)}" quat="{_quat(t_rot)}">',
-        f'{indent}    <joint name="tool_spring" type="slide" axis="0 0 1" stiffness="{k}" damping="{c:.6g}" '
-        f'armature="{cfg.tool_armature_kg}" range="{-cfg.tool_travel_m} 0.002" limited="true"/>',
-        f'{indent}    <geom name="tip" type="sphere" pos="0 0 {-cfg.tip_radius_m}" size="{cfg.tip_radius_m}" '
-        f'mass="{cfg.tool_mass_kg}" friction="{cfg.friction} 0.005 0.0001" solref="{solref}" '
-        'contype="1" conaffinity="1" condim="3"/>',
-        f'{indent}    <site name="tcp" pos="0 0 0"/>',
-        f'{indent}  </body>',
-        f'{indent}</body>',
-    ]
-    for i in range(6):
-        indent = indent[:-2]
-        lines.append(f"{indent}</body>")
-    lines += ['  </worldbody>', '  <actuator>']
-    lines += [f'    <position name="a{i + 1}" joint="j{i + 1}" kp="{cfg.joint_kp}" kv="{cfg.joint_kv}"/>'
-              for i in range(6)]
-    lines += ['  </actuator>', '  <sensor><force name="ft_force" site="ft"/></sensor>', '</mujoco>']
-    return "\n".join(lines)
-
-
 def _interp_rot(r0: np.ndarray, r1: np.ndarray, t: float) -> np.ndarray:
     return r0 @ rotvec_to_matrix(t * matrix_to_rotvec(r0.T @ r1))
+
+
+def trapezoid_fractions(distance: float, speed: float, accel: float, dt: float) -> np.ndarray:
+    """Fractions 0 < s <= 1 of a move of ``distance`` at each control tick, trapezoidal
+    speed profile (``speed``, ``accel``; a triangle when the move is too short), as a UR ``movej``."""
+    if distance <= 0:
+        return np.ones(1)
+    t_acc = min(speed / accel, math.sqrt(distance / accel))
+    v_top = accel * t_acc
+    total = 2 * t_acc + (distance - accel * t_acc ** 2) / v_top
+    t = np.arange(1, int(math.ceil(total / dt)) + 1) * dt
+    t = np.minimum(t, total)
+    up = 0.5 * accel * np.minimum(t, t_acc) ** 2
+    cruise = v_top * np.clip(t - t_acc, 0.0, total - 2 * t_acc)
+    down_t = np.clip(t - (total - t_acc), 0.0, t_acc)
+    down = v_top * down_t - 0.5 * accel * down_t ** 2
+    return np.clip((up + cruise + down) / distance, 0.0, 1.0)
+
+
+class _Recorder:
+    """The samples of one execution at the control rate (the columns of :class:`ExecutionLog`)."""
+
+    def __init__(self) -> None:
+        self.time_s: list[float] = []
+        self.tcp_m: list[np.ndarray] = []
+        self.force_n: list[float] = []
+        self.setpoint_n: list[float] = []
+        self.following: list[bool] = []
+        self.path_s_m: list[float] = []
+        self.waypoint: list[int] = []
+        self.contact: list[bool] = []
+
+    def add(self, t: float, tcp: np.ndarray, force: float, setpoint: float, following: bool, s: float,
+            wp: int, contact: bool) -> None:
+        self.time_s.append(t)
+        self.tcp_m.append(tcp)
+        self.force_n.append(force)
+        self.setpoint_n.append(setpoint)
+        self.following.append(following)
+        self.path_s_m.append(s)
+        self.waypoint.append(wp)
+        self.contact.append(contact)
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def log(self, info: dict[str, Any]) -> ExecutionLog:
+        return ExecutionLog(np.asarray(self.time_s), np.asarray(self.tcp_m).reshape(-1, 3),
+                            np.asarray(self.force_n), np.asarray(self.setpoint_n),
+                            np.asarray(self.following, dtype=bool), np.asarray(self.path_s_m),
+                            np.asarray(self.waypoint, dtype=np.int64), info,
+                            contact=np.asarray(self.contact, dtype=bool))
+
+
+class _Model:
+    """The physics model of one execution, its ids, and a second data for the IK's kinematics."""
+
+    def __init__(self, backend: MujocoBackend, tcp2flange: np.ndarray) -> None:
+        import mujoco  # start-up: MuJoCo only where the execution runs
+
+        self.mj = mujoco
+        self.model, self.data = backend._model(tcp2flange)
+        self.kin = mujoco.MjData(self.model)   # kinematics of the reference joints (not the simulated ones)
+        ids = mujoco.mj_name2id
+        self.flange = ids(self.model, mujoco.mjtObj.mjOBJ_BODY, "flange")
+        self.tip = ids(self.model, mujoco.mjtObj.mjOBJ_GEOM, "tip")
+        self.workpiece = ids(self.model, mujoco.mjtObj.mjOBJ_GEOM, "workpiece")
+        self.tcp = ids(self.model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        self.sensor = self.model.sensor_adr[ids(self.model, mujoco.mjtObj.mjOBJ_SENSOR, "ft_force")]
+
+    def tip_contact(self) -> tuple[float, np.ndarray] | None:
+        """(penetration depth, point) of the tip on the workpiece now, or None."""
+        d = self.data
+        best = None
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if {c.geom1, c.geom2} == {self.tip, self.workpiece} and (best is None or -c.dist > best[0]):
+                best = (float(-c.dist), np.array(c.pos, dtype=float))
+        return best
+
+
+class _Execution:
+    """One run of a trajectory: the controller (ticks, moves, force mode), the recorder, the monitor."""
+
+    def __init__(self, backend: MujocoBackend, traj: Trajectory, progress: Callable[[float], None] | None) -> None:
+        self.cfg, self.robot, self.traj, self.progress = backend.cfg, backend.robot, traj, progress
+        self.m = _Model(backend, traj.tcp2flange)
+        self.tcp2flange_inv = invert_transform(traj.tcp2flange)
+        self.steps_per_tick = max(1, int(round(self.cfg.control_period_s / self.cfg.timestep_s)))
+        self.dt = self.steps_per_tick * self.cfg.timestep_s
+        self.alpha = self.dt / (self.cfg.force_filter_s + self.dt)
+        self.cell_m = backend.heightfield.cell_m
+        self.rec = _Recorder()
+        self.monitor = None if backend.scene is None else CollisionMonitor(backend.scene, traj.tcp2flange, backend.robot)
+        self.t = self.f_filt = self.bias = self.s = 0.0
+        self.where = Where(0, 0, "", "start", FREE)
+        legs = np.linalg.norm(np.diff(traj.positions_m, axis=0), axis=1)
+        self.expected_s = float(np.sum(legs / traj.speed_m_s[1:])) + 1.0 + 2 * self.cfg.settle_s
+        self.q_ref = np.zeros(6)
+
+    # ---------------------------------------------------------------- ticks
+
+    def at(self, wp: int, move: str, phase: str) -> None:
+        """Note what the program does from now on (for the collision report)."""
+        seg = int(self.traj.segment[min(wp, len(self.traj) - 1)])
+        self.where = Where(wp, seg, self.traj.labels[seg] if seg < len(self.traj.labels) else "", move, phase)
+
+    def tick_joints(self, q: np.ndarray, wp: int, setpoint: float = 0.0, following: bool = False) -> float:
+        """One control period with the joint reference ``q``; returns the filtered force."""
+        mj, m, d = self.m.mj, self.m.model, self.m.data
+        self.q_ref = q
+        d.ctrl[:6] = q
+        touching = None
+        for _ in range(self.steps_per_tick):
+            mj.mj_step(m, d)
+            touching = touching or self.m.tip_contact()
+        self.t += self.dt
+        raw = float(d.sensordata[self.m.sensor + 2]) - self.bias
+        self.f_filt += self.alpha * (raw - self.f_filt)
+        self.rec.add(self.t, d.site_xpos[self.m.tcp].copy(), self.f_filt, setpoint, following, self.s, wp,
+                     touching is not None)
+        if self.monitor is not None:
+            self.monitor.observe(self.t, d.qpos[:6], self.where)
+            self.monitor.observe_tip(self.t, None if touching is None else touching[0],
+                                     d.site_xpos[self.m.tcp] if touching is None else touching[1], self.where)
+        if self.progress is not None and len(self.rec) % 500 == 0:
+            self.progress(min(0.99, self.t / self.expected_s))
+        return self.f_filt
+
+    def tick(self, p_ref: np.ndarray, r_ref: np.ndarray, wp: int, setpoint: float = 0.0,
+             following: bool = False) -> float:
+        """One control period with the TCP reference (``p_ref``, ``r_ref``), through the IK."""
+        return self.tick_joints(self.ik(p_ref, r_ref, self.q_ref, wp), wp, setpoint, following)
+
+    # ---------------------------------------------------------------- moves
+
+    def move_linear(self, p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray, speed: float,
+                    wp: int) -> None:
+        """Position-mode ``movel``: positions linear, orientation slerped, at ``speed``."""
+        n = max(1, int(math.ceil(np.linalg.norm(p1 - p0) / (speed * self.dt))))
+        for j in range(1, n + 1):
+            t = j / n
+            self.tick(p0 + t * (p1 - p0), _interp_rot(r0, r1, t), wp)
+
+    def move_joints(self, q0: np.ndarray, q1: np.ndarray, wp: int) -> None:
+        """``movej``: joints linear, trapezoidal on the leading joint."""
+        for f in trapezoid_fractions(float(np.abs(q1 - q0).max()), self.cfg.joint_speed_rad_s,
+                                     self.cfg.joint_accel_rad_s2, self.dt):
+            self.tick_joints(q0 + f * (q1 - q0), wp)
+
+    def zero_sensor(self, p: np.ndarray, r: np.ndarray, wp: int) -> None:
+        """Hold still 0.1 s and take the mean of the second half as the bias (``zero_ftsensor``)."""
+        vals = []
+        for _ in range(int(0.1 / self.dt)):
+            self.tick(p, r, wp)
+            vals.append(float(self.m.data.sensordata[self.m.sensor + 2]))
+        self.bias = float(np.mean(vals[len(vals) // 2:]))
+        self.f_filt = 0.0
+
+    def touch_down(self, j: int) -> float:
+        """Force-mode descent onto waypoint ``j`` and settling; returns the offset along tool z
+        from the nominal waypoint (negative = above it)."""
+        cfg, pos, rots = self.cfg, self.traj.positions_m, self.traj.rotations
+        f_set = float(self.traj.force_n[j])
+        z_off = -cfg.clearance_m
+        t0, reached = self.t, None
+        while True:
+            f = self.tick(pos[j] + z_off * rots[j][:, 2], rots[j], j, f_set)
+            z_off += float(np.clip(cfg.force_gain_m_s_n * (f_set - f), -cfg.max_compliant_speed_m_s,
+                                   cfg.approach_speed_m_s)) * self.dt
+            if reached is None and f >= 0.9 * f_set:
+                reached = self.t
+            if reached is not None and self.t - reached >= cfg.settle_s:
+                return z_off
+            if self.t - t0 > cfg.touch_timeout_s:
+                raise StageError(f"execution: no contact found below waypoint {j} within "
+                                 f"{cfg.touch_timeout_s:.0f} s ({cfg.approach_speed_m_s * 1e3:.0f} mm/s, "
+                                 f"{-z_off * 1e3:.1f} mm past it)")
+
+    def follow(self, j: int, k: int, z_off: float) -> np.ndarray:
+        """Force mode along the contact waypoints ``j..k``; returns the TCP reference at the end."""
+        cfg, traj = self.cfg, self.traj
+        pos, rots = traj.positions_m, traj.rotations
+        for w in range(j, k):
+            self.at(w + 1, "contact pass", CONTACT_PHASE)
+            seg = pos[w + 1] - pos[w]
+            length = float(np.linalg.norm(seg))
+            steps = max(1, int(math.ceil(length / (float(traj.speed_m_s[w + 1]) * self.dt))))
+            s0 = self.s
+            for m in range(1, steps + 1):
+                t = m / steps
+                r = _interp_rot(rots[w], rots[w + 1], t)
+                f_set = float(traj.force_n[w] + t * (traj.force_n[w + 1] - traj.force_n[w]))
+                self.s = s0 + t * length
+                f = self.tick(pos[w] + t * seg + z_off * r[:, 2], r, w + 1, f_set, True)
+                z_off += float(np.clip(cfg.force_gain_m_s_n * (f_set - f), -cfg.max_compliant_speed_m_s,
+                                       cfg.max_compliant_speed_m_s)) * self.dt
+        return pos[k] + z_off * rots[k][:, 2]
+
+    # ---------------------------------------------------------------- the program
+
+    def start(self) -> tuple[np.ndarray, np.ndarray]:
+        """From home (``movej`` to the first waypoint's solution nearest it) or at the first waypoint."""
+        pos, rots, home = self.traj.positions_m, self.traj.rotations, self.cfg.home_joints_rad
+        if home is None:
+            q0 = self.ik(pos[0], rots[0], np.asarray(self.cfg.joints_near_rad, float), 0)
+        else:
+            q0 = self.ik(pos[0], rots[0], np.asarray(home, float), 0, closed_form=True)
+        d = self.m.data
+        d.qpos[:6] = d.ctrl[:6] = self.q_ref = q0 if home is None else np.asarray(home, float)
+        self.m.mj.mj_forward(self.m.model, d)
+        if home is not None:
+            self.at(0, "move from home", FREE)
+            self.move_joints(np.asarray(home, float), q0, 0)
+        self.at(0, "settle at the first waypoint", FREE)
+        for _ in range(int(0.1 / self.dt)):   # settle at the first waypoint
+            self.tick(pos[0], rots[0], 0)
+        return pos[0].copy(), rots[0].copy()
+
+    def run(self) -> ExecutionLog:
+        """The whole program: home, approach, each pass, travel, retract, home."""
+        traj, cfg = self.traj, self.cfg
+        pos, rots, contact = traj.positions_m, traj.rotations, traj.contact
+        t_wall = time.perf_counter()
+        cur_p, cur_r = self.start()
+        i, n = 0, len(traj)
+        while i < n - 1:
+            if not contact[i + 1]:   # a position move (leaving force mode if in it)
+                self.at(i + 1, "retract" if contact[i] else "approach/travel", CONTACT_PHASE if contact[i] else FREE)
+                self.move_linear(cur_p, cur_r, pos[i + 1], rots[i + 1], float(traj.speed_m_s[i + 1]), i + 1)
+                cur_p, cur_r, i = pos[i + 1].copy(), rots[i + 1].copy(), i + 1
+                continue
+            j = i + 1 if not contact[i] else i   # a contact pass starts at waypoint j
+            k = j
+            while k + 1 < n and contact[k + 1] and traj.segment[k + 1] == traj.segment[j]:
+                k += 1
+            self.at(j, "descent to the surface", CONTACT_PHASE)
+            above = pos[j] - cfg.clearance_m * rots[j][:, 2]
+            self.move_linear(cur_p, cur_r, above, rots[j], min(cfg.approach_speed_m_s * 4, 0.05), j)
+            self.zero_sensor(above, rots[j], j)
+            cur_p, cur_r, i = self.follow(j, k, self.touch_down(j)), rots[k].copy(), k
+        if cfg.home_joints_rad is not None:
+            self.at(n - 1, "move back home", FREE)
+            home = self.robot.forward(np.asarray(cfg.home_joints_rad, float))
+            sols = self.robot.inverse(home, self.q_ref)
+            self.move_joints(self.q_ref.copy(), sols[0] if len(sols) else np.asarray(cfg.home_joints_rad), n - 1)
+        if self.progress is not None:
+            self.progress(1.0)
+        return self.rec.log(self.info(time.perf_counter() - t_wall))
+
+    def info(self, wall: float) -> dict[str, Any]:
+        cfg = self.cfg
+        out = {"backend": "mujoco", "timestep_s": cfg.timestep_s, "control_period_s": self.dt,
+               "tool_stiffness_n_m": cfg.tool_stiffness_n_m, "force_gain_m_s_n": cfg.force_gain_m_s_n,
+               "sim_time_s": self.t, "wall_time_s": wall,
+               "real_time_factor": self.t / wall if wall > 0 else math.inf,
+               "heightfield_cell_m": self.cell_m, "home_moves": cfg.home_joints_rad is not None}
+        if self.monitor is not None:
+            out["collisions"] = [c.to_json() for c in self.monitor.finish()]
+            out["collision_checks"] = self.monitor.checks
+            out["collision_time_s"] = round(self.monitor.time_s, 4)
+        return out
+
+    # ---------------------------------------------------------------- inverse kinematics
+
+    def ik(self, p: np.ndarray, r: np.ndarray, near: np.ndarray, wp: int, closed_form: bool = False) -> np.ndarray:
+        """Joints of the TCP pose (``p``, ``r``) nearest to ``near``.
+
+        The reference moves a fraction of a millimetre per control tick: Newton steps on the
+        DH Jacobian from the last solution converge in one or two iterations (about 20 times
+        cheaper than the closed form); the closed form when they do not (or ``closed_form``).
+
+        Raises
+        ------
+        UnreachableError
+            If the pose has no solution.
+        """
+        tcp2base = np.eye(4)
+        tcp2base[:3, :3], tcp2base[:3, 3] = r, p
+        target = tcp2base @ self.tcp2flange_inv
+        if not closed_form:
+            q = self._newton(target, near)
+            if q is not None:
+                return q
+        sols = self.robot.inverse(target, near)
+        if len(sols) == 0:
+            raise UnreachableError(f"execution: waypoint {wp} at {np.round(p, 4).tolist()} m is out of reach")
+        return sols[0]
+
+    def _newton(self, target: np.ndarray, near: np.ndarray) -> np.ndarray | None:
+        mj, model, kd, flange = self.m.mj, self.m.model, self.m.kin, self.m.flange
+        q = np.array(near, dtype=np.float64)
+        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        for it in range(4):
+            kd.qpos[:6] = q
+            mj.mj_kinematics(model, kd)
+            pe, re = kd.xpos[flange], kd.xmat[flange].reshape(3, 3)
+            err = np.r_[target[:3, 3] - pe, matrix_to_rotvec(target[:3, :3] @ re.T)]
+            if np.abs(err).max() < 1e-10 or it == 3:
+                break
+            mj.mj_comPos(model, kd)
+            mj.mj_jacBody(model, kd, jacp, jacr, flange)
+            try:
+                q = q + np.linalg.solve(np.vstack([jacp[:, :6], jacr[:, :6]]), err)
+            except np.linalg.LinAlgError:
+                break
+        return q if np.abs(err).max() < 1e-9 and np.abs(q - near).max() < 0.2 else None
 
 
 class MujocoBackend:
@@ -235,23 +460,24 @@ class MujocoBackend:
         The true workpiece (see :func:`~cadless.robot.execution.heightfield.heightfield_from_mesh`).
     cfg : MujocoConfig
     robot : DHRobot
-    joints_near_rad : (6,) float, radians
-        Preferred configuration for the first inverse-kinematics solution.
+    scene : ExecutionScene, optional
+        The reconstructed cell as collision geometry (:mod:`.scene`); with it every contact
+        other than the tool on the workpiece in a contact phase is reported
+        (:mod:`.collisions`). None: no collision check.
     """
 
     name = "mujoco"
 
     def __init__(self, heightfield: HeightField, cfg: MujocoConfig = MujocoConfig(), robot: DHRobot = UR5E,
-                 joints_near_rad: Any = ELBOW_UP_WRIST_DOWN_RAD) -> None:
+                 scene: ExecutionScene | None = None) -> None:
         self.heightfield = heightfield
         self.cfg = cfg.check()
         self.robot = robot
-        self.joints_near_rad = np.asarray(joints_near_rad, dtype=np.float64)
-
-    # ------------------------------------------------------------------ model
+        self.scene = scene
 
     def _model(self, tcp2flange: np.ndarray) -> tuple[Any, Any]:
-        import mujoco
+        """The physics model and its data, the heights loaded."""
+        import mujoco  # start-up: MuJoCo only where the execution runs
 
         model = mujoco.MjModel.from_xml_string(build_mjcf(tcp2flange, self.heightfield, self.cfg, self.robot))
         hf = self.heightfield
@@ -259,10 +485,8 @@ class MujocoBackend:
         model.hfield_data[:] = np.clip((hf.heights_m - hf.table_z_m) / elev, 0.0, 1.0).ravel()
         return model, mujoco.MjData(model)
 
-    # ------------------------------------------------------------------ execution
-
     def execute(self, trajectory: Trajectory, progress: Callable[[float], None] | None = None) -> ExecutionLog:
-        """Follow ``trajectory`` (see :class:`ExecutionBackend`).
+        """Follow ``trajectory`` (see :class:`ExecutionBackend`), the whole program.
 
         Parameters
         ----------
@@ -273,7 +497,8 @@ class MujocoBackend:
         Returns
         -------
         ExecutionLog
-            ``info`` holds ``sim_time_s``, ``wall_time_s`` and ``real_time_factor``.
+            ``info`` holds ``sim_time_s``, ``wall_time_s`` and ``real_time_factor``; with a
+            scene, ``collisions`` (:meth:`Collision.to_json` each) and ``collision_checks``.
 
         Raises
         ------
@@ -285,193 +510,10 @@ class MujocoBackend:
             waypoint: a trajectory more than that far below the true surface zeroes it
             in contact, as a real robot would.)
         """
-        import mujoco
-
-        cfg = self.cfg
-        traj = check_executable(trajectory)
-        model, data = self._model(traj.tcp2flange)
-        self._tcp2flange_inv = invert_transform(traj.tcp2flange)
-        # Kinematics of the reference joints (not the simulated ones), for the IK steps.
-        self._kin = (model, mujoco.MjData(model))
-        self._flange_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "flange")
-        tip_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "tip")
-        wp_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "workpiece")
-        tcp_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
-        sensor_adr = model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "ft_force")]
-        steps_per_tick = max(1, int(round(cfg.control_period_s / cfg.timestep_s)))
-        dt = steps_per_tick * cfg.timestep_s
-        rots = traj.rotations
-        pos = traj.positions_m
-        q_ref = self._ik(pos[0], rots[0], self.joints_near_rad, 0)
-        data.qpos[:6] = q_ref
-        data.ctrl[:6] = q_ref
-        mujoco.mj_forward(model, data)
-
-        legs = np.linalg.norm(np.diff(pos, axis=0), axis=1)
-        expected_s = float(np.sum(legs / traj.speed_m_s[1:])) + 1.0 + 2 * cfg.settle_s
-        rec: dict[str, list[Any]] = {k: [] for k in ("t", "p", "f", "sp", "fol", "s", "wp", "c")}
-        state = {"t": 0.0, "f_filt": 0.0, "bias": 0.0, "s": 0.0}
-        alpha = dt / (cfg.force_filter_s + dt)
-
-        def contact_now() -> bool:
-            for i in range(data.ncon):
-                g1, g2 = data.contact[i].geom1, data.contact[i].geom2
-                if (g1 == tip_geom and g2 == wp_geom) or (g2 == tip_geom and g1 == wp_geom):
-                    return True
-            return False
-
-        def tick(p_ref: np.ndarray, r_ref: np.ndarray, wp: int, setpoint: float, following: bool) -> float:
-            nonlocal q_ref
-            q_ref = self._ik(p_ref, r_ref, q_ref, wp)
-            data.ctrl[:6] = q_ref
-            touching = False
-            for _ in range(steps_per_tick):
-                mujoco.mj_step(model, data)
-                touching = touching or contact_now()
-            state["t"] += dt
-            raw = float(data.sensordata[sensor_adr + 2]) - state["bias"]
-            state["f_filt"] += alpha * (raw - state["f_filt"])
-            rec["t"].append(state["t"])
-            rec["p"].append(data.site_xpos[tcp_site].copy())
-            rec["f"].append(state["f_filt"])
-            rec["sp"].append(setpoint)
-            rec["fol"].append(following)
-            rec["s"].append(state["s"])
-            rec["wp"].append(wp)
-            rec["c"].append(touching)
-            if progress is not None and len(rec["t"]) % 500 == 0:
-                progress(min(0.99, state["t"] / expected_s))
-            return state["f_filt"]
-
-        def move_position(p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray, speed: float,
-                          wp: int) -> None:
-            n = max(1, int(math.ceil(np.linalg.norm(p1 - p0) / (speed * dt))))
-            for j in range(1, n + 1):
-                t = j / n
-                tick(p0 + t * (p1 - p0), _interp_rot(r0, r1, t), wp, 0.0, False)
-
-        def zero_sensor(p: np.ndarray, r: np.ndarray, wp: int) -> None:
-            vals = []
-            for _ in range(int(0.1 / dt)):
-                tick(p, r, wp, 0.0, False)
-                vals.append(float(data.sensordata[sensor_adr + 2]))
-            state["bias"] = float(np.mean(vals[len(vals) // 2:]))
-            state["f_filt"] = 0.0
-
-        # Settle at the first waypoint.
-        for _ in range(int(0.1 / dt)):
-            tick(pos[0], rots[0], 0, 0.0, False)
-        cur_p, cur_r = pos[0].copy(), rots[0].copy()
-        contact = traj.contact
-        i = 0
-        n = len(traj)
-        t_wall = time.perf_counter()
-        while i < n - 1:
-            if not (contact[i + 1]):
-                # Position move to the next waypoint (leaving force mode if in it).
-                move_position(cur_p, cur_r, pos[i + 1], rots[i + 1], float(traj.speed_m_s[i + 1]), i + 1)
-                cur_p, cur_r = pos[i + 1].copy(), rots[i + 1].copy()
-                i += 1
-                continue
-            # A contact pass starts at waypoint j = i + 1 (or i if i is itself contact).
-            j = i + 1 if not contact[i] else i
-            k = j
-            while k + 1 < n and contact[k + 1] and traj.segment[k + 1] == traj.segment[j]:
-                k += 1
-            z_j = rots[j][:, 2]
-            above = pos[j] - cfg.clearance_m * z_j
-            move_position(cur_p, cur_r, above, rots[j], min(cfg.approach_speed_m_s * 4, 0.05), j)
-            zero_sensor(above, rots[j], j)
-            self._pass(traj, j, k, tick, dt, state)
-            cur_p, cur_r = state["p_end"], rots[k].copy()
-            i = k
-        if progress is not None:
-            progress(1.0)
-        wall = time.perf_counter() - t_wall
-        sim_t = state["t"]
-        info = {"backend": self.name, "timestep_s": cfg.timestep_s, "control_period_s": dt,
-                "tool_stiffness_n_m": cfg.tool_stiffness_n_m, "force_gain_m_s_n": cfg.force_gain_m_s_n,
-                "sim_time_s": sim_t, "wall_time_s": wall,
-                "real_time_factor": sim_t / wall if wall > 0 else math.inf,
-                "heightfield_cell_m": self.heightfield.cell_m}
-        return ExecutionLog(np.asarray(rec["t"]), np.asarray(rec["p"]).reshape(-1, 3), np.asarray(rec["f"]),
-                            np.asarray(rec["sp"]), np.asarray(rec["fol"], dtype=bool), np.asarray(rec["s"]),
-                            np.asarray(rec["wp"], dtype=np.int64), info,
-                            contact=np.asarray(rec["c"], dtype=bool))
-
-    def _pass(self, traj: Trajectory, j: int, k: int, tick: Any, dt: float, state: dict[str, Any]) -> None:
-        """Force-mode touch-down at waypoint ``j``, then follow waypoints ``j..k``."""
-        cfg = self.cfg
-        pos, rots = traj.positions_m, traj.rotations
-        f_set = float(traj.force_n[j])
-        # Offset along tool z from the nominal waypoint (negative = above it).
-        z_off = -cfg.clearance_m
-        t0 = state["t"]
-        reached = None
-        while True:
-            f = tick(pos[j] + z_off * rots[j][:, 2], rots[j], j, f_set, False)
-            v = float(np.clip(cfg.force_gain_m_s_n * (f_set - f), -cfg.max_compliant_speed_m_s,
-                              cfg.approach_speed_m_s))
-            z_off += v * dt
-            if reached is None and f >= 0.9 * f_set:
-                reached = state["t"]
-            if reached is not None and state["t"] - reached >= cfg.settle_s:
-                break
-            if state["t"] - t0 > cfg.touch_timeout_s:
-                raise StageError(f"execution: no contact found below waypoint {j} within "
-                                 f"{cfg.touch_timeout_s:.0f} s ({cfg.approach_speed_m_s * 1e3:.0f} mm/s, "
-                                 f"{-z_off * 1e3:.1f} mm past it)")
-        for w in range(j, k):
-            seg = pos[w + 1] - pos[w]
-            length = float(np.linalg.norm(seg))
-            speed = float(traj.speed_m_s[w + 1])
-            steps = max(1, int(math.ceil(length / (speed * dt))))
-            s0 = state["s"]
-            for m in range(1, steps + 1):
-                t = m / steps
-                r = _interp_rot(rots[w], rots[w + 1], t)
-                f_set = float(traj.force_n[w] + t * (traj.force_n[w + 1] - traj.force_n[w]))
-                state["s"] = s0 + t * length
-                f = tick(pos[w] + t * seg + z_off * r[:, 2], r, w + 1, f_set, True)
-                v = float(np.clip(cfg.force_gain_m_s_n * (f_set - f), -cfg.max_compliant_speed_m_s,
-                                  cfg.max_compliant_speed_m_s))
-                z_off += v * dt
-        state["p_end"] = pos[k] + z_off * rots[k][:, 2]
-
-    def _ik(self, p: np.ndarray, r: np.ndarray, near: np.ndarray, wp: int) -> np.ndarray:
-        tcp2base = np.eye(4)
-        tcp2base[:3, :3], tcp2base[:3, 3] = r, p
-        target = tcp2base @ self._tcp2flange_inv
-        # The reference moves a fraction of a millimetre per control tick: Newton steps on the
-        # DH Jacobian from the last solution converge in one or two iterations (about 20 times
-        # cheaper than the closed form); fall back to the closed form if they do not.
-        import mujoco
-
-        model, kd = self._kin
-        q = np.array(near, dtype=np.float64)
-        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
-        for it in range(4):
-            kd.qpos[:6] = q
-            mujoco.mj_kinematics(model, kd)
-            pe, re = kd.xpos[self._flange_body], kd.xmat[self._flange_body].reshape(3, 3)
-            err = np.r_[target[:3, 3] - pe, matrix_to_rotvec(target[:3, :3] @ re.T)]
-            if np.abs(err).max() < 1e-10 or it == 3:
-                break
-            mujoco.mj_comPos(model, kd)
-            mujoco.mj_jacBody(model, kd, jacp, jacr, self._flange_body)
-            try:
-                q = q + np.linalg.solve(np.vstack([jacp[:, :6], jacr[:, :6]]), err)
-            except np.linalg.LinAlgError:
-                break
-        if np.abs(err).max() < 1e-9 and np.abs(q - near).max() < 0.2:
-            return q
-        sols = self.robot.inverse(target, near)
-        if len(sols) == 0:
-            raise UnreachableError(f"execution: waypoint {wp} at {np.round(p, 4).tolist()} m is out of reach")
-        return sols[0]
-
+        return _Execution(self, check_executable(trajectory), progress).run()
 
 
 def mujoco_backend(heightfield: HeightField, cfg: MujocoConfig | None = None, **kwargs: Any) -> MujocoBackend:
-    """Factory for the registry: ``get_backend("mujoco", heightfield=..., cfg=...)`` (None: the default config)."""
+    """Factory for the registry: ``get_backend("mujoco", heightfield=..., cfg=..., scene=...)``
+    (None: the default config)."""
     return MujocoBackend(heightfield, cfg or MujocoConfig(), **kwargs)

@@ -1,0 +1,141 @@
+"""The simulated execution against the reconstructed scene: every contact but the tool on the part is reported.
+
+Ground truth: a plate (the workpiece, 40 mm high) in two halves with a block 80 mm high
+standing between them; two passes, one on each half. A straight travel at 10 mm above
+the plate goes through the block; lifted over it, it does not.
+"""
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco", reason="mujoco is not installed (pip install mujoco)")
+
+from cadless.evaluate.force import collision_verdicts, force_kpis  # noqa: E402
+from cadless.robot.execution import get_backend  # noqa: E402
+from cadless.robot.execution.collisions import CollisionMonitor  # noqa: E402
+from cadless.robot.execution.heightfield import HeightField  # noqa: E402
+from cadless.robot.execution.mujoco_backend import MujocoConfig, trapezoid_fractions  # noqa: E402
+from cadless.robot.execution.scene import execution_scene  # noqa: E402
+from cadless.robot.frames import HOME_JOINTS_RAD  # noqa: E402
+from cadless.robot.kinematics import UR5E  # noqa: E402
+from cadless.trajectory import APPROACH, Trajectory  # noqa: E402
+from synthetic_scenes import zigzag_trajectory  # noqa: E402
+
+PLATE_Z, BLOCK_TOP, Y0, Y1 = 0.04, 0.08, -0.50, -0.44
+BLOCK_X = (-0.01, 0.01)
+
+
+def _grid(x0, x1, y0, y1, z, step=0.002):
+    gx, gy = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
+    return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
+
+
+def _plate_physics():
+    xs, ys = np.arange(-0.09, 0.0901, 0.001), np.arange(-0.51, -0.4299, 0.001)
+    return HeightField(np.full((len(ys), len(xs)), PLATE_Z), xs, ys, 0.0)
+
+
+def _scene(tcp2flange, block=True):
+    part = np.vstack([_grid(-0.08, -0.02, Y0, Y1, PLATE_Z), _grid(0.02, 0.08, Y0, Y1, PLATE_Z)])
+    other = _grid(*BLOCK_X, Y0, Y1, BLOCK_TOP) if block else np.zeros((0, 3))
+    return execution_scene(part, tcp2flange, scene_points_m=np.vstack([part, other]),
+                           table_plane=np.array([0.0, 0.0, 1.0, 0.0]))
+
+
+def _two_passes(lift_to_m=None):
+    """Pass A at x = -50 mm, pass B at x = +50 mm, the travel between them straight at
+    10 mm above the plate (or up to ``lift_to_m``, over, and down)."""
+    a = zigzag_trajectory([-0.05, -0.47, PLATE_Z], (0.01, 0.005), force_n=5.0)
+    b = zigzag_trajectory([0.05, -0.47, PLATE_Z], (0.01, 0.005), force_n=5.0, segment=1)
+    pb, rb = b.positions_m, b.rotations
+    extra_p, extra_r = np.zeros((0, 3)), np.zeros((0, 3, 3))
+    if lift_to_m is not None:   # up above the retract of A, over, above the approach of B
+        extra_p = np.array([[a.positions_m[-1, 0], a.positions_m[-1, 1], lift_to_m],
+                            [pb[0, 0], pb[0, 1], lift_to_m]])
+        extra_r = rb[:2]
+    k = len(extra_p)
+    speed_b = b.speed_m_s.copy()
+    speed_b[0] = 0.1                          # the travel at 100 mm/s
+    return Trajectory(np.vstack([a.positions_m, extra_p, pb]), np.vstack([a.rotations, extra_r, rb]),
+                      np.r_[a.speed_m_s, np.full(k, 0.1), speed_b], np.r_[a.force_n, np.zeros(k), b.force_n],
+                      np.r_[a.kind, np.full(k, APPROACH), b.kind], np.r_[a.segment, np.ones(k), b.segment],
+                      a.tcp2flange, labels=("A", "B")), len(a) + k
+
+
+def test_straight_travel_through_a_block_is_a_collision_naming_the_bodies():
+    traj, approach_b = _two_passes()
+    backend = get_backend("mujoco", heightfield=_plate_physics(), scene=_scene(traj.tcp2flange))
+    log = backend.execute(traj)
+    hits = log.info["collisions"]
+    assert hits, "the travel through the block was not reported"
+    assert {(h["body"], h["object"]) for h in hits} == {("tool", "scene")}
+    h = hits[0]
+    assert h["waypoint"] == approach_b and h["segment"] == 1 and h["label"] == "B" and h["phase"] == "free"
+    assert h["move"] == "approach/travel"
+    # Where: on the block (its footprint, within a height-map cell), below its top.
+    cell = backend.scene.other.cell_m
+    assert BLOCK_X[0] - cell <= h["position_m"][0] <= BLOCK_X[1] + cell
+    assert Y0 - cell <= h["position_m"][1] <= Y1 + cell and h["position_m"][2] <= BLOCK_TOP + cell
+    # The tool's 20 mm radius reaches the block's near side 30 mm before its axis does.
+    i = int(np.argmin(np.abs(log.time_s - h["time_s"])))
+    assert log.tcp_base_m[i, 0] == pytest.approx(BLOCK_X[0] - 0.020, abs=0.004)
+    # Depth: up to the 30 mm the tool lies below the block top (a height field gives it per cell).
+    assert 0.0005 < h["depth_m"] <= 0.031
+    # The passes themselves are clean and the force is held.
+    k = force_kpis(log)
+    assert abs(k["mean_n"] - 5.0) < 0.3 and k["max_n"] < 30.0
+    lines = collision_verdicts(hits)
+    assert len(lines) == len(hits) and "tool vs scene" in lines[0] and "segment 1 (B)" in lines[0]
+
+
+def test_the_same_travel_lifted_over_the_block_is_clear():
+    traj, _ = _two_passes(lift_to_m=BLOCK_TOP + 0.02)
+    log = get_backend("mujoco", heightfield=_plate_physics(), scene=_scene(traj.tcp2flange)).execute(traj)
+    assert log.info["collisions"] == []
+    assert log.info["collision_checks"] > 100
+    assert abs(force_kpis(log)["mean_n"] - 5.0) < 0.3
+
+
+def test_travel_below_the_plate_top_hits_the_workpiece_and_the_true_surface():
+    """Travel with the TCP 5 mm into the plate: the tool against the workpiece outside a
+    contact phase, and the simulated tip against the true surface."""
+    traj, approach_b = _two_passes()
+    p = traj.positions_m.copy()
+    p[approach_b - 1, 2] = p[approach_b, 2] = PLATE_Z - 0.005   # the retract of A, the approach of B
+    low = Trajectory(p, traj.rotations, traj.speed_m_s, traj.force_n, traj.kind, traj.segment, traj.tcp2flange,
+                     labels=traj.labels)
+    cfg = MujocoConfig(home_joints_rad=None)
+    log = get_backend("mujoco", heightfield=_plate_physics(), cfg=cfg,
+                      scene=_scene(traj.tcp2flange, block=False)).execute(low)
+    pairs = {(h["body"], h["object"]) for h in log.info["collisions"]}
+    assert ("tool", "workpiece") in pairs and ("tool tip", "true workpiece") in pairs
+    assert all(h["phase"] == "free" for h in log.info["collisions"])
+
+
+def test_collision_model_matches_the_kinematics_and_sees_the_table():
+    """The collision model's flange is DH forward kinematics; the tool pushed 10 mm into the
+    table is a tool-table contact 10 mm deep, lifted 10 mm above it none."""
+    traj, _ = _two_passes()
+    mon = CollisionMonitor(_scene(traj.tcp2flange, block=False), traj.tcp2flange)
+    q = np.array(HOME_JOINTS_RAD) + 0.1
+    mon.data.qpos[:6] = q
+    mujoco.mj_kinematics(mon.model, mon.data)
+    flange = mujoco.mj_name2id(mon.model, mujoco.mjtObj.mjOBJ_BODY, "flange")
+    np.testing.assert_allclose(mon.data.xpos[flange], UR5E.forward(q)[:3, 3], atol=1e-9)
+    for tcp_z, depth in ((-0.010, 0.010), (0.010, None)):
+        tcp2base = np.eye(4)
+        tcp2base[:3, :3], tcp2base[:3, 3] = np.diag([1.0, -1.0, -1.0]), [0.15, -0.35, tcp_z]
+        sols = UR5E.inverse(tcp2base @ np.linalg.inv(traj.tcp2flange), np.array(HOME_JOINTS_RAD))
+        found = mon.contacts(sols[0], tool_may_touch_part=False)
+        if depth is None:
+            assert found == {}
+        else:
+            assert set(found) == {("tool", "table")}
+            assert found[("tool", "table")][0] == pytest.approx(depth, abs=3e-4)   # the prism: 0.17 mm out
+
+
+def test_movej_profile_is_a_trapezoid():
+    f = trapezoid_fractions(1.0, 0.5, 0.8, 0.002)
+    assert f[-1] == pytest.approx(1.0) and np.all(np.diff(f) >= -1e-12)
+    assert len(f) * 0.002 == pytest.approx(1.0 / 0.5 + 0.5 / 0.8, abs=0.004)   # D/v + v/a
+    assert np.diff(f).max() / 0.002 == pytest.approx(0.5, rel=0.01)
