@@ -35,9 +35,7 @@ LAYERS: dict[str, int] = {
 APP_LAYER = 7
 
 #: Functions over 80 lines today, with their length: split them (then drop the entry).
-KNOWN_LONG = {
-    "robot/execution/mujoco_backend.py:execute": 137,      # issue 14 (helper collide): controller/recorder
-}
+KNOWN_LONG: dict[str, int] = {}
 MAX_FUNCTION_LINES = 80
 
 

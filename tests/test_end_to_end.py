@@ -39,8 +39,16 @@ def test_simulate_run_evaluate(small_scan, tmp_path, capsys):
     # Robot poses of the d415 preset: 0.3 mm / 0.05 deg hand-eye error, 0.1 mm robot noise.
     pa = json.loads((out / "metrics.json").read_text())["pose_accuracy"]
     assert pa["frames"] == 5 and 0.0001 < pa["ate_m"]["rmse"] < 0.0015
+    # The whole default program (home, approach, pass, retract, home) against the
+    # reconstructed scene in MuJoCo: no collision, every force within the limits.
+    m = json.loads((out / "metrics.json").read_text())
+    ex = m["execution"]
+    assert ex["collisions"] == [] and ex["collision_checks"] > 500 and ex["home_moves"]
+    assert ex["scene"]["table"] and ex["scene"]["camera"] and ex["scene"]["workpiece"] is not None
+    assert m["force"]["verdict"]["ok"] and all(r["max_n"] < 30.0 for r in m["force"]["runs"])
     text = capsys.readouterr().out
     assert "workpiece -> CAD" in text and "camera poses (5 frames): ATE" in text
+    assert "0 collision(s) with the reconstructed scene" in text
 
 
 def test_saved_config_reproduces_the_run(small_scan, tmp_path):

@@ -287,7 +287,9 @@ def _evaluate_parser(sub: Any) -> None:
         "Fill metrics.json accuracy: distance of the workpiece to the true surface (--truth) or a CAD model "
         "(--cad), coverage and a histogram. With --truth also the camera poses' error (ATE/RPE), the touch-stop "
         "height error of every contact waypoint, and the program executed force-controlled in MuJoCo at 2, 5 "
-        "and 10 N (15-80 s; a progress bar on a terminal). Rewrites report.html (docs/evaluation.md)."))
+        "and 10 N (15-80 s; a progress bar on a terminal), the run at the job's own setpoint as the whole program "
+        "(home, travel) against the reconstructed scene: a collision, a peak force above limits.max_force_n or a "
+        "force outside +-50 %% of the setpoint exits 1. Rewrites report.html (docs/evaluation.md)."))
     e.add_argument("out", metavar="OUT", help="a run folder")
     g = e.add_mutually_exclusive_group(required=True)
     g.add_argument("--truth", metavar="SCAN/truth", help="the simulator's truth folder (required: one of --truth, --cad)")
@@ -306,7 +308,8 @@ def _evaluate_parser(sub: Any) -> None:
                    help="skip the force-controlled execution in MuJoCo (touch-stop only)")
     e.add_argument("--warn-only", action="store_true",
                    help="report a failed verdict (peak force above limits.max_force_n, force outside +-50 %% of "
-                        "the setpoint) as a warning and exit 0 (default: exit 1)")
+                        "the setpoint, a collision in the simulated execution) as a warning and exit 0 "
+                        "(default: exit 1)")
     e.set_defaults(func=_cmd_evaluate)
 
 
@@ -563,9 +566,10 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
         from cadless.evaluate.force import evaluate_trajectory_output
         from cadless.progress import progress_callback
 
+        max_force_n, tool = _job_limits(out)
         with progress_callback("force simulation") as cb:
             res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb,
-                                             max_force_n=_job_max_force_n(out))
+                                             max_force_n=max_force_n, tool=tool)
         ta = res["trajectory_accuracy"]["abs_error_m"]
         print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
               f"max {ta['max'] * 1e3:.3f} mm")
@@ -574,18 +578,26 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
                   f"{r['max_n']:.1f} N, outside +-50 % {100 * r.get('outside_band_fraction', 0):.1f} %, contact lost "
                   f"{100 * r['contact_lost_path_fraction']:.1f} % of the path "
                   f"({r['execution']['real_time_factor']:.1f}x real time)")
+        ex = res.get("execution")
+        if ex:
+            print(f"execution (whole program, {ex['sim_time_s']:.1f} s simulated at {ex['setpoint_n']:g} N): "
+                  f"{len(ex['collisions'])} collision(s) with the reconstructed scene "
+                  f"({ex['collision_checks']} MuJoCo collision checks, {ex['collision_time_s']:.2f} s)")
     print(f"report: {write_report(out, truth_dir=truth)}")
     return res
 
 
-def _job_max_force_n(out: Path) -> float | None:
-    """The run's ``limits.max_force_n`` (its ``config.yaml``), or None (the default limit)."""
+def _job_limits(out: Path) -> tuple[float | None, Any]:
+    """The run's ``limits.max_force_n`` and ``tool:`` cylinder (its ``config.yaml``), or
+    (None, None): the defaults."""
     from cadless.config import load_run_config
+    from cadless.robot.cellmodel import ToolGeometry
 
     try:
-        return float(load_run_config(out / "config.yaml").job.plan_job().limits.max_force_n)
+        job = load_run_config(out / "config.yaml").job.plan_job()
     except (InputError, OSError):
-        return None
+        return None, None
+    return float(job.limits.max_force_n), ToolGeometry(job.tool.radius_m, job.tool.length_m)
 
 
 def _accuracy_line(acc: dict[str, Any]) -> str:

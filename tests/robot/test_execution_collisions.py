@@ -139,3 +139,46 @@ def test_movej_profile_is_a_trapezoid():
     assert f[-1] == pytest.approx(1.0) and np.all(np.diff(f) >= -1e-12)
     assert len(f) * 0.002 == pytest.approx(1.0 / 0.5 + 0.5 / 0.8, abs=0.004)   # D/v + v/a
     assert np.diff(f).max() / 0.002 == pytest.approx(0.5, rel=0.01)
+
+
+def _run_folder(tmp_path, traj):
+    """A run folder of the plate-and-block cell: workpiece.ply, model.ply, metrics.json
+    (table plane), trajectory.json; and the true plate as an STL."""
+    import json
+
+    import open3d as o3d
+
+    from cadless import o3d_adapter
+    from cadless.surface import PointSet
+    from cadless.trajectory import write_trajectory
+
+    part = np.vstack([_grid(-0.08, -0.02, Y0, Y1, PLATE_Z), _grid(0.02, 0.08, Y0, Y1, PLATE_Z)])
+    model = np.vstack([part, _grid(*BLOCK_X, Y0, Y1, BLOCK_TOP), _grid(-0.15, 0.15, -0.6, -0.35, 0.0, 0.005)])
+    for name, pts in (("workpiece.ply", part), ("model.ply", model)):
+        o3d_adapter.write_points(tmp_path / name, PointSet(pts, np.tile([0, 0, 1.0], (len(pts), 1)),
+                                                           np.full((len(pts), 3), 0.5)))
+    (tmp_path / "metrics.json").write_text(json.dumps({"format": "cadless-metrics", "version": 1,
+                                                       "table_plane": {"normal": [0, 0, 1], "offset_m": 0.0}}))
+    write_trajectory(tmp_path / "trajectory.json", traj)
+    box = o3d.geometry.TriangleMesh.create_box(0.18, Y1 - Y0 + 0.02, PLATE_Z).translate((-0.09, Y0 - 0.01, 0.0))
+    box.compute_vertex_normals()
+    o3d.io.write_triangle_mesh(str(tmp_path / "plate.stl"), box)
+    return tmp_path
+
+
+def test_evaluate_fails_the_verdict_on_a_collision_and_passes_the_lifted_program(tmp_path):
+    from cadless.evaluate.force import evaluate_force_output
+
+    for lift, name in ((None, "straight"), (BLOCK_TOP + 0.02, "lifted")):
+        out = tmp_path / name
+        out.mkdir()
+        traj, _ = _two_passes(lift)
+        _run_folder(out, traj)
+        rep, _ = evaluate_force_output(out, out / "plate.stl", 0.0, setpoints_n=[5.0], max_force_n=30.0)
+        ex, verdict = rep["execution"], rep["verdict"]
+        assert ex["scene"]["other"] is not None and ex["scene"]["table"] and ex["collision_checks"] > 100
+        if lift is None:
+            assert not verdict["ok"] and any(p.startswith("collision: tool vs scene") for p in verdict["problems"])
+            assert {(c["body"], c["object"]) for c in ex["collisions"]} == {("tool", "scene")}
+        else:
+            assert verdict["ok"] and ex["collisions"] == [] and rep["runs"][0]["max_n"] < 30.0

@@ -221,15 +221,14 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     progress : callable, optional
         Called with the fraction done.
     heightfield_cell_m : float, metres
-        Grid of the workpiece heightfield (contact cost grows with the cells under the tip:
-        0.5 mm is about 1.5 times slower than 1 mm).
+        Grid of the workpiece heightfield (0.5 mm: about 1.5 times slower than 1 mm).
     max_force_n : float, newtons, optional
         The job's ``limits.max_force_n`` for the verdicts (default: the default limit).
     tool : ToolGeometry, optional
         The job's ``tool:`` cylinder (default: the default tool).
     collisions : bool
-        Check the collisions of the run nearest the program's own setpoint
-        (:func:`cadless.robot.execution.scene.scene_from_run`).
+        Check the collisions of the run nearest the program's own setpoint (the scene:
+        :func:`cadless.robot.execution.scene.scene_from_run`).
 
     Returns
     -------
@@ -245,8 +244,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
         If the trajectory or STL is missing or invalid, or has no contact waypoint.
     """
     from cadless.evaluate.distance import load_cad  # start-up: CAD readers, Open3D registration
-    from cadless.robot.execution import check_executable, get_backend  # start-up: execution backends (MuJoCo)
-    from cadless.robot.execution.heightfield import heightfield_from_mesh  # start-up: with the backend
+    from cadless.robot.execution import check_executable, get_backend  # start-up: execution backends
+    from cadless.robot.execution.heightfield import heightfield_from_mesh  # start-up: Open3D ray casting
     from cadless.robot.execution.scene import scene_from_run  # start-up: Open3D's PLY reader
 
     traj = check_executable(read_trajectory(Path(out_dir) / "trajectory.json"), str(Path(out_dir) / "trajectory.json"))
@@ -259,9 +258,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
     scene = scene_from_run(out_dir, traj.tcp2flange, tool or ToolGeometry()) if collisions else None
-    checked = None if scene is None else \
-        (get_backend(backend_name, heightfield=hf, cfg=backend_cfg, scene=scene),
-         float(min(setpoints_n, key=lambda f: abs(float(f) - own))))
+    checked = None if scene is None else (get_backend(backend_name, heightfield=hf, cfg=backend_cfg, scene=scene),
+                                          float(min(setpoints_n, key=lambda f: abs(float(f) - own))))
     runs = force_sweep(backend, traj, setpoints_n, progress=progress, checked=checked)
     execution = None if checked is None else _execution_report(runs, checked[1], scene)
     max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
@@ -279,10 +277,14 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     return report, curves
 
 
-def _execution_report(runs: list[tuple[dict[str, Any], Any]], setpoint_n: float, scene: Any) -> dict[str, Any]:
-    """``metrics.json`` ``execution``: the collisions of the checked run and how they were looked for."""
-    lg = next(lg for k, lg in runs if "collision_checks" in lg.info)
-    info = lg.info
+def _execution_report(runs: list[tuple[dict[str, Any], Any]], setpoint_n: float, scene: Any
+                      ) -> dict[str, Any] | None:
+    """``metrics.json`` ``execution``: the collisions of the checked run and how they were looked
+    for (None if the backend checked none: one that ignores the scene)."""
+    checked = [lg for _, lg in runs if "collision_checks" in lg.info]
+    if not checked:
+        return None
+    info = checked[0].info
     return {"collisions": info.get("collisions", []), "setpoint_n": setpoint_n,
             "collision_checks": info["collision_checks"], "collision_time_s": info.get("collision_time_s"),
             "sim_time_s": round(float(info["sim_time_s"]), 3), "home_moves": info.get("home_moves"),

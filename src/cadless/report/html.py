@@ -211,6 +211,7 @@ def build_report(metrics: dict[str, Any], *, model_points: np.ndarray | None = N
         parts += _touch_section(ta, ev["touch"])
     if fo and ev.get("force"):
         parts += _force_section(fo, ev["force"])
+    parts += _collision_section(metrics.get("execution"))
     parts += _tail(metrics.get("timings_s", {}), config_text)
     return "".join(parts)
 
@@ -365,6 +366,24 @@ def _force_section(fo: dict[str, Any], fcur: dict[str, Any]) -> list[str]:
         parts.append(f"<p class='note'>Verdict: every run stays within the force limit ({verdict.get('max_force_n')} N) "
                      "and within +-50 % of its setpoint after touch-down.</p>")
     return parts
+
+
+def _collision_section(ex: dict[str, Any] | None) -> list[str]:
+    """The collisions of the simulated execution with the reconstructed scene (``metrics.json`` ``execution``)."""
+    if not isinstance(ex, dict) or not isinstance(ex.get("collisions"), list):
+        return []
+    hits = ex["collisions"]
+    parts = ["<h2>Collisions in the simulated execution</h2>",
+             f"<p class='note'>{html.escape(str(ex.get('definition', '')))} {ex.get('collision_checks', 0)} checks "
+             f"over {ex.get('sim_time_s', 0):.1f} s simulated at {ex.get('setpoint_n', 0):g} N.</p>"]
+    if not hits:
+        return parts + ["<p class='note'>Verdict: no collision.</p>"]
+    parts.append(f"<p class='warn'><b>FAILED:</b> {len(hits)} collision(s).</p>")
+    rows = [[f"{c['time_s']:.2f}-{c['end_s']:.2f}", c["body"], c["object"],
+             f"{c['segment']} {c.get('label') or ''}", c["move"], c["waypoint"],
+             f"{c['depth_m'] * 1e3:.1f}", ", ".join(f"{v * 1e3:.1f}" for v in c["position_m"])] for c in hits[:200]]
+    return parts + [_table(["time (s)", "body", "object", "segment", "move", "waypoint", "depth (mm)",
+                            "where (mm, base)"], rows)]
 
 
 def _tail(timings: dict[str, float], config_text: str) -> list[str]:

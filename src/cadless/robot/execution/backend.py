@@ -126,7 +126,10 @@ def check_executable(trajectory: Trajectory, where: str = "trajectory") -> Traje
 
 
 #: Builds a backend; keyword arguments: ``heightfield`` (the simulated workpiece, for a
-#: simulator) and ``cfg`` (the backend's own configuration, None for its default).
+#: simulator), ``cfg`` (the backend's own configuration, None for its default) and, for
+#: the run that checks collisions, ``scene`` (an
+#: :class:`~cadless.robot.execution.scene.ExecutionScene`; a backend that does not check
+#: collisions ignores it and leaves ``collision_checks`` out of its log's ``info``).
 BackendFactory = Callable[..., ExecutionBackend]
 #: Backends by name: a factory, or the ``"module:function"`` path of one.
 BACKENDS: dict[str, BackendFactory | str] = {
