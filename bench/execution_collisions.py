@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -58,8 +59,11 @@ def _case(run: Path, truth: Path, mode: str, work: Path) -> dict:
     try:
         res = replan(run, load_job(job), overwrite=True)
     except CadlessError as exc:
-        row["plan"] = "refused: " + " ".join(str(exc).split())[:110]
-        return _unchecked(run, truth, load_job(job), row, work / f"raw_{mode}")
+        msg = " ".join(str(exc).split())
+        row["plan"] = "refused: " + msg[:110]
+        found = re.search(r"brings the (\S+) within .* of the (\S+)", msg)
+        row["checker_pair"] = f"{found[1]}-{found[2]}" if found else None
+        return _unchecked(run, truth, load_job(job), row, work / f"raw_{run.name}_{mode}")
     mo = res.info.get("motion", {})
     row.update(plan="ok", segments=res.info["segments"], waypoints=res.info["waypoints"],
                free_mm=1e3 * mo.get("min_free_clearance_m", float("nan")),
@@ -93,7 +97,7 @@ def _execute(run: Path, truth: Path, row: dict) -> dict:
         return row
     ex, k = rep["execution"], rep["runs"][0]
     row.update(mujoco="ok", collisions=len(ex["collisions"]),
-               pairs=sorted({f"{c['body']}-{c['object']}" for c in ex["collisions"]})[:4],
+               pairs=sorted({f"{c['body']}-{c['object']}" for c in ex["collisions"]}),
                peak_n=k["max_n"], outside=100 * k["outside_band_fraction"], sim_s=ex["sim_time_s"],
                checks=ex["collision_checks"], check_s=ex["collision_time_s"], wall_s=time.perf_counter() - t0)
     return row
@@ -107,7 +111,10 @@ def _line(part: str, r: dict) -> str:
                 f"{r['contact_mm']:.1f} |")
     if r.get("mujoco") != "ok":
         return head + f" {r.get('mujoco')} | | | |"
-    return head + (f" {r['collisions']} {', '.join(r['pairs'])} | {r['peak_n']:.1f} N / {r['outside']:.1f} % | "
+    agree = ""
+    if r.get("checker_pair"):
+        agree = " (the checker's pair found)" if r["checker_pair"] in r["pairs"] else " (not the checker's pair)"
+    return head + (f" {r['collisions']}: {', '.join(r['pairs'])}{agree} | {r['peak_n']:.1f} N / {r['outside']:.1f} % | "
                    f"{r['sim_s']:.0f} s, {r['checks']} checks in {r['check_s']:.2f} s | {r['wall_s']:.0f} s |")
 
 
@@ -125,7 +132,10 @@ def run(parts: list[str], modes: list[str], work: Path, scale: float, views: int
             print(lines[-1], flush=True)
             continue
         for mode in modes:
-            lines.append(_line(part, _case(out, scan / "truth", mode, work)))
+            row = _case(out, scan / "truth", mode, work)
+            with open(work / "rows.jsonl", "a") as f:
+                f.write(json.dumps({"part": part, **row}) + "\n")
+            lines.append(_line(part, row))
             print(lines[-1], flush=True)
     return lines
 

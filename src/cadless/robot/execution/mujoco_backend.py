@@ -1,25 +1,34 @@
-"""The simulated robot: a UR5e in MuJoCo following a trajectory in force mode along tool z.
+"""The simulated robot: a UR5e in MuJoCo running a whole program, in force mode along tool z on the passes.
 
-The model (:func:`build_mjcf`): the six links built from the DH table of
-:mod:`cadless.robot.kinematics` (link ``i`` rotates about the previous DH frame's z axis;
-the next link sits at ``Tz(d_i) Tx(a_i) Rx(alpha_i)``), so the flange of the model is the
-flange of :meth:`DHRobot.forward`. The joints are stiff position servos (a UR arm is
-position controlled) with gravity compensation. At the flange a force sensor (the e-Series
+The physics model (:func:`.mjcf.build_mjcf`): the six links built from the DH table of
+:mod:`cadless.robot.kinematics`, so the flange of the model is the flange of
+:meth:`DHRobot.forward`. The joints are stiff position servos (a UR arm is position
+controlled) with gravity compensation. At the flange a force sensor (the e-Series
 built-in F/T sensor) carries the tool: a housing and a tip on a slide joint along tool z
 with a spring of a few kN/m (the compliant pad; a rigid tip on a stiff arm chatters), its
 sphere touching at the TCP of ``tcp2flange``. The workpiece is a heightfield ray-cast
 from the true CAD (a mesh would collide as its convex hull).
 
-The controller (:class:`MujocoBackend`) behaves like UR ``force_mode`` with one compliant
-axis (tool z): on the other axes the TCP follows the waypoints at their speed; along tool
-z an admittance law moves the TCP at ``gain * (F_set - F_measured)``, limited to
-``max_compliant_speed_m_s``, on top of the waypoint height (the papers: the force loop
-"adjusts the z-axis value for each point of the trajectory"). Before each contact pass the
-sensor is zeroed in free air (``zero_ftsensor()``), the tool moves in position mode to a
-clearance above the first contact waypoint and comes down in force mode at no more than
-``approach_speed_m_s``; after the pass it leaves force mode and moves to the next
-(non-contact) waypoint. Inverse kinematics is the closed form of
-:meth:`DHRobot.inverse`, nearest to the current joints, at the 500 Hz control rate.
+The program (:class:`_Execution`), as the generated URScript runs it: a ``movej`` from the
+safe home to the first waypoint's solution nearest it, a ``movel`` (positions linear,
+orientation slerped) to every approach, travel and retract waypoint, each contact pass
+in force mode, and a ``movej`` back to the home pose. The controller behaves like UR
+``force_mode`` with one compliant axis (tool z): on the other axes the TCP follows the
+waypoints at their speed; along tool z an admittance law moves the TCP at
+``gain * (F_set - F_measured)``, limited to ``max_compliant_speed_m_s``, on top of the
+waypoint height (the papers: the force loop "adjusts the z-axis value for each point of
+the trajectory"). Before each contact pass the sensor is zeroed in free air
+(``zero_ftsensor()``), the tool moves in position mode to a clearance above the first
+contact waypoint and comes down in force mode at no more than ``approach_speed_m_s``;
+after the pass it leaves force mode and moves to the next (non-contact) waypoint.
+Inverse kinematics: Newton steps from the last solution at the 500 Hz control rate, the
+closed form of :meth:`DHRobot.inverse` as fallback.
+
+One execution is three objects with one job each: :class:`_Model` (the MuJoCo model and
+its ids), :class:`_Execution` (the controller: ticks, moves, touch-down, following) and
+:class:`_Recorder` (the samples that become the :class:`ExecutionLog`); with a scene, a
+:class:`~cadless.robot.execution.collisions.CollisionMonitor` checks every tick's joints
+against the reconstructed cell.
 """
 
 from __future__ import annotations
@@ -346,10 +355,8 @@ class _Execution:
     def start(self) -> tuple[np.ndarray, np.ndarray]:
         """From home (``movej`` to the first waypoint's solution nearest it) or at the first waypoint."""
         pos, rots, home = self.traj.positions_m, self.traj.rotations, self.cfg.home_joints_rad
-        if home is None:
-            q0 = self.ik(pos[0], rots[0], np.asarray(self.cfg.joints_near_rad, float), 0)
-        else:
-            q0 = self.ik(pos[0], rots[0], np.asarray(home, float), 0, closed_form=True)
+        near = np.asarray(self.cfg.joints_near_rad if home is None else home, float)
+        q0 = self.ik(pos[0], rots[0], near, 0, closed_form=True)
         d = self.m.data
         d.qpos[:6] = d.ctrl[:6] = self.q_ref = q0 if home is None else np.asarray(home, float)
         self.m.mj.mj_forward(self.m.model, d)
