@@ -182,3 +182,18 @@ def test_evaluate_fails_the_verdict_on_a_collision_and_passes_the_lifted_program
             assert {(c["body"], c["object"]) for c in ex["collisions"]} == {("tool", "scene")}
         else:
             assert verdict["ok"] and ex["collisions"] == [] and rep["runs"][0]["max_n"] < 30.0
+
+
+def test_report_lists_the_collisions():
+    from cadless.report.html import _collision_section
+
+    hit = {"time_s": 1.5, "end_s": 2.0, "body": "camera", "object": "table", "depth_m": 0.004,
+           "position_m": [0.1, -0.4, 0.0], "waypoint": 7, "segment": 1, "label": "face front",
+           "move": "approach/travel", "phase": "free"}
+    page = "".join(_collision_section({"collisions": [hit], "collision_checks": 10, "sim_time_s": 3.0,
+                                       "setpoint_n": 10.0, "definition": "d"}))
+    assert "FAILED" in page and "camera" in page and "face front" in page and "4.0" in page
+    clean = "".join(_collision_section({"collisions": [], "collision_checks": 10, "sim_time_s": 3.0,
+                                        "setpoint_n": 10.0}))
+    assert "no collision" in clean and "FAILED" not in clean
+    assert _collision_section(None) == []

@@ -1,5 +1,6 @@
 """MJCF of the simulated cell: the physics model (arm, compliant tool, sensor, true workpiece)
-and the collision model (arm capsules, tool, camera, reconstructed scene).
+and the collision model (arm capsules, tool, camera, reconstructed scene), and the
+simulation's settings (:class:`MujocoConfig`).
 
 Both chains are built from the DH table of :mod:`cadless.robot.kinematics` (link ``i``
 rotates about the previous DH frame's z axis; the next link sits at
@@ -19,17 +20,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cadless.errors import InputError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.cellmodel import CAMERA_HALF_SIZE_M, UR5E_CAPSULES
 from cadless.robot.execution.heightfield import HeightField
+from cadless.robot.frames import HOME_JOINTS_RAD
 from cadless.robot.kinematics import UR5E, DHRobot
 
 if TYPE_CHECKING:
-    from cadless.robot.execution.mujoco_backend import MujocoConfig
     from cadless.robot.execution.scene import ExecutionScene
 
 #: UR5e link masses (kg), Universal Robots' published dynamics parameters.
@@ -38,6 +41,100 @@ UR5E_LINK_MASSES_KG = (3.761, 8.058, 2.846, 1.37, 1.3, 0.365)
 PART_BIT, SCENE_BIT = 4, 2
 #: Robot geoms touch both.
 ROBOT_BITS = PART_BIT | SCENE_BIT
+
+
+#: A joint configuration with the elbow up and the wrist pointing down (IK preference).
+ELBOW_UP_WRIST_DOWN_RAD = (-math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+
+
+@dataclass(frozen=True)
+class MujocoConfig:
+    """Simulation and controller settings (SI units).
+
+    Attributes
+    ----------
+    timestep_s : float, seconds
+        Physics step.
+    control_period_s : float, seconds
+        Controller period (the UR controller runs at 500 Hz).
+    tool_stiffness_n_m : float, newtons per metre
+        Spring of the compliant tool along tool z.
+    tool_damping_ratio : float
+    tool_mass_kg : float
+        Moving mass of the tool tip (plus ``tool_armature_kg`` of reflected mass).
+    tool_armature_kg : float
+    tool_travel_m : float, metres
+        Compression the tool allows before it bottoms out.
+    tip_radius_m : float, metres
+    friction : float
+        Sliding friction coefficient of the tip on the workpiece (MuJoCo combines as max).
+    contact_timeconst_s : float, seconds
+        MuJoCo ``solref`` time constant of the tip-workpiece contact (its softness; a
+        stiffer contact makes the tip chatter on the heightfield's cells).
+    force_gain_m_s_n : float, metres per second per newton
+        Admittance gain along tool z (UR: damping / gain scaling).
+    max_compliant_speed_m_s : float, metres per second
+        Speed limit along the compliant axis (force_mode ``limits``).
+    approach_speed_m_s : float, metres per second
+        Speed limit while coming down onto the surface (<= 10 mm/s).
+    clearance_m : float, metres
+        Height above the first contact waypoint where force mode starts.
+    settle_s : float, seconds
+        Time held at the first contact point once the force is reached, before moving.
+    touch_timeout_s : float, seconds
+        Give up if no contact is found within this time of coming down.
+    force_filter_s : float, seconds
+        Time constant of the first-order filter on the measured force.
+    joint_kp : float, newton-metres per radian
+    joint_kv : float, newton-metre-seconds per radian
+    contact_lost_n : float, newtons
+        For real robots: force below which contact counts as lost (the simulation also
+        knows it physically).
+    home_joints_rad : (6,) float, radians, or None
+        The safe home the program starts and ends at (``movej``, as the generated
+        URScript); the first waypoint is reached at its solution nearest the home. None:
+        start at the first waypoint (solution nearest ``joints_near_rad``), no home moves.
+    joints_near_rad : (6,) float, radians
+        Preferred first configuration without a home.
+    joint_speed_rad_s, joint_accel_rad_s2 : float
+        Speed and acceleration of the ``movej`` moves (the program's, ``URScriptConfig``).
+    """
+
+    timestep_s: float = 0.001
+    control_period_s: float = 0.002
+    tool_stiffness_n_m: float = 3000.0
+    tool_damping_ratio: float = 0.7
+    tool_mass_kg: float = 0.05
+    tool_armature_kg: float = 0.2
+    tool_travel_m: float = 0.015
+    tip_radius_m: float = 0.005
+    friction: float = 0.2
+    contact_timeconst_s: float = 0.02
+    force_gain_m_s_n: float = 0.004
+    max_compliant_speed_m_s: float = 0.02
+    approach_speed_m_s: float = 0.005
+    clearance_m: float = 0.005
+    settle_s: float = 0.3
+    touch_timeout_s: float = 10.0
+    force_filter_s: float = 0.004
+    joint_kp: float = 20000.0
+    joint_kv: float = 400.0
+    contact_lost_n: float = 0.2
+    home_joints_rad: tuple[float, ...] | None = HOME_JOINTS_RAD
+    joints_near_rad: tuple[float, ...] = ELBOW_UP_WRIST_DOWN_RAD
+    joint_speed_rad_s: float = 0.5
+    joint_accel_rad_s2: float = 0.8
+
+    def check(self) -> MujocoConfig:
+        """Return self or raise :class:`InputError` for a non-positive setting."""
+        for name in ("timestep_s", "control_period_s", "tool_stiffness_n_m", "tool_mass_kg", "tip_radius_m",
+                     "force_gain_m_s_n", "max_compliant_speed_m_s", "approach_speed_m_s", "joint_kp",
+                     "joint_speed_rad_s", "joint_accel_rad_s2"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"MujocoConfig.{name}: expected > 0, got {getattr(self, name)}")
+        if self.control_period_s < self.timestep_s:
+            raise InputError("MujocoConfig: control_period_s must be >= timestep_s")
+        return self
 
 
 def quat(rot: np.ndarray) -> str:
@@ -85,7 +182,7 @@ def arm_chain(robot: DHRobot, link_lines: Callable[[int, str], list[str]],
     return lines
 
 
-def build_mjcf(tcp2flange: np.ndarray, heightfield: HeightField, cfg: MujocoConfig | None = None,
+def build_mjcf(tcp2flange: np.ndarray, heightfield: HeightField, cfg: MujocoConfig = MujocoConfig(),
                robot: DHRobot = UR5E) -> str:
     """The MJCF physics model of the cell: arm from the DH table, compliant tool, F/T sensor, workpiece.
 
@@ -95,8 +192,7 @@ def build_mjcf(tcp2flange: np.ndarray, heightfield: HeightField, cfg: MujocoConf
         TCP in the flange frame (from ``trajectory.json``).
     heightfield : HeightField
         The true workpiece and table, base frame.
-    cfg : MujocoConfig, optional
-        Default: ``MujocoConfig()``.
+    cfg : MujocoConfig
     robot : DHRobot
 
     Returns
@@ -104,10 +200,6 @@ def build_mjcf(tcp2flange: np.ndarray, heightfield: HeightField, cfg: MujocoConf
     str
         MJCF XML. Heights are loaded by :class:`MujocoBackend` into ``hfield_data``.
     """
-    if cfg is None:
-        from cadless.robot.execution.mujoco_backend import MujocoConfig  # the config lives with the backend
-
-        cfg = MujocoConfig()
     hf = heightfield
     rx = (hf.xs_m[-1] - hf.xs_m[0]) / 2
     ry = (hf.ys_m[-1] - hf.ys_m[0]) / 2
