@@ -197,3 +197,26 @@ def test_report_lists_the_collisions():
                                         "setpoint_n": 10.0}))
     assert "no collision" in clean and "FAILED" not in clean
     assert _collision_section(None) == []
+
+
+def test_a_segment_entered_in_another_arm_configuration_is_executed_in_it():
+    """``entry_joints_rad`` (robot.configuration): the program reaches segment B's first
+    approach by a movej to the solution nearest it; so does the execution, and B's pass
+    runs in that configuration (the other wrist), A's in the one nearest home."""
+    from dataclasses import replace
+
+    traj, approach_b = _two_passes(lift_to_m=BLOCK_TOP + 0.02)
+    approach_b -= 2                            # the lift waypoints belong to segment B: its first approach
+    target = np.eye(4)
+    target[:3, :3], target[:3, 3] = traj.rotations[approach_b], traj.positions_m[approach_b]
+    sols = UR5E.inverse(target @ np.linalg.inv(traj.tcp2flange), np.array(HOME_JOINTS_RAD))
+    other = next(q for q in sols if abs(q[4] - sols[0][4]) > 1.0)          # the other wrist
+    entered = replace(traj, entry_joints_rad=np.vstack([np.full(6, np.nan), other]))
+    log = get_backend("mujoco", heightfield=_plate_physics(), scene=_scene(traj.tcp2flange)).execute(entered)
+    fol_a = log.following & (log.waypoint < approach_b)
+    fol_b = log.following & (log.waypoint > approach_b)
+    assert np.abs(log.joints_rad[fol_b, 4] - other[4]).max() < 0.2
+    assert np.abs(log.joints_rad[fol_a, 4] - sols[0][4]).max() < 0.2
+    assert abs(force_kpis(log)["mean_n"] - 5.0) < 0.3
+    moves = {h["move"] for h in log.info["collisions"]}
+    assert "contact pass" not in moves

@@ -63,6 +63,8 @@ class ExecutionLog:
     contact : (T,) bool or None
         Whether the tool touches the workpiece (simulation: a physical contact; a real
         robot: force above a threshold). None: derive it from ``force_n``.
+    joints_rad : (T, 6) float64, radians, or None
+        Actual joint positions (``ur_rtde``: ``getActualQ()``); None if not recorded.
     """
 
     time_s: np.ndarray
@@ -74,6 +76,7 @@ class ExecutionLog:
     waypoint: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
     contact: np.ndarray | None = None
+    joints_rad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time_s)

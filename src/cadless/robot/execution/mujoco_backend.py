@@ -49,7 +49,7 @@ from cadless.robot.execution.heightfield import HeightField
 from cadless.robot.execution.mjcf import ELBOW_UP_WRIST_DOWN_RAD, MujocoConfig, build_mjcf
 from cadless.robot.execution.scene import ExecutionScene
 from cadless.robot.kinematics import UR5E, DHRobot
-from cadless.trajectory import Trajectory
+from cadless.trajectory import APPROACH, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,19 @@ def trapezoid_fractions(distance: float, speed: float, accel: float, dt: float) 
     return np.clip((up + cruise + down) / distance, 0.0, 1.0)
 
 
+def entry_configurations(traj: Trajectory) -> dict[int, np.ndarray]:
+    """``{waypoint: joints}``: the first approach waypoint of each segment that the program
+    enters by a ``movej`` to the pose's solution nearest ``entry_joints_rad`` (another arm
+    configuration, :mod:`cadless.robot.configuration`), as the URScript does."""
+    out = {}
+    for s, idx in enumerate(traj.segment_indices()):
+        q = traj.entry_joint(s)
+        first = idx[traj.kind[idx] == APPROACH][:1]
+        if len(first) and np.isfinite(q).all():
+            out[int(first[0])] = q
+    return out
+
+
 class _Recorder:
     """The samples of one execution at the control rate (the columns of :class:`ExecutionLog`)."""
 
@@ -89,9 +102,10 @@ class _Recorder:
         self.path_s_m: list[float] = []
         self.waypoint: list[int] = []
         self.contact: list[bool] = []
+        self.joints_rad: list[np.ndarray] = []
 
     def add(self, t: float, tcp: np.ndarray, force: float, setpoint: float, following: bool, s: float,
-            wp: int, contact: bool) -> None:
+            wp: int, contact: bool, joints_rad: np.ndarray) -> None:
         self.time_s.append(t)
         self.tcp_m.append(tcp)
         self.force_n.append(force)
@@ -100,6 +114,7 @@ class _Recorder:
         self.path_s_m.append(s)
         self.waypoint.append(wp)
         self.contact.append(contact)
+        self.joints_rad.append(joints_rad)
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -109,7 +124,8 @@ class _Recorder:
                             np.asarray(self.force_n), np.asarray(self.setpoint_n),
                             np.asarray(self.following, dtype=bool), np.asarray(self.path_s_m),
                             np.asarray(self.waypoint, dtype=np.int64), info,
-                            contact=np.asarray(self.contact, dtype=bool))
+                            contact=np.asarray(self.contact, dtype=bool),
+                            joints_rad=np.asarray(self.joints_rad).reshape(-1, 6))
 
 
 class _Model:
@@ -157,6 +173,7 @@ class _Execution:
         legs = np.linalg.norm(np.diff(traj.positions_m, axis=0), axis=1)
         self.expected_s = float(np.sum(legs / traj.speed_m_s[1:])) + 1.0 + 2 * self.cfg.settle_s
         self.q_ref = np.zeros(6)
+        self.entries = entry_configurations(traj)
 
     # ---------------------------------------------------------------- ticks
 
@@ -178,7 +195,7 @@ class _Execution:
         raw = float(d.sensordata[self.m.sensor + 2]) - self.bias
         self.f_filt += self.alpha * (raw - self.f_filt)
         self.rec.add(self.t, d.site_xpos[self.m.tcp].copy(), self.f_filt, setpoint, following, self.s, wp,
-                     touching is not None)
+                     touching is not None, d.qpos[:6].copy())
         if self.monitor is not None:
             self.monitor.observe(self.t, d.qpos[:6], self.where)
             self.monitor.observe_tip(self.t, None if touching is None else touching[0],
@@ -263,7 +280,7 @@ class _Execution:
         """From home (``movej`` to the first waypoint's solution nearest it) or at the first waypoint."""
         pos, rots, home = self.traj.positions_m, self.traj.rotations, self.cfg.home_joints_rad
         near = np.asarray(self.cfg.joints_near_rad if home is None else home, float)
-        q0 = self.ik(pos[0], rots[0], near, 0, closed_form=True)
+        q0 = self.ik(pos[0], rots[0], self.entries.get(0, near), 0, closed_form=True)
         d = self.m.data
         d.qpos[:6] = d.ctrl[:6] = self.q_ref = q0 if home is None else np.asarray(home, float)
         self.m.mj.mj_forward(self.m.model, d)
@@ -283,6 +300,12 @@ class _Execution:
         cur_p, cur_r = self.start()
         i, n = 0, len(traj)
         while i < n - 1:
+            if not contact[i + 1] and i + 1 in self.entries:   # into another arm configuration: movej
+                self.at(i + 1, "joint move into another arm configuration", FREE)
+                q1 = self.ik(pos[i + 1], rots[i + 1], self.entries[i + 1], i + 1, closed_form=True)
+                self.move_joints(self.q_ref.copy(), q1, i + 1)
+                cur_p, cur_r, i = pos[i + 1].copy(), rots[i + 1].copy(), i + 1
+                continue
             if not contact[i + 1]:   # a position move (leaving force mode if in it)
                 self.at(i + 1, "retract" if contact[i] else "approach/travel", CONTACT_PHASE if contact[i] else FREE)
                 self.move_linear(cur_p, cur_r, pos[i + 1], rots[i + 1], float(traj.speed_m_s[i + 1]), i + 1)
