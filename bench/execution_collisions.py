@@ -61,7 +61,7 @@ def _case(run: Path, truth: Path, mode: str, work: Path) -> dict:
     except CadlessError as exc:
         msg = " ".join(str(exc).split())
         row["plan"] = "refused: " + msg[:110]
-        found = re.search(r"brings the (\S+) within .* of the (\S+)", msg)
+        found = re.search(r"brings the (\S+) within .* of the ([\w-]+)", msg)
         row["checker_pair"] = f"{found[1]}-{found[2]}" if found else None
         return _unchecked(run, truth, load_job(job), row, work / f"raw_{run.name}_{mode}")
     mo = res.info.get("motion", {})
@@ -105,7 +105,8 @@ def _execute(run: Path, truth: Path, row: dict) -> dict:
 
 def _line(part: str, r: dict) -> str:
     if r.get("plan") != "ok":
-        head = f"| {part} | {r['mode']} | {r.get('segments', '')} / {r.get('waypoints', '')} (unchecked) | {r['plan']} |"
+        head = (f"| {part} | {r['mode']} | {r.get('segments', '')} / {r.get('waypoints', '')} (unchecked) | "
+                f"{r['plan']} |")
     else:
         head = (f"| {part} | {r['mode']} | {r['segments']} / {r['waypoints']} | {r['free_mm']:.1f} / "
                 f"{r['contact_mm']:.1f} |")
@@ -147,7 +148,14 @@ if __name__ == "__main__":
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--scale", type=float, default=0.5, help="image scale of the simulated scans")
     ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--table", action="store_true", help="only print the table of WORK/rows.jsonl")
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
+    if a.table:
+        for r in map(json.loads, (a.work / "rows.jsonl").read_text().splitlines()):
+            found = re.search(r"brings the (\S+) within .* of the ([\w-]+)", r.get("plan", ""))
+            r["checker_pair"] = f"{found[1]}-{found[2]}" if found else None
+            print(_line(r.pop("part"), r))
+        sys.exit(0)
     run(a.parts.split(","), a.modes.split(","), a.work, a.scale, a.views)
     sys.exit(0)

@@ -56,6 +56,7 @@ log = logging.getLogger(__name__)
 __all__ = ["ELBOW_UP_WRIST_DOWN_RAD", "MujocoBackend", "MujocoConfig", "build_mjcf", "mujoco_backend",
            "trapezoid_fractions"]
 
+
 def _interp_rot(r0: np.ndarray, r1: np.ndarray, t: float) -> np.ndarray:
     return r0 @ rotvec_to_matrix(t * matrix_to_rotvec(r0.T @ r1))
 
@@ -167,7 +168,8 @@ class _Execution:
         self.alpha = self.dt / (self.cfg.force_filter_s + self.dt)
         self.cell_m = backend.heightfield.cell_m
         self.rec = _Recorder()
-        self.monitor = None if backend.scene is None else CollisionMonitor(backend.scene, traj.tcp2flange, backend.robot)
+        self.monitor = None if backend.scene is None else \
+            CollisionMonitor(backend.scene, traj.tcp2flange, backend.robot)
         self.t = self.f_filt = self.bias = self.s = 0.0
         self.where = Where(0, 0, "", "start", FREE)
         legs = np.linalg.norm(np.diff(traj.positions_m, axis=0), axis=1)
