@@ -583,6 +583,11 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
             print(f"execution (whole program, {ex['sim_time_s']:.1f} s simulated at {ex['setpoint_n']:g} N): "
                   f"{len(ex['collisions'])} collision(s) with the reconstructed scene "
                   f"({ex['collision_checks']} MuJoCo collision checks, {ex['collision_time_s']:.2f} s)")
+            for c in ex.get("configuration_changes", [])[:3]:
+                print(f"warning: execution: the move to waypoint {c['waypoint']} (segment {c['segment']}, "
+                      f"{c['label'] or 'pass'}) is a movel that ends {c['max_joint_difference_rad']:.2f} rad from the "
+                      "solution nearest its start: a controller follows it continuously, in the arm configuration "
+                      "it started in (metrics.json execution.configuration_changes)", file=sys.stderr)
     print(f"report: {write_report(out, truth_dir=truth)}")
     return res
 

@@ -220,3 +220,29 @@ def test_a_segment_entered_in_another_arm_configuration_is_executed_in_it():
     assert abs(force_kpis(log)["mean_n"] - 5.0) < 0.3
     moves = {h["move"] for h in log.info["collisions"]}
     assert "contact pass" not in moves
+
+
+def test_no_configuration_change_on_a_plain_program():
+    traj, _ = _two_passes(lift_to_m=BLOCK_TOP + 0.02)
+    cfg = MujocoConfig(home_joints_rad=None)
+    log = get_backend("mujoco", heightfield=_plate_physics(), cfg=cfg).execute(traj)
+    assert log.info["configuration_changes"] == [] and "collisions" not in log.info
+
+
+def test_a_movel_ending_in_another_configuration_is_noted():
+    from cadless.robot.execution.mujoco_backend import _Execution
+
+    traj, _ = _two_passes()
+    run = _Execution(get_backend("mujoco", heightfield=_plate_physics()), traj, None)
+    target = np.eye(4)
+    target[:3, :3], target[:3, 3] = traj.rotations[0], traj.positions_m[0]
+    sols = UR5E.inverse(target @ np.linalg.inv(traj.tcp2flange), np.array(HOME_JOINTS_RAD))
+    other = next(q for q in sols if abs(q[4] - sols[0][4]) > 1.0)
+    run.q_ref = other.copy()                       # where the continuous motion ended
+    run._note_configuration(sols[0] + 0.01, traj.positions_m[0], traj.rotations[0], 0)
+    run.q_ref = sols[0].copy()
+    run._note_configuration(sols[0] + 0.01, traj.positions_m[0], traj.rotations[0], 0)
+    assert len(run.configuration_notes) == 1
+    note = run.configuration_notes[0]
+    assert note["max_joint_difference_rad"] > 1.0 and note["waypoint"] == 0
+    np.testing.assert_allclose(note["nearest_joints_rad"], sols[0], atol=1e-3)

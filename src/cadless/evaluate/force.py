@@ -155,7 +155,7 @@ def _run_one(backend: Any, trajectory: Any, force_n: float, cfg: ForceKpiConfig,
              progress: Callable[[float], None] | None = None) -> tuple[dict[str, Any], Any]:
     lg = backend.execute(trajectory.with_force(float(force_n)), progress)
     k = force_kpis(lg, cfg)
-    k["execution"] = {key: v for key, v in lg.info.items() if key != "collisions"}
+    k["execution"] = {key: v for key, v in lg.info.items() if key not in ("collisions", "configuration_changes")}
     return k, lg
 
 
@@ -288,6 +288,7 @@ def _execution_report(runs: list[tuple[dict[str, Any], Any]], setpoint_n: float,
     return {"collisions": info.get("collisions", []), "setpoint_n": setpoint_n,
             "collision_checks": info["collision_checks"], "collision_time_s": info.get("collision_time_s"),
             "sim_time_s": round(float(info["sim_time_s"]), 3), "home_moves": info.get("home_moves"),
+            "configuration_changes": info.get("configuration_changes", []),
             "scene": scene.describe(),
             "definition": "MuJoCo collision of the arm's capsules, the tool cylinder and shaft and the camera box "
                           "against the reconstructed scene (workpiece and other objects as height maps, table "

@@ -57,6 +57,11 @@ __all__ = ["ELBOW_UP_WRIST_DOWN_RAD", "MujocoBackend", "MujocoConfig", "build_mj
            "trapezoid_fractions"]
 
 
+#: A ``movel`` whose continuous joints end farther than this from the target's solution
+#: nearest its start is noted (``info["configuration_changes"]``), radians.
+CONFIGURATION_GAP_RAD = 0.5
+
+
 def _interp_rot(r0: np.ndarray, r1: np.ndarray, t: float) -> np.ndarray:
     return r0 @ rotvec_to_matrix(t * matrix_to_rotvec(r0.T @ r1))
 
@@ -176,6 +181,7 @@ class _Execution:
         self.expected_s = float(np.sum(legs / traj.speed_m_s[1:])) + 1.0 + 2 * self.cfg.settle_s
         self.q_ref = np.zeros(6)
         self.entries = entry_configurations(traj)
+        self.configuration_notes: list[dict[str, Any]] = []
 
     # ---------------------------------------------------------------- ticks
 
@@ -215,11 +221,25 @@ class _Execution:
 
     def move_linear(self, p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray, speed: float,
                     wp: int) -> None:
-        """Position-mode ``movel``: positions linear, orientation slerped, at ``speed``."""
+        """Position-mode ``movel``: positions linear, orientation slerped, at ``speed``; the
+        joints follow continuously, as a UR controller's (no change of arm configuration)."""
+        q_start = self.q_ref.copy()
         n = max(1, int(math.ceil(np.linalg.norm(p1 - p0) / (speed * self.dt))))
         for j in range(1, n + 1):
             t = j / n
             self.tick(p0 + t * (p1 - p0), _interp_rot(r0, r1, t), wp)
+        self._note_configuration(q_start, p1, r1, wp)
+
+    def _note_configuration(self, q_start: np.ndarray, p: np.ndarray, r: np.ndarray, wp: int) -> None:
+        """Note a ``movel`` that ends in another configuration than its target's inverse
+        kinematics nearest the start (what a planner that chains nearest solutions assumes)."""
+        nearest = self.ik(p, r, q_start, wp, closed_form=True)
+        gap = float(np.abs(nearest - self.q_ref).max())
+        if gap > CONFIGURATION_GAP_RAD:
+            self.configuration_notes.append(
+                {"waypoint": wp, "segment": self.where.segment, "label": self.where.label, "move": self.where.move,
+                 "max_joint_difference_rad": round(gap, 3), "executed_joints_rad": np.round(self.q_ref, 4).tolist(),
+                 "nearest_joints_rad": np.round(nearest, 4).tolist()})
 
     def move_joints(self, q0: np.ndarray, q1: np.ndarray, wp: int) -> None:
         """``movej``: joints linear, trapezoidal on the leading joint."""
@@ -337,7 +357,8 @@ class _Execution:
                "tool_stiffness_n_m": cfg.tool_stiffness_n_m, "force_gain_m_s_n": cfg.force_gain_m_s_n,
                "sim_time_s": self.t, "wall_time_s": wall,
                "real_time_factor": self.t / wall if wall > 0 else math.inf,
-               "heightfield_cell_m": self.cell_m, "home_moves": cfg.home_joints_rad is not None}
+               "heightfield_cell_m": self.cell_m, "home_moves": cfg.home_joints_rad is not None,
+               "configuration_changes": self.configuration_notes}
         if self.monitor is not None:
             out["collisions"] = [c.to_json() for c in self.monitor.finish()]
             out["collision_checks"] = self.monitor.checks
