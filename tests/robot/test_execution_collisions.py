@@ -88,14 +88,6 @@ def test_straight_travel_through_a_block_is_a_collision_naming_the_bodies():
     assert len(lines) == len(hits) and "tool vs scene" in lines[0] and "segment 1 (B)" in lines[0]
 
 
-def test_the_same_travel_lifted_over_the_block_is_clear():
-    traj, _ = _two_passes(lift_to_m=BLOCK_TOP + 0.02)
-    log = get_backend("mujoco", heightfield=_plate_physics(), scene=_scene(traj.tcp2flange)).execute(traj)
-    assert log.info["collisions"] == []
-    assert log.info["collision_checks"] > 100
-    assert abs(force_kpis(log)["mean_n"] - 5.0) < 0.3
-
-
 def test_travel_below_the_plate_top_hits_the_workpiece_and_the_true_surface():
     """Travel with the TCP 5 mm into the plate: the tool against the workpiece outside a
     contact phase, and the simulated tip against the true surface."""
@@ -182,6 +174,7 @@ def test_evaluate_fails_the_verdict_on_a_collision_and_passes_the_lifted_program
             assert {(c["body"], c["object"]) for c in ex["collisions"]} == {("tool", "scene")}
         else:
             assert verdict["ok"] and ex["collisions"] == [] and rep["runs"][0]["max_n"] < 30.0
+            assert ex["configuration_changes"] == [] and ex["home_moves"]
 
 
 def test_report_lists_the_collisions():
@@ -220,13 +213,6 @@ def test_a_segment_entered_in_another_arm_configuration_is_executed_in_it():
     assert abs(force_kpis(log)["mean_n"] - 5.0) < 0.3
     moves = {h["move"] for h in log.info["collisions"]}
     assert "contact pass" not in moves
-
-
-def test_no_configuration_change_on_a_plain_program():
-    traj, _ = _two_passes(lift_to_m=BLOCK_TOP + 0.02)
-    cfg = MujocoConfig(home_joints_rad=None)
-    log = get_backend("mujoco", heightfield=_plate_physics(), cfg=cfg).execute(traj)
-    assert log.info["configuration_changes"] == [] and "collisions" not in log.info
 
 
 def test_a_movel_ending_in_another_configuration_is_noted():
