@@ -566,10 +566,10 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
         from cadless.evaluate.force import evaluate_trajectory_output
         from cadless.progress import progress_callback
 
-        max_force_n, tool = _job_limits(out)
+        max_force_n, tool, keep_out = _job_limits(out)
         with progress_callback("force simulation") as cb:
             res = evaluate_trajectory_output(out, truth, execution=execution, progress=cb,
-                                             max_force_n=max_force_n, tool=tool)
+                                             max_force_n=max_force_n, tool=tool, keepout_boxes_m=keep_out)
         ta = res["trajectory_accuracy"]["abs_error_m"]
         print(f"trajectory (touch-stop): |height error| min {ta['min'] * 1e3:.3f} / mean {ta['mean'] * 1e3:.3f} / "
               f"max {ta['max'] * 1e3:.3f} mm")
@@ -592,17 +592,19 @@ def _evaluate_trajectory(out: Path, truth: Any, execution: bool) -> dict[str, An
     return res
 
 
-def _job_limits(out: Path) -> tuple[float | None, Any]:
-    """The run's ``limits.max_force_n`` and ``tool:`` cylinder (its ``config.yaml``), or
-    (None, None): the defaults."""
+def _job_limits(out: Path) -> tuple[float | None, Any, Any]:
+    """The run's ``limits.max_force_n``, ``tool:`` cylinder and ``cell.keep_out`` boxes (its
+    ``config.yaml``), or (None, None, None): the defaults."""
     from cadless.config import load_run_config
     from cadless.robot.cellmodel import ToolGeometry
 
     try:
-        job = load_run_config(out / "config.yaml").job.plan_job()
+        job = load_run_config(out / "config.yaml").job
+        plan = job.plan_job()
     except (InputError, OSError):
-        return None, None
-    return float(job.limits.max_force_n), ToolGeometry(job.tool.radius_m, job.tool.length_m)
+        return None, None, None
+    boxes = np.array([[b.min_m, b.max_m] for b in job.keep_out]).reshape(-1, 2, 3) if job.keep_out else None
+    return float(plan.limits.max_force_n), ToolGeometry(plan.tool.radius_m, plan.tool.length_m), boxes
 
 
 def _accuracy_line(acc: dict[str, Any]) -> str:

@@ -232,3 +232,16 @@ def test_a_movel_ending_in_another_configuration_is_noted():
     note = run.configuration_notes[0]
     assert note["max_joint_difference_rad"] > 1.0 and note["waypoint"] == 0
     np.testing.assert_allclose(note["nearest_joints_rad"], sols[0], atol=1e-3)
+
+
+def test_a_keep_out_box_is_collision_geometry():
+    traj, _ = _two_passes()
+    part = _grid(-0.08, -0.02, Y0, Y1, PLATE_Z)
+    box = np.array([[[0.13, -0.37, 0.0], [0.17, -0.33, 0.3]]])          # around the TCP below
+    scene = execution_scene(part, traj.tcp2flange, table_plane=np.array([0.0, 0.0, 1.0, 0.0]), keepout_boxes_m=box)
+    mon = CollisionMonitor(scene, traj.tcp2flange)
+    tcp2base = np.eye(4)
+    tcp2base[:3, :3], tcp2base[:3, 3] = np.diag([1.0, -1.0, -1.0]), [0.15, -0.35, 0.05]
+    q = UR5E.inverse(tcp2base @ np.linalg.inv(traj.tcp2flange), np.array(HOME_JOINTS_RAD))[0]
+    found = mon.contacts(q, tool_may_touch_part=True)
+    assert ("tool", "keep-out box 0") in found and ("tool", "table") not in found

@@ -200,7 +200,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
                           progress: Callable[[float], None] | None = None,
                           heightfield_cell_m: float = 0.001, backend_name: str = "mujoco",
                           max_force_n: float | None = None, tool: ToolGeometry | None = None,
-                          collisions: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
+                          collisions: bool = True, keepout_boxes_m: np.ndarray | None = None
+                          ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Execute ``OUT/trajectory.json`` on the true workpiece at several setpoints (MuJoCo by default),
     the run at the program's own setpoint against the run's reconstructed scene.
 
@@ -229,6 +230,8 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     collisions : bool
         Check the collisions of the run nearest the program's own setpoint (the scene:
         :func:`cadless.robot.execution.scene.scene_from_run`).
+    keepout_boxes_m : (K, 2, 3) float, metres, base frame, optional
+        The job's ``cell.keep_out`` boxes, part of the scene.
 
     Returns
     -------
@@ -257,7 +260,7 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     cad = load_cad(truth_stl)
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
-    scene = scene_from_run(out_dir, traj.tcp2flange, tool or ToolGeometry()) if collisions else None
+    scene = scene_from_run(out_dir, traj.tcp2flange, tool or ToolGeometry(), keepout_boxes_m) if collisions else None
     checked = None if scene is None else (get_backend(backend_name, heightfield=hf, cfg=backend_cfg, scene=scene),
                                           float(min(setpoints_n, key=lambda f: abs(float(f) - own))))
     runs = force_sweep(backend, traj, setpoints_n, progress=progress, checked=checked)
@@ -301,8 +304,8 @@ def _execution_report(runs: list[tuple[dict[str, Any], Any]], setpoint_n: float,
 def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.PathLike, execution: bool = True,
                                setpoints_n: Sequence[float] | None = None,
                                progress: Callable[[float], None] | None = None,
-                               max_force_n: float | None = None, tool: ToolGeometry | None = None
-                               ) -> dict[str, Any]:
+                               max_force_n: float | None = None, tool: ToolGeometry | None = None,
+                               keepout_boxes_m: np.ndarray | None = None) -> dict[str, Any]:
     """Touch-stop and (optionally) force simulation of ``OUT/trajectory.json`` against the truth.
 
     Fills ``metrics.json["trajectory_accuracy"]``, ``["force"]`` and ``["execution"]`` (the
@@ -324,6 +327,8 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
         The job's ``limits.max_force_n`` for the force verdicts.
     tool : ToolGeometry, optional
         The job's tool cylinder, for the collision check.
+    keepout_boxes_m : (K, 2, 3) float, metres, optional
+        The job's ``cell.keep_out`` boxes, for the collision check.
 
     Returns
     -------
@@ -349,7 +354,8 @@ def evaluate_trajectory_output(out_dir: str | os.PathLike, truth_dir: str | os.P
         with library_errors("evaluate", "the force-controlled execution in MuJoCo",
                             "run `cadless evaluate` with --no-execution to skip it"):
             force, force_c = evaluate_force_output(out, truth.stl_path, truth.table.height_m, setpoints_n,
-                                                   progress=progress, max_force_n=max_force_n, tool=tool)
+                                                   progress=progress, max_force_n=max_force_n, tool=tool,
+                                                   keepout_boxes_m=keepout_boxes_m)
         curves["force"] = force_c
         run = force.pop("execution")
     update_metrics(out / "metrics.json", trajectory_accuracy=touch, force=force, execution=run)
