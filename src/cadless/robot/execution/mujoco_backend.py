@@ -232,9 +232,10 @@ class _Execution:
 
     def _note_configuration(self, q_start: np.ndarray, p: np.ndarray, r: np.ndarray, wp: int) -> None:
         """Note a ``movel`` that ends in another configuration than its target's inverse
-        kinematics nearest the start (what a planner that chains nearest solutions assumes)."""
+        kinematics nearest the start (what a planner that chains nearest solutions assumes);
+        joints that differ by whole turns are the same arm shape and do not count."""
         nearest = self.ik(p, r, q_start, wp, closed_form=True)
-        gap = float(np.abs(nearest - self.q_ref).max())
+        gap = float(np.abs((nearest - self.q_ref + math.pi) % (2 * math.pi) - math.pi).max())  # full turns: same arm
         if gap > CONFIGURATION_GAP_RAD:
             self.configuration_notes.append(
                 {"waypoint": wp, "segment": self.where.segment, "label": self.where.label, "move": self.where.move,
