@@ -220,24 +220,21 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     backend_name : str
         An execution backend (:data:`cadless.robot.execution.BACKENDS`).
     progress : callable, optional
-        Called with the fraction done.
     heightfield_cell_m : float, metres
         Grid of the workpiece heightfield (0.5 mm: about 1.5 times slower than 1 mm).
     max_force_n : float, newtons, optional
         The job's ``limits.max_force_n`` for the verdicts (default: the default limit).
     tool : ToolGeometry, optional
-        The job's ``tool:`` cylinder (default: the default tool).
+        The job's ``tool:`` cylinder (None: the default tool).
     collisions : bool
-        Check the collisions of the run nearest the program's own setpoint (the scene:
-        :func:`cadless.robot.execution.scene.scene_from_run`).
-    keepout_boxes_m : (K, 2, 3) float, metres, base frame, optional
-        The job's ``cell.keep_out`` boxes, part of the scene.
+        Check the run nearest the own setpoint against the run's scene (``scene_from_run``).
+    keepout_boxes_m : (K, 2, 3) float, metres, optional
+        The job's ``cell.keep_out`` boxes.
 
     Returns
     -------
     report : dict
-        ``{"backend", "trajectory_setpoint_n", "runs": [kpis per setpoint], "verdict",
-        "execution"}``; ``execution`` (None without a check) holds ``collisions``.
+        ``backend``, ``trajectory_setpoint_n``, ``runs``, ``verdict``, ``execution`` (None: unchecked).
     curves : dict
         ``{"<setpoint>": force_curve}``.
 
