@@ -13,7 +13,7 @@ import numpy as np
 
 from cadless.trajectory import APPROACH, CONTACT, KIND_NAMES, RETRACT
 
-__all__ = ["APPROACH", "CONTACT", "KIND_NAMES", "RETRACT", "ToolPath", "reference_x"]
+__all__ = ["APPROACH", "CONTACT", "KIND_NAMES", "RETRACT", "Chart", "ToolPath", "reference_x"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,6 +37,8 @@ class ToolPath:
         None until the orientation modifier has run.
     label : str
         Where the pass came from (``"center"``, ``"edges[2]"``), for messages.
+    tags : tuple of str
+        What modifiers have added (``"leads"``: :class:`~cadless.toolpath.modifiers.LeadArcs`).
     """
 
     positions_m: np.ndarray
@@ -46,6 +48,7 @@ class ToolPath:
     kind: np.ndarray
     rotations: np.ndarray | None = None
     label: str = ""
+    tags: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.positions_m)
@@ -59,7 +62,7 @@ class ToolPath:
         z = np.zeros(len(p))
         return cls(p, n, z, z.copy(), np.full(len(p), CONTACT, np.int8), None, label)
 
-    def with_(self, **changes: np.ndarray | str | None) -> ToolPath:
+    def with_(self, **changes: np.ndarray | str | tuple[str, ...] | None) -> ToolPath:
         """A copy with some fields replaced (``dataclasses.replace``)."""
         return replace(self, **changes)
 
@@ -67,7 +70,7 @@ class ToolPath:
         """The waypoints selected by an index or mask, in that order."""
         rot = None if self.rotations is None else self.rotations[index]
         return ToolPath(self.positions_m[index], self.normals[index], self.speed_m_s[index],
-                        self.force_n[index], self.kind[index], rot, self.label)
+                        self.force_n[index], self.kind[index], rot, self.label, self.tags)
 
     @property
     def contact(self) -> np.ndarray:
@@ -94,3 +97,20 @@ def reference_x(mean_tool_z: np.ndarray) -> np.ndarray:
     z = np.asarray(mean_tool_z, dtype=np.float64)
     z = z / np.linalg.norm(z)
     return np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.8 else np.array([0.0, 0.0, -1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class Chart:
+    """A 2D chart of a region: ``p = origin + u e_u + v e_v + w normal``."""
+
+    origin: np.ndarray
+    e_u: np.ndarray
+    e_v: np.ndarray
+    normal: np.ndarray
+
+    def to_uvw(self, p: np.ndarray) -> np.ndarray:
+        d = p - self.origin
+        return np.stack([d @ self.e_u, d @ self.e_v, d @ self.normal], axis=1)
+
+    def to_xyz(self, uvw: np.ndarray) -> np.ndarray:
+        return self.origin + uvw[:, :1] * self.e_u + uvw[:, 1:2] * self.e_v + uvw[:, 2:3] * self.normal
