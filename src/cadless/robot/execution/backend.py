@@ -63,6 +63,8 @@ class ExecutionLog:
     contact : (T,) bool or None
         Whether the tool touches the workpiece (simulation: a physical contact; a real
         robot: force above a threshold). None: derive it from ``force_n``.
+    joints_rad : (T, 6) float64, radians, or None
+        Actual joint positions (``ur_rtde``: ``getActualQ()``); None if not recorded.
     """
 
     time_s: np.ndarray
@@ -74,6 +76,7 @@ class ExecutionLog:
     waypoint: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
     contact: np.ndarray | None = None
+    joints_rad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -126,7 +129,10 @@ def check_executable(trajectory: Trajectory, where: str = "trajectory") -> Traje
 
 
 #: Builds a backend; keyword arguments: ``heightfield`` (the simulated workpiece, for a
-#: simulator) and ``cfg`` (the backend's own configuration, None for its default).
+#: simulator), ``cfg`` (the backend's own configuration, None for its default) and, for
+#: the run that checks collisions, ``scene`` (an
+#: :class:`~cadless.robot.execution.scene.ExecutionScene`; a backend that does not check
+#: collisions ignores it and leaves ``collision_checks`` out of its log's ``info``).
 BackendFactory = Callable[..., ExecutionBackend]
 #: Backends by name: a factory, or the ``"module:function"`` path of one.
 BACKENDS: dict[str, BackendFactory | str] = {
