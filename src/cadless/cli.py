@@ -697,7 +697,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     for r in (m.get("force") or {}).get("runs", []):
         print(f"  force {r['setpoint_n']:>4g} N           mean {r['mean_n']:.2f} N, std {r['std_n']:.2f} N, contact "
               f"lost {100 * r['contact_lost_path_fraction']:.1f} % of the path (simulated, MuJoCo)")
-    print(f"  outputs                {res.out}/ (model.ply, workpiece.ply, trajectory.json, program.script, report.html, metrics.json, config.yaml)")
+    names = ["model.ply", "workpiece.ply", "trajectory.json", "program.script", "program-dryrun.script", "report.html",
+             "metrics.json", "config.yaml"]
+    print(f"  outputs                {res.out}/ ({', '.join(n for n in names if (Path(res.out) / n).is_file())})")
     print(f"  scan                   {scan_dir}/")
     print(f"  report                 {(out / 'report.html').absolute()}")
     return 0
