@@ -173,14 +173,18 @@ def atomic_output_dir(target: str | os.PathLike, overwrite: bool = False) -> Ite
     target = Path(target).absolute()
     target.parent.mkdir(parents=True, exist_ok=True)
     target = check_overwrite(target, overwrite)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-{os.getpid()}-", dir=target.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)
-    try:
+    prefix = f".{target.name}.tmp-{os.getpid()}-"
+    try:  # from before its creation: a SIGTERM anywhere after mkdtemp made it must remove it too
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=target.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)
         yield tmp
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        # By name, not by `tmp`: the signal may have come before mkdtemp returned it.
+        for name in os.listdir(target.parent):
+            if name.startswith(prefix):
+                shutil.rmtree(target.parent / name, ignore_errors=True)
         raise
     commit_dir(tmp, target)
 
