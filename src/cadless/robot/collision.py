@@ -33,9 +33,8 @@ import numpy as np
 from cadless.errors import StageError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
-from cadless.robot.configuration import first_jump
-from cadless.robot.frames import (HOME_JOINTS_RAD, entry_blocks, flange2base_from_tcp, joint_moves,
-                                  tcp2base_matrices)
+from cadless.robot.configuration import chain, first_jump, rz
+from cadless.robot.frames import HOME_JOINTS_RAD, entry_blocks, joint_moves
 from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
 
@@ -164,13 +163,7 @@ def sample_movel(p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray,
 def _ik_chain(cell: CellModel, positions_m: np.ndarray, rotations: np.ndarray, tcp2flange: np.ndarray,
               near_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(joints (K, 6), ok (K,)) along poses, each nearest to the previous solution."""
-    if not len(positions_m):
-        return np.zeros((0, 6)), np.zeros(0, bool)
-    flange2base = flange2base_from_tcp(tcp2base_matrices(positions_m, rotations), tcp2flange)
-    res = cell.robot.check_reachable_chain(flange2base, near_rad)
-    ok = np.array([r.ok for r in res])
-    q = np.array([r.joints_rad if r.ok else np.full(6, np.nan) for r in res])
-    return q, ok
+    return chain(cell.robot, positions_m, rotations, tcp2flange, near_rad)
 
 
 def joint_levers_m(cell: CellModel) -> np.ndarray:
@@ -575,11 +568,6 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
                      np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels), entry_rows), notes
 
 
-def _rz(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 #: Turns of the tool about its own axis tried on a pass that meets the scene (a round pad
 #: works the same at any turn; the camera and the wrist move).
 TOOL_TURNS_RAD = tuple(math.radians(a) for a in (90, 180, 270, 45, 135, 225, 315))
@@ -604,7 +592,7 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
             near = q_all[prev] if prev >= 0 and ok_all[prev] else start
         best = None
         for angle in (0.0,) + TOOL_TURNS_RAD:
-            r = w.rotations[idx] @ _rz(angle)
+            r = w.rotations[idx] @ rz(angle)
             q, ok = _ik_chain(cell, w.positions_m[idx], r, tcp2flange, near)
             if first_jump(q, ok, w.kind[idx]) is not None:   # unreachable, or the arm would flip in the pass
                 continue
