@@ -1,12 +1,20 @@
-"""Forward and inverse kinematics of the UR5e: known poses and seeded round trips."""
+"""Forward and inverse kinematics of the UR5e: known poses, and properties (hypothesis) of the
+inverse against the forward kinematics, near singularities included.
+
+The property tests run a fixed, derandomized set of examples (as tests/test_fuzz_readers.py);
+``CADLESS_FUZZ_EXAMPLES=N`` explores N new random ones.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 from cadless.errors import InputError
 from cadless.geometry import make_transform
@@ -14,6 +22,13 @@ from cadless.robot.kinematics import ROBOTS, UR5E, DHRobot, Reachability, get_ro
 
 D1, D4, D5, D6 = 0.1625, 0.1333, 0.0997, 0.0996
 A2, A3 = -0.425, -0.3922
+
+_EXPLORE = int(os.environ.get("CADLESS_FUZZ_EXAMPLES", "0"))
+PROPERTY = settings(max_examples=_EXPLORE or 150, derandomize=not _EXPLORE, database=None, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+#: A cell's safety configuration narrows some joints (the elbow to +-pi is common).
+NARROW = dataclasses.replace(UR5E, joint_limits_rad=((-np.pi, np.pi), (-np.pi, 0.0), (-np.pi, np.pi), (-4.0, 1.0),
+                                                     (-2 * np.pi, 2 * np.pi), (-0.5, 9.0)))
 
 
 def _angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -79,26 +94,6 @@ def test_forward_rejects_bad_joints(bad):
 # ---------------------------------------------------------------- inverse
 
 
-def test_round_trip_random_configurations():
-    rng = np.random.default_rng(20240607)
-    q_true = _random_joints(rng, 200)
-    targets = UR5E.forward(q_true)
-    lo, hi = np.array(UR5E.joint_limits_rad).T
-    for q, flange2base in zip(q_true, targets):
-        sols = UR5E.inverse(flange2base)
-        assert sols.ndim == 2 and sols.shape[1] == 6 and 1 <= len(sols) <= 8
-        assert np.all(sols >= lo) and np.all(sols <= hi)
-        # Every solution reproduces the pose.
-        for t in UR5E.forward(sols):
-            assert np.abs(t[:3, 3] - flange2base[:3, 3]).max() < 1e-9
-            assert _rotation_error_rad(t[:3, :3], flange2base[:3, :3]) < 1e-9
-        # The original configuration is among them, modulo 2 pi ...
-        assert _angle_error(sols, q).min() < 1e-9
-        # ... and exactly (nearest first) when it is the reference.
-        near = UR5E.inverse(flange2base, joints_near_rad=q)
-        assert np.abs(near[0] - q).max() < 1e-9
-
-
 def test_inverse_sorted_by_distance_to_reference():
     q = np.array([0.3, -1.2, 1.4, -1.7, -1.5, 0.2])
     sols = UR5E.inverse(UR5E.forward(q), joints_near_rad=q)
@@ -150,6 +145,147 @@ def test_inverse_unreachable_is_empty():
 def test_inverse_rejects_non_rigid_transform():
     with pytest.raises(InputError, match="flange2base"):
         UR5E.inverse(np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+# ---------------------------------------------------------------- inverse against forward (properties)
+
+
+def _conditioning(q: np.ndarray) -> tuple[float, float]:
+    """The two smallest factors of the Jacobian determinant ``a2 a3 s3 s5 (a2 c2 + a3 c23 +
+    d5 s234)`` that can vanish: ``|sin q5|``, ``|sin q3|`` and the wrist point's distance
+    (metres) from the base-shoulder plane."""
+    shoulder = A2 * math.cos(q[1]) + A3 * math.cos(q[1] + q[2]) + D5 * math.sin(q[1] + q[2] + q[3])
+    f1, f2, _ = sorted([abs(math.sin(q[4])), abs(math.sin(q[2])), abs(shoulder)])
+    return f1, f2
+
+
+def _joint_tolerance(q: np.ndarray) -> float:
+    """How well the closed form can recover the joints of ``q``, radians: 1e-9 when well
+    conditioned; near a singularity round-off (1e-16 relative) grows as 1 / the vanishing
+    factor (measured: 1e-4 rad at |sin q5| = 1e-10, 1e-6 rad at |sin q3| = 1e-12)."""
+    return 1e-9 + 1e-13 / max(_conditioning(q)[0], 1e-300)
+
+
+def _recoverable(robot: DHRobot, q: np.ndarray, tol: float) -> bool:
+    """Whether the closed form must find ``q`` to ``tol``: ``q`` more than ``tol`` inside the
+    limits (nearer, round-off decides on which side of a limit the solution falls, and one
+    outside is dropped)."""
+    lo, hi = np.array(robot.joint_limits_rad).T
+    return bool(np.all(q - lo > tol) and np.all(hi - q > tol))
+
+
+@st.composite
+def _configurations(draw):
+    """(robot, joints within its limits): regular, or 1e-12 .. 1e-2 from a singularity of the
+    wrist (q5 at a multiple of pi), the elbow (q3 likewise) or the shoulder (the wrist point
+    that far from the base-shoulder plane).
+
+    One singularity at a time: near two at once (the zero pose: a stretched elbow and a
+    singular wrist) the wrist's round-off (1e-16 / |sin q5| in q6, hence in q2 + q3 + q4)
+    can put the wrist point past the stretched elbow's reach (beyond the 1e-10 slack) and
+    lose the branch; ``test_inverse_at_zero_pose_handles_wrist_and_elbow_singularity``
+    covers that pose."""
+    robot = draw(st.sampled_from([UR5E, NARROW]))
+    lo, hi = np.array(robot.joint_limits_rad).T
+    q = np.array([draw(st.floats(float(a), float(b))) for a, b in zip(lo, hi)])
+    family = draw(st.sampled_from(["regular", "wrist", "elbow", "shoulder"]))
+    small = draw(st.sampled_from([-1.0, 1.0])) * 10.0 ** draw(st.floats(-12.0, -2.0))
+    if family in ("wrist", "elbow"):
+        q[4 if family == "wrist" else 2] = draw(st.sampled_from([-2, -1, 0, 1, 2])) * np.pi + small
+    elif family == "shoulder":
+        # a2 c2 + a3 c23 = 0 puts the elbow-wrist chain over the shoulder; s234 = sin(small)
+        # then leaves the wrist point d5 |sin(small)| from the plane.
+        ratio = -A2 * math.cos(q[1]) / A3
+        assume(abs(ratio) <= 1.0)
+        q[2] = draw(st.sampled_from([-1.0, 1.0])) * math.acos(ratio) - q[1]
+        q[3] = -q[1] - q[2] + draw(st.sampled_from([0.0, np.pi])) + small
+        q[2:4] = np.pi - np.mod(np.pi - q[2:4], 2 * np.pi)  # the same pose, joints in (-pi, pi]
+    assume(np.all(q >= lo) and np.all(q <= hi) and _conditioning(q)[1] >= 1e-2)
+    return robot, q
+
+
+def _assert_reach_the_pose(robot: DHRobot, sols: np.ndarray, flange2base: np.ndarray) -> None:
+    """Every solution lies within the limits and reproduces the pose to 1e-9 m and 1e-9 rad.
+
+    A joint up to 1e-9 rad beyond a limit is put on the limit (the solver's slack), which moves
+    the flange by up to 1e-9 rad (and 1e-9 m, at the arm's reach of 1 m): 1e-9 more for each
+    joint exactly on a limit."""
+    lo, hi = np.array(robot.joint_limits_rad).T
+    assert np.all(sols >= lo) and np.all(sols <= hi)
+    on_limit = np.sum((sols == lo) | (sols == hi), axis=1)
+    for t, clamped in zip(robot.forward(sols), on_limit):
+        assert np.abs(t[:3, 3] - flange2base[:3, 3]).max() <= 1e-9 * (1 + clamped)
+        assert _rotation_error_rad(t[:3, :3], flange2base[:3, :3]) <= 1e-9 * (1 + clamped)
+
+
+def _nearest_shift(q: np.ndarray, near: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint of ``q`` moved by the multiple of 2 pi nearest ``near`` within the limits; and
+    which joints have a second shift within ``tol`` of that distance (a tie up to round-off)."""
+    out, tie = np.empty(6), np.zeros(6, bool)
+    for j in range(6):
+        values = q[j] + 2 * np.pi * np.arange(-3, 4)
+        values = values[(values >= lo[j] - 1e-9) & (values <= hi[j] + 1e-9)]
+        dist = np.sort(np.abs(values - near[j]))
+        out[j] = values[np.argmin(np.abs(values - near[j]))]
+        tie[j] = len(dist) > 1 and dist[1] - dist[0] < 2 * tol
+    return out, tie
+
+
+@PROPERTY
+@given(_configurations())
+def test_inverse_contains_the_original_and_reproduces_the_pose(case):
+    robot, q = case
+    flange2base = robot.forward(q)
+    sols = robot.inverse(flange2base, joints_near_rad=q)
+    assert len(sols) <= 8
+    _assert_reach_the_pose(robot, sols, flange2base)
+    tol = _joint_tolerance(q)
+    if _recoverable(robot, q, tol):  # nearest first: the original itself
+        assert len(sols) and np.abs(sols[0] - q).max() <= tol
+    # Duplicates removed: no two solutions are the same configuration modulo 2 pi.
+    pairs = _angle_error(sols[:, None], sols[None])[np.triu_indices(len(sols), 1)]
+    assert np.all(pairs > 1e-9)
+
+
+@PROPERTY
+@given(_configurations(), st.data())
+def test_inverse_near_another_reference_shifts_each_joint_nearest_it(case, data):
+    robot, q = case
+    lo, hi = np.array(robot.joint_limits_rad).T
+    ref = np.array([data.draw(st.floats(float(a), float(b))) for a, b in zip(lo, hi)])
+    flange2base = robot.forward(q)
+    sols = robot.inverse(flange2base, joints_near_rad=ref)
+    _assert_reach_the_pose(robot, sols, flange2base)
+    dist = np.linalg.norm(sols - ref, axis=1)
+    assert np.all(np.diff(dist) >= -1e-12)
+    if abs(math.sin(q[4])) < 1e-9:
+        # At a singular wrist (|sin q5| < 1e-10) q6 is free: it follows the reference. (Between
+        # 1e-10 and 1e-9 q6 is solved, to 1e-16 / |sin q5| at best: nothing to compare; a q5
+        # on its limit may have been put there from up to 1e-9 rad beyond it.)
+        free = (np.abs(np.sin(sols[:, 4])) < 0.5e-10) & (sols[:, 4] != lo[4]) & (sols[:, 4] != hi[4])
+        np.testing.assert_allclose(sols[free, 5], ref[5], atol=1e-12)
+        return
+    tol = _joint_tolerance(q)
+    expected, tie = _nearest_shift(q, ref, lo, hi, tol)
+    if not _recoverable(robot, expected, tol):
+        return
+    err = np.where(tie, _angle_error(sols[:, :, None], expected[None, :, None]), np.abs(sols - expected))
+    assert err.max(axis=1).min() <= tol
+
+
+@PROPERTY
+@given(_configurations())
+def test_inverse_all_turns_contains_the_original(case):
+    robot, q = case
+    flange2base = robot.forward(q)
+    # The original is the reference, for its q6 where the wrist is singular and q6 is free.
+    sols = robot.inverse(flange2base, joints_near_rad=q, all_turns=True)
+    _assert_reach_the_pose(robot, sols, flange2base)
+    assert len(sols) >= len(robot.inverse(flange2base, joints_near_rad=q))
+    tol = _joint_tolerance(q)
+    if _recoverable(robot, q, tol):
+        assert np.abs(sols - q).max(axis=1).min() <= tol
 
 
 # ---------------------------------------------------------------- reachability
@@ -260,7 +396,7 @@ def test_inverse_needs_ur_geometry():
         other.inverse(np.eye(4))
 
 
-# ---------------------------------------------------------------- batched IK along a path
+# ---------------------------------------------------------------- many poses at once
 
 
 def _special_joints() -> np.ndarray:
@@ -314,25 +450,21 @@ def _assert_same_results(got, expected):
             assert g.joints_rad is None
 
 
-def test_principal_solutions_batch_matches_the_closed_form():
+def test_principal_solutions_batch_reaches_every_pose():
     rng = np.random.default_rng(11)
     joints = np.vstack([_random_joints(rng, 300), _special_joints()])
-    poses = np.concatenate([UR5E.forward(joints), _pose_sequence(rng)[-90:]])
-    q6_free = rng.uniform(-np.pi, np.pi, len(poses))
-    batch = UR5E.principal_solutions_batch(poses, q6_free)
+    unreachable = [make_transform(translation=t) for t in ((1.2, 0.0, D1), (0.0, 0.0, 0.5 + D6), (0.0, 0.0, D1 + 0.84))]
+    poses = np.concatenate([UR5E.forward(joints), _pose_sequence(rng)[-90:], unreachable])
+    batch = UR5E.principal_solutions_batch(poses, rng.uniform(-np.pi, np.pi, len(poses)))
     assert batch.shape == (len(poses), 8, 6)
-    for pose, q6, got in zip(poses, q6_free, batch):
-        expected = UR5E._principal_solutions(pose, q6_free=float(q6))
-        present = got[~np.isnan(got[:, 0])]
-        assert np.all(np.isnan(got) == np.isnan(got[:, :1]))  # a branch is all NaN or none
-        assert present.shape == (len(expected), 6)
-        if expected:
-            assert _angle_error(present, np.array(expected)).max() <= 1e-12
-            assert np.all(present > -np.pi) and np.all(present <= np.pi)
-    # Each solution reaches its pose.
     ok = ~np.isnan(batch[..., 0])
+    assert np.all(np.isnan(batch) == ~ok[..., None])  # a branch is all NaN or none
+    assert np.all(batch[ok] > -np.pi) and np.all(batch[ok] <= np.pi)
+    assert not ok[-3:].any()  # beyond reach, inside the shoulder offset, elbow too short
     reached = UR5E.forward(batch[ok])
     np.testing.assert_allclose(reached, np.broadcast_to(poses[:, None], batch.shape[:2] + (4, 4))[ok], atol=1e-9)
+    # Each configuration is one of the branches of its pose, modulo 2 pi.
+    assert np.nanmin(_angle_error(batch[:300], joints[:300, None]), axis=1).max() < 1e-9
 
 
 def test_principal_solutions_batch_uses_q6_free_at_the_wrist_singularity():
@@ -345,49 +477,23 @@ def test_principal_solutions_batch_uses_q6_free_at_the_wrist_singularity():
     np.testing.assert_allclose(batch[0, free, 5], 0.7, atol=1e-15)
     np.testing.assert_allclose(batch[1, free, 5], -2.0, atol=1e-15)
     np.testing.assert_array_equal(batch[0, ~free], batch[1, ~free])
-    for q6, got in zip((0.7, -2.0), batch):
-        expected = np.array(UR5E._principal_solutions(pose, q6_free=q6))
-        assert _angle_error(got[~np.isnan(got[:, 0])], expected).max() <= 1e-12
+    np.testing.assert_allclose(UR5E.forward(batch.reshape(-1, 6)), np.broadcast_to(pose, (16, 4, 4)), atol=1e-9)
     with pytest.raises(InputError, match="flange2base"):
         UR5E.principal_solutions_batch(np.eye(4))
     with pytest.raises(InputError, match="q6_free"):
         UR5E.principal_solutions_batch(np.stack([pose, pose]), [0.0, 1.0, 2.0])
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_reachable_chain_equals_the_per_pose_loop(seed, monkeypatch):
-    rng = np.random.default_rng(seed)
-    poses = _pose_sequence(rng)
-    for start in (np.zeros(6), np.array([np.pi / 2, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])):
-        expected = _reference_chain(UR5E, poses, start)
-        calls = []
-        original = DHRobot.check_reachable
-
-        def counted(self, *args, **kwargs):
-            calls.append(1)
-            return original(self, *args, **kwargs)
-
-        monkeypatch.setattr(DHRobot, "check_reachable", counted)
-        got = UR5E.check_reachable_chain(poses, start)
-        monkeypatch.setattr(DHRobot, "check_reachable", original)
-        _assert_same_results(got, expected)
-        # The batched choice does the work; only special and unreachable poses go one by one.
-        assert len(calls) < 0.3 * len(poses)
-        assert sum(r.ok for r in got) > 0.5 * len(poses)
-
-
-@pytest.mark.parametrize("kw", [{"min_singularity": 0.0}, {"min_shoulder_m": 0.0},
-                                {"min_singularity": 0.2, "min_shoulder_m": 0.05}])
-def test_reachable_chain_equals_the_loop_with_other_thresholds(kw):
-    poses = _pose_sequence(np.random.default_rng(5))
-    _assert_same_results(UR5E.check_reachable_chain(poses, None, **kw), _reference_chain(UR5E, poses, None, **kw))
-
-
-def test_reachable_chain_equals_the_loop_with_narrow_limits():
-    limited = dataclasses.replace(UR5E, joint_limits_rad=((-1.0, 2.0), (-np.pi, 0.0), (-np.pi, np.pi),
-                                                          (-4.0, 1.0), (-np.pi, np.pi), (-0.5, 9.0)))
-    poses = _pose_sequence(np.random.default_rng(6))
-    _assert_same_results(limited.check_reachable_chain(poses), _reference_chain(limited, poses, None))
+def test_reachable_chain_is_the_loop_of_check_reachable():
+    # check_reachable is the chain of one pose, so the two agree by construction; along a path
+    # with special (singular wrist: q6 follows the last answer) and unreachable poses.
+    start = np.array([np.pi / 2, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
+    for seed, robot, kw in ((0, UR5E, {}), (1, NARROW, {"min_singularity": 0.2, "min_shoulder_m": 0.05}),
+                            (2, UR5E, {"min_singularity": 0.0, "min_shoulder_m": 0.0})):
+        poses = _pose_sequence(np.random.default_rng(seed))
+        got = robot.check_reachable_chain(poses, start, **kw)
+        _assert_same_results(got, _reference_chain(robot, poses, start, **kw))
+        assert 0.3 * len(poses) < sum(r.ok for r in got) < len(poses)
 
 
 def test_reachable_chain_reports_bad_input_like_the_loop():

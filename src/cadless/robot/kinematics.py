@@ -10,10 +10,32 @@ Every transform is named ``a2b`` and maps coordinates in ``a`` to ``b``.
 Standard DH (Denavit-Hartenberg, distal convention): the transform of link ``i`` is
 ``Rz(q_i) @ Tz(d_i) @ Tx(a_i) @ Rx(alpha_i)``.
 
-The inverse kinematics is the well-known analytic solution for UR-type arms (Hawkins,
-"Analytic inverse kinematics for the Universal Robots UR-5/UR-10 arms", 2013): up to 8
-solutions from shoulder left/right x wrist up/down x elbow up/down, each then wrapped by
-multiples of 2 pi into the joint limits.
+Inverse kinematics
+------------------
+The well-known analytic solution for UR-type arms (Hawkins, "Analytic inverse kinematics
+for the Universal Robots UR-5/UR-10 arms", 2013): up to 8 branches from shoulder
+left/right x wrist up/down x elbow up/down, each joint then shifted by a multiple of
+2 pi into its limits. It is written once, vectorised over poses (:meth:`DHRobot._candidates`);
+a single pose is a batch of one, so :meth:`~DHRobot.inverse`, :meth:`~DHRobot.check_reachable`,
+:meth:`~DHRobot.check_reachable_chain` and :meth:`~DHRobot.principal_solutions_batch`
+cannot disagree. What does not depend on the reference joints (the branches, their
+2 pi shift ranges, duplicates, singularity measures) is computed for all poses at once;
+only the choice nearest the reference runs per pose, since along a chain the reference is
+the previous pose's answer. Hand-written rather than a library: the Python IK packages
+(ikfast bindings) solve one pose at a time and know nothing of joint-limit shifts or of
+the singularity reasons reported here.
+
+The rules, stated once:
+
+- a joint's 2 pi shift is the one nearest the reference within the limits; at equal
+  distance the lower one (:func:`_nearest_shifts`);
+- two branches that agree modulo 2 pi (every joint within 1e-9 rad) are one solution: the
+  lower branch index is kept (:meth:`DHRobot._candidates`);
+- solutions are ordered by Euclidean joint distance to the reference, equal distances by
+  branch index; at an exactly singular wrist (``|sin q5| < 1e-10``) q6 is free and set to
+  the reference's q6;
+- singularity (``|sin q5|``, ``|sin q3|``, the wrist point's distance from the
+  base-shoulder plane) is a property of a branch and measured on it before any shift.
 
 Adding a robot is one new :class:`DHRobot` entry in :data:`ROBOTS`.
 """
@@ -28,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from cadless.errors import InputError
-from cadless.geometry import RIGID_TOLERANCE, check_transform, invert_transform
+from cadless.geometry import RIGID_TOLERANCE, check_transform
 
 __all__ = [
     "DEFAULT_MIN_SHOULDER_M",
@@ -54,35 +76,8 @@ _WRIST_SINGULAR_EPS = 1e-10
 #: Relative slack accepted on ``|cos q3| <= 1`` and on the shoulder offset condition, so
 #: that exactly stretched or exactly shoulder-singular targets still solve.
 _SOLVE_SLACK = 1e-10
-#: Slack (radians) on joint limits and on duplicate-solution detection.
+#: Slack (radians) on joint limits and on duplicate-branch detection.
 _ANGLE_EPS = 1e-9
-#: Batched inverse kinematics (:meth:`DHRobot.check_reachable_chain`) agrees with the
-#: per-pose solver to round-off (numpy's and ``math``'s atan2/asin/hypot may differ in the
-#: last bit), amplified near singularities: about 1e-13 rad where ``|sin q3|`` and
-#: ``|sin q5|`` exceed 0.03, 3e-11 rad down to 1e-3. It leaves a pose to the per-pose
-#: solver when a decision (a singularity threshold, a tie between two 2 pi shifts or two
-#: solutions) is closer than _DECISION_MARGIN to flipping, ...
-_DECISION_MARGIN = 1e-9
-#: ... or a joint is within this many turns of the edge of its 2 pi shifts' range, ...
-_BOUNDARY_MARGIN = 1e-10
-#: ... or two branches agree to _DUPLICATE_MARGIN (radians, modulo 2 pi): the per-pose
-#: solver deduplicates them, and which copy it keeps is a tie; ...
-_DUPLICATE_MARGIN = 1e-8
-#: ... or ``|d4 / r|`` or ``|cos q3|`` is within _DEGENERATE_MARGIN of 1, or ``|sin q5|``
-#: of a branch is below _DEGENERATE_WRIST: near the shoulder offset, a stretched elbow or
-#: a singular wrist round-off grows without bound (and at an exactly singular wrist q6
-#: follows the previous pose); ...
-_DEGENERATE_MARGIN = 1e-6
-_DEGENERATE_WRIST = 1e-3
-#: ... or the chosen solution has ``|sin q3|`` or ``|sin q5|`` below _CONDITIONED_SIN, or
-#: its wrist point within _CONDITIONED_SHOULDER_M of the base-shoulder plane, so that the
-#: two agree to 1e-12 rad (the defaults reject such solutions as singular anyway).
-_CONDITIONED_SIN = 0.04
-_CONDITIONED_SHOULDER_M = 0.005
-#: Joint ranges wider than this many turns are left to the per-pose solver.
-_MAX_TURNS = 16
-#: Index grids for picking one 2 pi shift per branch and joint.
-_ROWS, _COLS = np.indices((8, 6))
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,7 +266,17 @@ class DHRobot:
         """
         target2base = check_transform(flange2base, "flange2base")
         near = self._near(joints_near_rad)
-        return self._solve(target2base, near, all_turns)
+        self._check_ur_geometry()
+        cands = self._candidates(target2base[None], near[5:6])
+        if all_turns:
+            branches = [_every_shift(cands.joints[0, b], cands.k_lo[0, b], cands.k_hi[0, b], cands.lo, cands.hi)
+                        for b in range(8) if not math.isnan(cands.joints[0, b, 0])]
+            sols = np.concatenate(branches) if branches else np.zeros((0, 6))
+            dist = _distance(sols, near)
+        else:
+            sols, dist = self._nearest(cands, 0, near)
+            sols, dist = sols[dist < math.inf], dist[dist < math.inf]
+        return sols[np.argsort(dist, kind="stable")]
 
     def check_reachable(
         self,
@@ -299,8 +304,8 @@ class DHRobot:
         -------
         Reachability
             ``ok``, the chosen ``joints_rad`` and, when not ok, the ``reason``. Among the
-            solutions (nearest first) the first non-singular one is chosen; if all are
-            singular the reason describes the nearest one.
+            solutions of :meth:`inverse` (nearest first) the first non-singular one is
+            chosen; if all are singular the reason describes the nearest one.
 
         Raises
         ------
@@ -308,34 +313,78 @@ class DHRobot:
             As :meth:`inverse`, or if a threshold is negative.
         """
         target2base = check_transform(flange2base, "flange2base")
-        near = self._near(joints_near_rad)
+        return self._chain(target2base[None], joints_near_rad, min_singularity, min_shoulder_m)[0]
+
+    def check_reachable_chain(
+        self,
+        flange2base: Any,
+        joints_start_rad: Any = None,
+        min_singularity: float = DEFAULT_MIN_SINGULARITY,
+        min_shoulder_m: float = DEFAULT_MIN_SHOULDER_M,
+    ) -> list[Reachability]:
+        """:meth:`check_reachable` along a sequence of poses, each nearest to the last solution.
+
+        The results of the loop ``near = joints_start_rad; for each pose:
+        r = check_reachable(pose, near); if r.ok: near = r.joints_rad`` (``check_reachable``
+        is this method on one pose). The branches of all poses are solved at once; only
+        the choice nearest the previous answer runs pose by pose.
+
+        Parameters
+        ----------
+        flange2base : (N, 4, 4) float, metres, base frame
+            Wanted flange poses, in path order.
+        joints_start_rad : (6,) float, radians, optional
+            Reference configuration of the first pose; defaults to all zeros.
+        min_singularity, min_shoulder_m : float
+            As :meth:`check_reachable`.
+
+        Returns
+        -------
+        list of Reachability
+            One per pose, as :meth:`check_reachable` returns it.
+
+        Raises
+        ------
+        InputError
+            If ``flange2base`` is not (N, 4, 4) numbers or one is not rigid (the first such
+            pose, worded as :meth:`check_reachable` words it), ``joints_start_rad`` is not 6
+            finite numbers, a threshold is negative, or the robot lacks the UR geometry.
+        """
+        poses = _check_poses(flange2base)
+        return self._chain(poses, joints_start_rad, min_singularity, min_shoulder_m) if len(poses) else []
+
+    def _chain(self, poses: np.ndarray, joints_start_rad: Any, min_singularity: float,
+               min_shoulder_m: float) -> list[Reachability]:
+        """:meth:`check_reachable_chain` of (N, 4, 4) rigid poses, N >= 1."""
+        near = self._near(joints_start_rad)
         if not (min_singularity >= 0 and min_shoulder_m >= 0):
             raise InputError(
                 f"check_reachable: thresholds must be >= 0, got min_singularity={min_singularity}, "
                 f"min_shoulder_m={min_shoulder_m}"
             )
-        solutions = self._solve(target2base, near, all_turns=False)
-        if len(solutions) == 0:
-            return Reachability(False, None, self._explain_unreachable(target2base))
-        first_reason = ""
-        for q in solutions:
-            reason = self._singularity(q, min_singularity, min_shoulder_m)
-            if not reason:
-                joints = q.copy()
-                joints.setflags(write=False)
-                return Reachability(True, joints, "")
-            first_reason = first_reason or reason
-        return Reachability(False, None, first_reason)
+        self._check_ur_geometry()
+        q6_free = float(near[5])
+        cands = self._candidates(poses, np.full(len(poses), q6_free))
+        regular = cands.regular(min_singularity, min_shoulder_m)
+        results: list[Reachability] = []
+        for i, pose in enumerate(poses):
+            if cands.free_q6[i] and near[5] != q6_free:  # a singular wrist: q6 follows the reference
+                own = self._candidates(pose[None], near[5:6])
+                r = self._reach(own, 0, own.regular(min_singularity, min_shoulder_m)[0], pose, near,
+                                min_singularity, min_shoulder_m)
+            else:
+                r = self._reach(cands, i, regular[i], pose, near, min_singularity, min_shoulder_m)
+            results.append(r)
+            if r.ok:
+                near = r.joints_rad
+        return results
 
     def principal_solutions_batch(self, flange2base: Any, q6_free: Any = 0.0) -> np.ndarray:
         """The 8 analytic IK branches of many flange poses at once; joint limits not applied.
 
-        Vectorised twin of the per-pose closed form used by :meth:`inverse`: same branch
-        order (shoulder, then wrist, then elbow sign: index ``4 i_shoulder + 2 i_wrist +
-        i_elbow``), same slack on the reach conditions, and every angle wrapped to
-        (-pi, pi]. Results agree with the per-pose solution to round-off (numpy and
-        ``math`` trigonometry may differ in the last bit), amplified near singularities:
-        about 1e-13 rad where ``|sin q3|`` and ``|sin q5|`` exceed 0.03.
+        The branches :meth:`inverse` starts from, in branch order (shoulder, then wrist,
+        then elbow sign: index ``4 i_shoulder + 2 i_wrist + i_elbow``), every angle wrapped
+        to (-pi, pi], before duplicates are removed.
 
         Parameters
         ----------
@@ -365,137 +414,7 @@ class DHRobot:
             raise InputError(f"q6_free: expected a number or {len(target2base)} numbers, got {q6_free!r}") from None
         if not np.all(np.isfinite(q6)):
             raise InputError("q6_free: must be finite")
-        return self._principal_batch(target2base, q6)[0]
-
-    def check_reachable_chain(
-        self,
-        flange2base: Any,
-        joints_start_rad: Any = None,
-        min_singularity: float = DEFAULT_MIN_SINGULARITY,
-        min_shoulder_m: float = DEFAULT_MIN_SHOULDER_M,
-    ) -> list[Reachability]:
-        """:meth:`check_reachable` along a sequence of poses, each nearest to the last solution.
-
-        Gives the results of the loop ``near = joints_start_rad; for each pose:
-        r = check_reachable(pose, near); if r.ok: near = r.joints_rad`` (the same ``ok``
-        and ``reason``, joints equal to within 1e-12 rad), but solves the analytic
-        branches of all poses at once (:meth:`principal_solutions_batch`) and keeps only
-        the choice among them in the loop. A pose whose choice sits within round-off of a
-        decision (a wrist at or near its singularity, where q6 follows ``near``, a tie
-        between two 2 pi shifts or two solutions, a threshold) or that has no acceptable
-        solution (for the reason) is solved by :meth:`check_reachable` itself.
-
-        Parameters
-        ----------
-        flange2base : (N, 4, 4) float, metres, base frame
-            Wanted flange poses, in path order.
-        joints_start_rad : (6,) float, radians, optional
-            Reference configuration of the first pose; defaults to all zeros.
-        min_singularity, min_shoulder_m : float
-            As :meth:`check_reachable`.
-
-        Returns
-        -------
-        list of Reachability
-            One per pose, as :meth:`check_reachable` returns it.
-
-        Raises
-        ------
-        InputError
-            If ``flange2base`` is not (N, 4, 4) numbers, and otherwise as
-            :meth:`check_reachable` raises for the first offending pose.
-        """
-        poses = _pose_sequence(flange2base)
-        n = len(poses)
-        if n == 0:
-            return []
-        try:  # what check_reachable rejects on its first call is reported by it, below
-            near = self._near(joints_start_rad)
-            self._check_ur_geometry()
-            fast = min_singularity >= 0 and min_shoulder_m >= 0
-        except InputError:
-            fast = False
-        if not fast:
-            return self._chain_scalar(poses, joints_start_rad, min_singularity, min_shoulder_m)
-
-        limits = np.asarray(self.joint_limits_rad, dtype=np.float64)
-        lo, hi = limits[:, 0], limits[:, 1]
-        if not (np.all(np.isfinite(limits)) and np.all(hi - lo < _MAX_TURNS * _TWO_PI)):
-            return self._chain_scalar(poses, joints_start_rad, min_singularity, min_shoulder_m)
-
-        principal, scalar = self._principal_batch(np.where(np.isfinite(poses), poses, 0.0), np.zeros(n))
-        scalar |= ~_clearly_rigid(poses)
-        k_lo, k_hi, usable, ambiguous = _turn_ranges(principal, lo, hi)
-        scalar |= ambiguous
-        good = ~scalar
-        shifted, off, unusable = _shifted_branches(principal[good], k_lo[good], k_hi[good], usable[good], lo, hi)
-        slot = np.cumsum(good) - 1
-
-        results: list[Reachability] = []
-        for i in range(n):
-            joints = None
-            if good[i]:
-                m = slot[i]
-                joints = self._choose(shifted[m], off[m], unusable[m], near, min_singularity, min_shoulder_m)
-            if joints is None:
-                r = self.check_reachable(poses[i], near, min_singularity, min_shoulder_m)
-            else:
-                joints.setflags(write=False)
-                r = Reachability(True, joints, "")
-            results.append(r)
-            if r.ok:
-                near = np.asarray(r.joints_rad)
-        return results
-
-    def _choose(self, shifted: np.ndarray, off: np.ndarray, unusable: np.ndarray, near: np.ndarray,
-                min_singularity: float, min_shoulder_m: float) -> np.ndarray | None:
-        """The :meth:`check_reachable` choice among one pose's branches, or None.
-
-        ``shifted`` (S, 8, 6) holds every 2 pi shift of every joint of every branch,
-        clamped to the limits, ``off`` (S, 8, 6) is 0 where the shift is within the
-        limits and inf where not, and ``unusable`` (8,) is inf for branches with a joint
-        no shift brings into the limits. Mirrors :meth:`check_reachable`: per joint the
-        shift nearest to ``near`` (ties: the lower shift, as ``_wrap_into_limits``), the
-        stable sort by distance to ``near`` and the first non-singular solution. None
-        when no branch qualifies or a decision is within round-off; the caller then asks
-        :meth:`check_reachable`.
-        """
-        d = np.abs(shifted - near) + off
-        wrapped = shifted[d.argmin(axis=0), _ROWS, _COLS]  # first minimum: ties go to the lower shift
-        delta = wrapped - near
-        dist = np.sqrt(np.einsum("ij,ij->i", delta, delta)) + unusable
-        order = np.argsort(dist, kind="stable")
-        for pos, b in enumerate(order):
-            if not dist[b] < math.inf:
-                return None
-            sol = wrapped[b]
-            s5, s3, shoulder = self._singularity_measures(sol)
-            if (abs(s5 - min_singularity) < _DECISION_MARGIN or abs(s3 - min_singularity) < _DECISION_MARGIN
-                    or abs(shoulder - min_shoulder_m) < _DECISION_MARGIN):
-                return None
-            if s5 < min_singularity or s3 < min_singularity or shoulder < min_shoulder_m:
-                continue
-            if min(s5, s3) < _CONDITIONED_SIN or shoulder < _CONDITIONED_SHOULDER_M:
-                return None
-            if pos + 1 < len(order) and not dist[order[pos + 1]] - dist[b] >= _DECISION_MARGIN:
-                return None
-            if len(d) > 1:  # a tie between the two nearest shifts of a joint
-                nearest = np.partition(d[:, b], 1, axis=0)
-                if np.any(nearest[1] - nearest[0] < _DECISION_MARGIN):
-                    return None
-            return sol.copy()
-        return None
-
-    def _chain_scalar(self, poses: np.ndarray, near: Any, min_singularity: float,
-                      min_shoulder_m: float) -> list[Reachability]:
-        """Reference loop of :meth:`check_reachable_chain` (also its path for invalid input)."""
-        results = []
-        for pose in poses:
-            r = self.check_reachable(pose, near, min_singularity, min_shoulder_m)
-            results.append(r)
-            if r.ok:
-                near = r.joints_rad
-        return results
+        return self._branches(target2base, q6)[0]
 
     # ------------------------------------------------------------------ internals
 
@@ -503,6 +422,11 @@ class DHRobot:
         if joints_near_rad is None:
             return np.zeros(6)
         return _check_joints(joints_near_rad, "joints_near_rad", allow_batch=False)
+
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo (6,), hi (6,)) joint limits, radians."""
+        limits = np.asarray(self.joint_limits_rad, dtype=np.float64)
+        return limits[:, 0], limits[:, 1]
 
     def _check_ur_geometry(self) -> None:
         a, d, alpha = self.a_m, self.d_m, self.alpha_rad
@@ -520,152 +444,124 @@ class DHRobot:
                 f"a_m={a}, d_m={d}, alpha_rad={alpha}"
             )
 
-    def _solve(self, target2base: np.ndarray, near: np.ndarray, all_turns: bool) -> np.ndarray:
-        self._check_ur_geometry()
-        principal = self._principal_solutions(target2base, q6_free=float(near[5]))
-        limits = np.asarray(self.joint_limits_rad, dtype=np.float64)
-        candidates: list[np.ndarray] = []
-        for q in principal:
-            candidates.extend(_wrap_into_limits(q, near, limits, all_turns))
-        if not candidates:
-            return np.zeros((0, 6))
-        sols = np.array(candidates)
-        order = np.argsort(np.linalg.norm(sols - near, axis=1), kind="stable")
-        unique: list[np.ndarray] = []
-        for q in sols[order]:
-            if all(np.abs(q - u).max() > _ANGLE_EPS for u in unique):
-                unique.append(q)
-        return np.array(unique)
-
-    def _principal_solutions(self, target2base: np.ndarray, q6_free: float) -> list[np.ndarray]:
-        """Analytic branches with every angle in (-pi, pi]; limits not applied."""
-        _, _, _, d4, d5, d6 = (float(v) for v in self.d_m)
-        a2, a3 = float(self.a_m[1]), float(self.a_m[2])
-        rot = target2base[:3, :3]
-        # Wrist point (frame 5 origin) lies d6 behind the flange along the flange z axis.
-        p05 = target2base[:3, 3] - d6 * rot[:, 2]
-        r = math.hypot(p05[0], p05[1])
-        # q1: the wrist point must sit d4 off the arm plane: sin(q1 - phi) * r = d4.
-        if r < abs(d4) * (1.0 - _SOLVE_SLACK) or r == 0.0:
-            return []
-        phi = math.atan2(p05[1], p05[0])
-        offset = math.asin(max(-1.0, min(1.0, d4 / r)))
-        solutions: list[np.ndarray] = []
-        for q1 in (phi + offset, phi + math.pi - offset):
-            base2frame1 = invert_transform(self._link_transforms(np.array([[q1, 0, 0, 0, 0, 0]]))[0, 0])
-            flange2frame1 = base2frame1 @ target2base
-            r16 = flange2frame1[:3, :3]
-            # R16 = Rz(q2+q3+q4) @ Ry(-q5) @ Rz(q6); its last row is (s5 c6, -s5 s6, c5).
-            s5_abs = math.hypot(r16[2, 0], r16[2, 1])
-            c5 = r16[2, 2]
-            for wrist in (1.0, -1.0):
-                q5 = math.atan2(wrist * s5_abs, c5)
-                if s5_abs < _WRIST_SINGULAR_EPS:
-                    q6 = q6_free
-                else:
-                    q6 = math.atan2(-wrist * r16[2, 1], wrist * r16[2, 0])
-                rz234 = r16 @ _rot_z(-q6) @ _rot_y(q5)
-                q234 = math.atan2(rz234[1, 0], rz234[0, 0])
-                # Frame 4 origin in frame 1: back from the wrist point along z4 = (s234, -c234, 0).
-                p15 = flange2frame1[:3, 3] - d6 * r16[:, 2]
-                x = p15[0] - d5 * math.sin(q234)
-                y = p15[1] + d5 * math.cos(q234)
-                c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-                if abs(c3) > 1.0 + _SOLVE_SLACK:
-                    continue
-                c3 = max(-1.0, min(1.0, c3))
-                for elbow in (1.0, -1.0):
-                    s3 = elbow * math.sqrt(1.0 - c3 * c3)
-                    q3 = math.atan2(s3, c3)
-                    q2 = math.atan2(y, x) - math.atan2(a3 * s3, a2 + a3 * c3)
-                    q4 = q234 - q2 - q3
-                    solutions.append(_wrap_pi(np.array([q1, q2, q3, q4, q5, q6])))
-        return solutions
-
-    def _principal_batch(self, target2base: np.ndarray, q6_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 4, 4) poses -> (N, 8, 6) branches as :meth:`_principal_solutions` (NaN: none).
-
-        Also returns an (N,) mask of poses near a degenerate case (wrist point at the
-        shoulder offset, wrist or elbow nearly singular), where round-off is amplified or
-        a branch may exist on one side of the slack and not the other.
-        """
-        _, _, _, d4, d5, d6 = (float(v) for v in self.d_m)
+    def _branches(self, target2base: np.ndarray, q6_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The closed form: (N, 4, 4) poses -> (N, 8, 6) branches, angles in (-pi, pi], NaN
+        where a branch does not exist; and (N,) which poses have an exactly singular wrist
+        branch, whose q6 is ``q6_free`` (N,)."""
+        d1, _, _, d4, d5, d6 = (float(v) for v in self.d_m)
         a2, a3 = float(self.a_m[1]), float(self.a_m[2])
         n = len(target2base)
-        rot = target2base[:, :3, :3]
-        p05 = target2base[:, :3, 3] - d6 * rot[:, :, 2]
+        rot, p = target2base[:, None, :3, :3], target2base[:, None, :3, 3]  # (N, 1, 3, 3), (N, 1, 3)
+        # Wrist point (frame 5 origin) lies d6 behind the flange along the flange z axis.
+        p05 = p[:, 0] - d6 * rot[:, 0, :, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
+            # q1: the wrist point must sit d4 off the arm plane: sin(q1 - phi) * r = d4.
             r = np.hypot(p05[:, 0], p05[:, 1])
             reach = ~((r < abs(d4) * (1.0 - _SOLVE_SLACK)) | (r == 0.0))
-            ratio = d4 / r
-            degenerate = ~(np.abs(ratio) < 1.0 - _DEGENERATE_MARGIN)
             phi = np.arctan2(p05[:, 1], p05[:, 0])
-            offset = np.arcsin(np.clip(ratio, -1.0, 1.0))
-            q1 = np.stack([phi + offset, phi + math.pi - offset], axis=1)  # (N, 2)
-            q_link = np.zeros((2 * n, 6))
-            q_link[:, 0] = q1.reshape(-1)
-            frame12base = self._link_transforms(q_link)[:, 0].reshape(n, 2, 4, 4)
-            base2frame1 = np.zeros_like(frame12base)
-            r1t = np.swapaxes(frame12base[..., :3, :3], -1, -2)
-            base2frame1[..., :3, :3] = r1t
-            base2frame1[..., :3, 3] = -(r1t @ frame12base[..., :3, 3:4])[..., 0]
-            base2frame1[..., 3, 3] = 1.0
-            flange2frame1 = base2frame1 @ target2base[:, None]  # (N, 2, 4, 4)
-            r16 = flange2frame1[..., :3, :3]
+            offset = np.arcsin(np.clip(d4 / r, -1.0, 1.0))
+            q1 = np.stack([phi + offset, phi + math.pi - offset], axis=1)  # (N, 2 shoulder)
+            c1, s1 = np.cos(q1)[..., None], np.sin(q1)[..., None]
+            # The flange in frame 1 = Rz(q1) Rx(pi/2), d1 up the base z axis: the rows of R16, p16.
+            r16 = np.empty((n, 2, 3, 3))
+            r16[..., 0, :] = c1 * rot[..., 0, :] + s1 * rot[..., 1, :]
+            r16[..., 1, :] = rot[..., 2, :]
+            r16[..., 2, :] = s1 * rot[..., 0, :] - c1 * rot[..., 1, :]
+            p16 = np.empty((n, 2, 3))
+            p16[..., 0] = c1[..., 0] * p[..., 0] + s1[..., 0] * p[..., 1]
+            p16[..., 1] = p[..., 2] - d1
+            p16[..., 2] = s1[..., 0] * p[..., 0] - c1[..., 0] * p[..., 1]
+            # R16 = Rz(q2+q3+q4) @ Ry(-q5) @ Rz(q6); its last row is (s5 c6, -s5 s6, c5).
             s5_abs = np.hypot(r16[..., 2, 0], r16[..., 2, 1])  # (N, 2)
-            degenerate |= reach & np.any(s5_abs < _DEGENERATE_WRIST, axis=1)
+            free = s5_abs < _WRIST_SINGULAR_EPS
             wrist = np.array([1.0, -1.0])  # (N, 2 shoulder, 2 wrist) from here on
             q5 = np.arctan2(wrist * s5_abs[..., None], r16[..., 2, 2, None])
-            q6 = np.where(s5_abs[..., None] < _WRIST_SINGULAR_EPS, q6_free[:, None, None],
+            q6 = np.where(free[..., None], q6_free[:, None, None],
                           np.arctan2(-wrist * r16[..., 2, 1, None], wrist * r16[..., 2, 0, None]))
             # Column 0 of R16 @ Rz(-q6) @ Ry(q5), whose rows 0 and 1 give q2 + q3 + q4.
             c6, s6 = np.cos(q6), np.sin(q6)
             c5, s5 = np.cos(q5), np.sin(q5)
-            col = r16[..., :, 0, None] * c6[..., None, :] - r16[..., :, 1, None] * s6[..., None, :]
-            rz234 = col * c5[..., None, :] - r16[..., :, 2, None] * s5[..., None, :]  # (N, 2, 3, 2)
+            col = r16[..., :2, 0, None] * c6[..., None, :] - r16[..., :2, 1, None] * s6[..., None, :]
+            rz234 = col * c5[..., None, :] - r16[..., :2, 2, None] * s5[..., None, :]  # (N, 2, 2 rows, 2)
             q234 = np.arctan2(rz234[..., 1, :], rz234[..., 0, :])
-            p15 = flange2frame1[..., :3, 3] - d6 * r16[..., :, 2]
+            # Frame 4 origin in frame 1: back from the wrist point along z4 = (s234, -c234, 0).
+            p15 = p16 - d6 * r16[..., :, 2]
             x = p15[..., 0, None] - d5 * np.sin(q234)
             y = p15[..., 1, None] + d5 * np.cos(q234)
             c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
             elbow_ok = reach[:, None, None] & (np.abs(c3) <= 1.0 + _SOLVE_SLACK)
-            degenerate |= np.any(np.abs(np.abs(c3) - 1.0) < _DEGENERATE_MARGIN, axis=(1, 2))
             c3 = np.clip(c3, -1.0, 1.0)[..., None]  # (N, 2, 2, 1 elbow)
             s3 = np.array([1.0, -1.0]) * np.sqrt(1.0 - c3 * c3)
-            q3 = np.arctan2(s3, c3)
-            q2 = np.arctan2(y, x)[..., None] - np.arctan2(a3 * s3, a2 + a3 * c3)
-            q4 = q234[..., None] - q2 - q3
-            shape = q2.shape  # (N, 2, 2, 2)
-            q = np.stack([np.broadcast_to(q1[:, :, None, None], shape), q2, q3, q4,
-                          np.broadcast_to(q5[..., None], shape), np.broadcast_to(q6[..., None], shape)], axis=-1)
+            q = np.empty((n, 2, 2, 2, 6))
+            q[..., 0] = q1[:, :, None, None]
+            q[..., 2] = np.arctan2(s3, c3)
+            q[..., 1] = np.arctan2(y, x)[..., None] - np.arctan2(a3 * s3, a2 + a3 * c3)
+            q[..., 3] = q234[..., None] - q[..., 1] - q[..., 2]
+            q[..., 4] = q5[..., None]
+            q[..., 5] = q6[..., None]
             q = _wrap_pi(q)
-        q[~np.broadcast_to(elbow_ok[..., None], shape)] = np.nan
-        return q.reshape(n, 8, 6), degenerate
+        q[~elbow_ok] = np.nan
+        return q.reshape(n, 8, 6), np.any(free & reach[:, None], axis=1)
 
-    def _singularity_measures(self, q: np.ndarray) -> tuple[float, float, float]:
-        """``|sin q5|``, ``|sin q3|`` and the wrist point's distance (metres) from the
-        base-shoulder plane: the factors of the Jacobian determinant that can vanish."""
+    def _candidates(self, target2base: np.ndarray, q6_free: np.ndarray) -> _Candidates:
+        """The branches of (N, 4, 4) poses with all that does not depend on the reference joints.
+
+        A branch is dropped (NaN) when a joint has no 2 pi shift within the limits, or when
+        it equals an earlier usable branch modulo 2 pi (every joint within 1e-9 rad: the
+        two solutions coincide, as both wrist branches at ``sin q5 = 0`` or both elbow
+        branches at ``sin q3 = 0`` do); the lower branch index is kept.
+        """
+        joints, free_q6 = self._branches(target2base, q6_free)
+        lo, hi = self._limits()
+        with np.errstate(invalid="ignore"):
+            k_lo = np.ceil((lo - _ANGLE_EPS - joints) / _TWO_PI)
+            k_hi = np.floor((hi + _ANGLE_EPS - joints) / _TWO_PI)
+            exists = ~np.isnan(joints[..., 0])  # (N, 8)
+            usable = exists & np.all(k_lo <= k_hi, axis=2)
+            gap = np.abs(joints[:, :, None] - joints[:, None])  # (N, 8, 8, 6), angles in (-pi, pi]: gap <= 2 pi
+            same = np.all(np.minimum(gap, _TWO_PI - gap) <= _ANGLE_EPS, axis=3)
+        duplicate = np.any(same & _EARLIER & usable[:, None, :], axis=2)
+        joints = np.where((usable & ~duplicate)[..., None], joints, np.nan)
         a2, a3, d5 = float(self.a_m[1]), float(self.a_m[2]), float(self.d_m[4])
-        s5 = abs(math.sin(q[4]))
-        s3 = abs(math.sin(q[2]))
-        # Jacobian determinant is a2 a3 s3 s5 (a2 c2 + a3 c23 + d5 s234): the last factor is
+        q2, q3, q4 = joints[..., 1], joints[..., 2], joints[..., 3]
+        # The Jacobian determinant is a2 a3 s3 s5 (a2 c2 + a3 c23 + d5 s234): the last factor is
         # the wrist point's distance from the plane of the base and shoulder axes.
-        shoulder = abs(a2 * math.cos(q[1]) + a3 * math.cos(q[1] + q[2]) + d5 * math.sin(q[1] + q[2] + q[3]))
-        return s5, s3, shoulder
+        shoulder = np.abs(a2 * np.cos(q2) + a3 * np.cos(q2 + q3) + d5 * np.sin(q2 + q3 + q4))
+        return _Candidates(joints, lo, hi, k_lo, k_hi, exists.any(axis=1), free_q6, np.abs(np.sin(joints[..., 4])),
+                           np.abs(np.sin(q3)), shoulder, np.cos(q3) > 0)
 
-    def _singularity(self, q: np.ndarray, min_singularity: float, min_shoulder_m: float) -> str:
-        """Reason string if ``q`` is near a singularity, else ``""``."""
-        s5, s3, shoulder = self._singularity_measures(q)
+    def _nearest(self, cands: _Candidates, i: int, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pose ``i``'s branches, each joint at its 2 pi shift nearest ``near`` (8, 6), and their
+        distances to ``near`` (8,), inf for a dropped branch."""
+        wrapped = _nearest_shifts(cands.joints[i], cands.k_lo[i], cands.k_hi[i], near, cands.lo, cands.hi)
+        dist = _distance(wrapped, near)
+        return wrapped, np.where(np.isnan(dist), math.inf, dist)
+
+    def _reach(self, cands: _Candidates, i: int, regular: np.ndarray, pose: np.ndarray, near: np.ndarray,
+               min_singularity: float, min_shoulder_m: float) -> Reachability:
+        """:meth:`check_reachable` of pose ``i`` of ``cands``; ``regular`` (8,) marks its
+        non-singular branches."""
+        wrapped, dist = self._nearest(cands, i, near)
+        allowed = np.where(regular, dist, math.inf)
+        b = int(np.argmin(allowed))  # the first minimum: equal distances go to the lower branch
+        if allowed[b] < math.inf:
+            joints = wrapped[b].copy()
+            joints.setflags(write=False)
+            return Reachability(True, joints, "")
+        b = int(np.argmin(dist))
+        if dist[b] == math.inf:
+            return Reachability(False, None, self._explain_unreachable(pose, bool(cands.exists[i])))
+        s5, s3, shoulder = float(cands.sin5[i, b]), float(cands.sin3[i, b]), float(cands.shoulder[i, b])
         if s5 < min_singularity:
-            return f"wrist singularity (|sin q5| = {s5:.3f})"
+            return Reachability(False, None, f"wrist singularity (|sin q5| = {s5:.3f})")
         if s3 < min_singularity:
-            kind = "stretched" if math.cos(q[2]) > 0 else "folded"
-            return f"elbow fully {kind} (|sin q3| = {s3:.3f})"
-        if shoulder < min_shoulder_m:
-            return f"shoulder singularity (wrist point {shoulder:.3f} m from the base-shoulder plane)"
-        return ""
+            kind = "stretched" if cands.stretched[i, b] else "folded"
+            return Reachability(False, None, f"elbow fully {kind} (|sin q3| = {s3:.3f})")
+        return Reachability(False, None, f"shoulder singularity (wrist point {shoulder:.3f} m from the "
+                                         "base-shoulder plane)")
 
-    def _explain_unreachable(self, target2base: np.ndarray) -> str:
+    def _explain_unreachable(self, target2base: np.ndarray, any_branch: bool) -> str:
+        """Why a pose has no solution; ``any_branch``: a branch exists, joint limits aside."""
         d1, d4, d6 = float(self.d_m[0]), float(self.d_m[3]), float(self.d_m[5])
         shoulder_base = np.array([0.0, 0.0, d1])
         distance = float(np.linalg.norm(target2base[:3, 3] - shoulder_base))
@@ -676,55 +572,108 @@ class DHRobot:
         if r < abs(d4):
             return (f"wrist point {r:.3f} m from the base axis, inside the shoulder offset "
                     f"{abs(d4):.3f} m")
-        if self._principal_solutions(target2base, q6_free=0.0):
+        if any_branch:
             return "no IK solution within joint limits"
         return "target outside the arm's workspace for this orientation (elbow cannot reach the wrist point)"
 
 
-def _pose_sequence(flange2base: Any) -> np.ndarray:
-    """(N, 4, 4) float64 of the poses (not yet checked to be rigid)."""
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+#: ``_EARLIER[b, c]``: branch c comes before branch b.
+_EARLIER = np.tril(np.ones((8, 8), dtype=bool), -1)
+
+
+@dataclass(frozen=True, eq=False)
+class _Candidates:
+    """The IK branches of N poses, and what about them does not depend on the reference.
+
+    Attributes
+    ----------
+    joints : (N, 8, 6) float64, radians in (-pi, pi]
+        Branch solutions; NaN where a branch does not exist, has a joint that no 2 pi
+        shift brings within the limits, or duplicates an earlier branch.
+    lo, hi : (6,) float64, radians
+        The robot's joint limits.
+    k_lo, k_hi : (N, 8, 6) float64
+        The lowest and highest multiple of 2 pi that keep each joint within its limits.
+    exists : (N,) bool
+        Some branch exists, joint limits aside (for the reason when none is usable).
+    free_q6 : (N,) bool
+        A branch has an exactly singular wrist: its q6 is the ``q6_free`` it was solved with.
+    sin5, sin3, shoulder : (N, 8) float64
+        ``|sin q5|``, ``|sin q3|`` and the wrist point's distance (metres) from the
+        base-shoulder plane: the factors of the Jacobian determinant that can vanish.
+    stretched : (N, 8) bool
+        ``cos q3 > 0`` (an elbow singularity is stretched, else folded).
+    """
+
+    joints: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    k_lo: np.ndarray
+    k_hi: np.ndarray
+    exists: np.ndarray
+    free_q6: np.ndarray
+    sin5: np.ndarray
+    sin3: np.ndarray
+    shoulder: np.ndarray
+    stretched: np.ndarray
+
+    def regular(self, min_singularity: float, min_shoulder_m: float) -> np.ndarray:
+        """(N, 8) bool: the branch exists and is away from every singularity."""
+        with np.errstate(invalid="ignore"):
+            return (self.sin5 >= min_singularity) & (self.sin3 >= min_singularity) & (self.shoulder >= min_shoulder_m)
+
+
+def _nearest_shifts(q: np.ndarray, k_lo: np.ndarray, k_hi: np.ndarray, near: np.ndarray,
+                    lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Each joint of ``q`` (..., 6) shifted by the multiple of 2 pi within ``k_lo .. k_hi``
+    that brings it nearest to ``near`` (6,), clamped to the limits ``lo``, ``hi`` (6,).
+
+    The tie rule: of two shifts at equal distance, the lower one. The nearest shift is
+    ``floor(x)`` or ``floor(x) + 1`` with ``x = (near - q) / 2 pi`` (the distance is convex
+    in the shift), each clipped to the allowed range. NaN in, NaN out.
+    """
+    below = np.floor((near - q) / _TWO_PI)
+    above = np.minimum(np.maximum(below + 1.0, k_lo), k_hi)  # np.clip costs more than these two
+    below = np.minimum(np.maximum(below, k_lo), k_hi)
+    at_below = np.minimum(np.maximum(q + below * _TWO_PI, lo), hi)
+    at_above = np.minimum(np.maximum(q + above * _TWO_PI, lo), hi)
+    return np.where(np.abs(at_above - near) < np.abs(at_below - near), at_above, at_below)
+
+
+def _every_shift(q: np.ndarray, k_lo: np.ndarray, k_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(M, 6): every combination of each joint's 2 pi shifts within the limits (the last joint
+    varies fastest)."""
+    options = [np.clip(q[j] + np.arange(k_lo[j], k_hi[j] + 1.0) * _TWO_PI, lo[j], hi[j]) for j in range(6)]
+    return np.array(list(itertools.product(*options)), dtype=np.float64).reshape(-1, 6)
+
+
+def _distance(joints: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """Euclidean joint-space distance (...,) of ``joints`` (..., 6) to ``near`` (6,)."""
+    delta = joints - near
+    return np.sqrt(np.add.reduce(delta * delta, axis=-1))
+
+
+def _check_poses(value: Any) -> np.ndarray:
+    """``value`` as (N, 4, 4) rigid float64 transforms (a copy), or the InputError of
+    ``check_transform`` for the first pose that is not rigid."""
     try:
-        poses = np.array(flange2base, dtype=np.float64)
+        poses = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise InputError("flange2base: expected (N, 4, 4) numbers") from None
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
         raise InputError(f"flange2base: expected shape (N, 4, 4), got {poses.shape}")
+    # check_transform's test (np.allclose's formula on the last row), for all poses at once;
+    # check_transform words the error of a pose that fails it.
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.all(np.isfinite(poses), axis=(1, 2))
+        r = np.where(finite[:, None, None], poses[:, :3, :3], np.eye(3))
+        ortho_err = np.abs(np.swapaxes(r, 1, 2) @ r - np.eye(3)).max(axis=(1, 2))
+        rigid = (finite & np.all(np.abs(poses[:, 3] - _LAST_ROW) <= 1e-9 + 1e-5 * _LAST_ROW, axis=1)
+                 & (ortho_err <= RIGID_TOLERANCE) & (np.abs(np.linalg.det(r) - 1.0) <= RIGID_TOLERANCE))
+    for i in np.flatnonzero(~rigid):
+        check_transform(poses[i], "flange2base")
     return poses
-
-
-def _turn_ranges(principal: np.ndarray, lo: np.ndarray, hi: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """For (N, 8, 6) branches: the range ``k_lo .. k_hi`` (N, 8, 6) of 2 pi shifts that keep
-    each joint within its limits (as :func:`_wrap_into_limits`), which branches are usable
-    (N, 8), and which poses (N,) sit within round-off of a decision (a shift at a limit, no
-    usable branch, two branches equal modulo 2 pi: which copy survives is a tie)."""
-    with np.errstate(invalid="ignore"):
-        x_lo = (lo - _ANGLE_EPS - principal) / _TWO_PI
-        x_hi = (hi + _ANGLE_EPS - principal) / _TWO_PI
-        k_lo, k_hi = np.ceil(x_lo), np.floor(x_hi)
-        exists = ~np.isnan(principal[..., 0])
-        usable = exists & np.all(k_lo <= k_hi, axis=2)
-        boundary = ((np.abs(x_lo - np.rint(x_lo)) < _BOUNDARY_MARGIN)
-                    | (np.abs(x_hi - np.rint(x_hi)) < _BOUNDARY_MARGIN))
-    ambiguous = np.any(exists[:, :, None] & boundary, axis=(1, 2))
-    ambiguous |= ~np.any(usable, axis=1)
-    first, second = np.triu_indices(8, 1)
-    gap = np.abs(principal[:, first] - principal[:, second])  # angles in (-pi, pi]: gap <= 2 pi
-    circular = np.minimum(gap, _TWO_PI - gap).max(axis=2)
-    ambiguous |= np.any(usable[:, first] & usable[:, second] & (circular < _DUPLICATE_MARGIN), axis=1)
-    return k_lo, k_hi, usable, ambiguous
-
-
-def _shifted_branches(principal: np.ndarray, k_lo: np.ndarray, k_hi: np.ndarray, usable: np.ndarray,
-                      lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every 2 pi shift of every joint of every branch of M poses, clamped to the limits as
-    :func:`_wrap_into_limits` does (M, S, 8, 6), with inf where a shift leaves them (M, S, 8,
-    6) and where a branch is unusable (M, 8); the nearest configuration only picks among them."""
-    turns = np.arange(k_lo[usable].min(), k_hi[usable].max() + 1.0) if usable.any() else np.zeros(1)
-    turns = turns[:, None, None, None]  # (S, 1, 1, 1)
-    shifted = np.minimum(np.maximum(principal[None] + turns * _TWO_PI, lo), hi)  # (S, M, 8, 6)
-    off = np.where((turns >= k_lo) & (turns <= k_hi), 0.0, np.inf)
-    return np.moveaxis(shifted, 0, 1), np.moveaxis(off, 0, 1), np.where(usable, 0.0, np.inf)
 
 
 def _check_joints(value: Any, name: str, allow_batch: bool) -> np.ndarray:
@@ -754,57 +703,6 @@ def _check_transform_batch(value: Any, name: str) -> np.ndarray:
     return m
 
 
-def _clearly_rigid(m: np.ndarray) -> np.ndarray:
-    """(N,) mask of (N, 4, 4) matrices that ``check_transform`` accepts with room to spare.
-
-    The others may still pass; :meth:`DHRobot.check_reachable` decides (and words the error).
-    """
-    with np.errstate(invalid="ignore", over="ignore"):
-        finite = np.all(np.isfinite(m), axis=(1, 2))
-        last_row = np.abs(m[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1) <= 1e-10
-        r = m[:, :3, :3]
-        ortho_err = np.abs(np.swapaxes(r, 1, 2) @ r - np.eye(3)).max(axis=(1, 2))
-        det = np.linalg.det(np.where(np.isfinite(r), r, 0.0))
-        tol = 0.5 * RIGID_TOLERANCE
-        return finite & last_row & (ortho_err <= tol) & (np.abs(det - 1.0) <= tol)
-
-
-def _wrap_into_limits(q: np.ndarray, near: np.ndarray, limits: np.ndarray, all_turns: bool) -> list[np.ndarray]:
-    """2 pi shifts of each joint of ``q`` within ``limits``: nearest to ``near`` or all."""
-    if not all_turns:
-        # Closed form of the nearest shift, in plain floats: this runs for all 8 branches of
-        # every waypoint of every path, where numpy's per-call overhead dominates.
-        out = []
-        for j in range(6):
-            lo, hi = float(limits[j, 0]), float(limits[j, 1])
-            qj, nj = float(q[j]), float(near[j])
-            k_lo = math.ceil((lo - _ANGLE_EPS - qj) / _TWO_PI)
-            k_hi = math.floor((hi + _ANGLE_EPS - qj) / _TWO_PI)
-            if k_lo > k_hi:
-                return []
-            k = min(max(round((nj - qj) / _TWO_PI), k_lo), k_hi)
-            best, best_d = 0.0, math.inf
-            for kk in (k - 1, k, k + 1):  # the nearer of the neighbours (ties: lower k)
-                if k_lo <= kk <= k_hi:
-                    v = min(max(qj + kk * _TWO_PI, lo), hi)
-                    if abs(v - nj) < best_d:
-                        best, best_d = v, abs(v - nj)
-            out.append(best)
-        return [np.array(out)]
-    options: list[list[float]] = []
-    for j in range(6):
-        lo, hi = limits[j]
-        k_lo = math.ceil((lo - _ANGLE_EPS - q[j]) / _TWO_PI)
-        k_hi = math.floor((hi + _ANGLE_EPS - q[j]) / _TWO_PI)
-        values = [min(max(q[j] + k * _TWO_PI, lo), hi) for k in range(k_lo, k_hi + 1)]
-        if not values:
-            return []
-        if not all_turns:
-            values = [min(values, key=lambda v: abs(v - near[j]))]
-        options.append(values)
-    return [np.array(combo) for combo in itertools.product(*options)]
-
-
 def _wrap_pi(q: np.ndarray) -> np.ndarray:
     """Wrap angles to (-pi, pi]."""
     return math.pi - np.mod(math.pi - q, _TWO_PI)
@@ -813,16 +711,6 @@ def _wrap_pi(q: np.ndarray) -> np.ndarray:
 def _clean(x: np.ndarray) -> np.ndarray:
     """Snap cos/sin round-off (|x| < 1e-15, e.g. cos(pi/2)) to exact zero."""
     return np.where(np.abs(x) < 1e-15, 0.0, x)
-
-
-def _rot_z(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rot_y(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 #: Universal Robots UR5e, official nominal DH (universal-robots.com, "DH parameters for
