@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from cadless.errors import ConfigError, UnreachableError
+from cadless.errors import ConfigError, InputError, UnreachableError
 from cadless.geometry import check_transform, invert_transform, look_at, make_transform
-from cadless.robot.kinematics import UR5E
+from cadless.robot.kinematics import UR5E, Reachability
 
 log = logging.getLogger(__name__)
 
@@ -426,6 +426,16 @@ def _first_seed(robot: Any, flange2base: np.ndarray, clearance_m: float) -> np.n
     return best
 
 
+def _chain(robot: Any, flange2base: np.ndarray, near: np.ndarray) -> list[Reachability]:
+    """``check_reachable`` of every pose nearest the previous pose's solution, solved at once
+    (what the loop of :func:`plan_robot_poses` asks pose by pose, up to its first failure);
+    ``[]`` where a pose or ``near`` is invalid, which the loop then reports at that pose."""
+    try:
+        return robot.check_reachable_chain(flange2base, near)
+    except InputError:
+        return []
+
+
 def plan_robot_poses(cam2base: Any, cam2flange: Any, robot: Any = None,
                      joints_seed_rad: Any = None, table_clearance_m: float = 0.05,
                      what: str = "view", max_joint_step_rad: float | None = None,
@@ -472,6 +482,7 @@ def plan_robot_poses(cam2base: Any, cam2flange: Any, robot: Any = None,
     flange2base = poses @ flange2cam
     joints = np.empty((len(poses), 6))
     near = None if joints_seed_rad is None else np.asarray(joints_seed_rad, dtype=np.float64)
+    chain = None
     for k, f2b in enumerate(flange2base):
         name = labels[k] if labels is not None else f"{what} {k}"
         if poses[k, 2, 3] < table_clearance_m:
@@ -482,7 +493,9 @@ def plan_robot_poses(cam2base: Any, cam2flange: Any, robot: Any = None,
             if near is None:
                 reason = robot.check_reachable(f2b).reason or "no non-singular IK solution"
                 raise UnreachableError(f"{name}: flange pose not reachable by {robot.name}: {reason}")
-        r = robot.check_reachable(f2b, near)
+        if chain is None:
+            chain = _chain(robot, flange2base, near)
+        r = chain[k] if chain else robot.check_reachable(f2b, near)
         if not r.ok:
             p = f2b[:3, 3]
             raise UnreachableError(f"{name}: flange pose at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m "
