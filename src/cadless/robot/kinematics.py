@@ -21,14 +21,15 @@ a single pose is a batch of one, so :meth:`~DHRobot.inverse`, :meth:`~DHRobot.ch
 cannot disagree. What does not depend on the reference joints (the branches, their
 2 pi shift ranges, duplicates, singularity measures) is computed for all poses at once;
 only the choice nearest the reference runs per pose, since along a chain the reference is
-the previous pose's answer. Hand-written rather than a library: the Python IK packages
-(ikfast bindings) solve one pose at a time and know nothing of joint-limit shifts or of
-the singularity reasons reported here.
+the previous pose's answer. Hand-written rather than a library: the IK bindings on PyPI
+(ikfast's) solve one pose at a time, with neither the joint-limit shifts nor the
+singularity reasons reported here.
 
 The rules, stated once:
 
 - a joint's 2 pi shift is the one nearest the reference within the limits; at equal
-  distance the lower one (:func:`_nearest_shifts`);
+  distance the lower one (:func:`_nearest_shifts`); a shift up to 1e-9 rad beyond a limit
+  counts as within and is put on the limit;
 - two branches that agree modulo 2 pi (every joint within 1e-9 rad) are one solution: the
   lower branch index is kept (:meth:`DHRobot._candidates`);
 - solutions are ordered by Euclidean joint distance to the reference, equal distances by
@@ -254,8 +255,9 @@ class DHRobot:
         Returns
         -------
         joints_rad : (K, 6) float64, radians
-            Distinct solutions, nearest to ``joints_near_rad`` first; shape (0, 6) if the
-            pose cannot be reached within the joint limits.
+            Distinct solutions (two branches equal modulo 2 pi are one), nearest to
+            ``joints_near_rad`` first; shape (0, 6) if the pose cannot be reached within
+            the joint limits.
 
         Raises
         ------
