@@ -850,8 +850,9 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         check_trajectory(traj, plan_job.limits)
         check_reachable_path(traj)
     except StageError as exc:
+        exc = _with_mount_hint(exc, scene, plan_job)
         if raise_errors:
-            raise
+            raise exc from None
         msg = " ".join(str(exc).split())
         return Planning(None, {"ok": False, "error": msg}, [f"no trajectory planned: {msg} "
                                                             "(fix the job and run `cadless plan`)"])
@@ -862,6 +863,22 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
             "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json(),
             "cycle_time": cycle.to_json()}
     return Planning(traj, info, config_notes + list(motion.notes), motion.joints_rad)
+
+
+def _with_mount_hint(exc: Exception, scene: Any, plan_job: Any) -> Exception:
+    """``exc`` with why, when the camera collides because its mount reaches the tool's tip."""
+    from cadless.robot.collision import CollisionError  # deferred: start-up time of every command
+    from cadless.robot.mount import mount_hint
+
+    if not isinstance(exc, CollisionError) or "camera" not in str(exc) or scene is None:
+        return exc
+    hint = mount_hint(scene.cam2flange, plan_job.tool.tcp2flange, clearance_m=MOUNT_HINT_CLEARANCE_M)
+    return CollisionError(f"{exc}; {hint}") if hint else exc
+
+
+#: A camera housing that ends closer than this behind the TCP's plane explains a camera
+#: collision in a contact pass (the default clearance of non-contact moves).
+MOUNT_HINT_CLEARANCE_M = 0.010
 
 
 def _cycle_time(traj: Any, joints_rad: Any, plan_job: Any) -> Any:

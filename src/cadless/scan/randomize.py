@@ -31,7 +31,8 @@ elevation           45-70 deg; ring span 150-250 deg centred within +-30 deg of 
 ``standoff_m``      sensor min range + 0.02 m up to the smaller of its max range and 0.8 m
                     (farther is out of the UR5e's reach over a table part)
 ``mount``           along (50 %), tilted 15-45 deg (30 %), sideways 75-90 deg (20 %);
-                    any roll; the camera 20-120 mm from the flange centre, in front of it
+                    any roll; the camera 20-120 mm from the flange centre, in front of it,
+                    its housing at least 20 mm behind the default TCP (100 mm) along the tool
 ``errors``          none (15 %), mild (35 %), moderate (25 %), harsh (25 %): hand-eye,
                     depth scale (random sign) and robot pose noise within the level's ranges
                     (:data:`cadless.scan.simulate.ERROR_LEVELS`)
@@ -49,6 +50,8 @@ import numpy as np
 
 from cadless.errors import ConfigError, UnreachableError
 from cadless.geometry import make_transform, rotvec_to_matrix
+from cadless.jobspec import ToolSpec
+from cadless.robot.mount import workable_mount
 from cadless.scan.paths import CONTINUOUS_KINDS, PathOptions
 from cadless.scan.sensor import SENSORS, get_sensor
 from cadless.scan.simulate import (
@@ -131,7 +134,9 @@ def _lighting(d: _Draw, colour_noise_dn: float) -> LightingConfig:
 
 
 def mount(d: _Draw) -> tuple[tuple[float, ...], ...]:
-    """A camera mount (cam2flange): along, tilted or sideways, any roll, 20-120 mm out."""
+    """A camera mount (cam2flange): along, tilted or sideways, any roll, 20-120 mm out, then moved
+    back along the tool axis where its housing would reach within 20 mm of the default TCP
+    (:func:`cadless.robot.mount.workable_mount`: such a camera meets every face the pad touches)."""
     kind = d.family("mount", MOUNTS, (0.5, 0.3, 0.2))
     tilt = {"along": 0.0, "tilted": d.uniform(15.0, 45.0), "sideways": d.uniform(75.0, 90.0)}[kind]
     axis_angle = d.uniform(0.0, 2.0 * math.pi)
@@ -141,7 +146,8 @@ def mount(d: _Draw) -> tuple[tuple[float, ...], ...]:
     direction[2] = abs(direction[2]) + 0.3       # in front of the flange face
     direction /= np.linalg.norm(direction)
     offset = direction * d.uniform(0.02, 0.12)
-    m = make_transform(rot, offset)
+    # A cell works surfaces only with the camera behind the tool's tip (cadless.robot.mount).
+    m = workable_mount(make_transform(rot, offset), ToolSpec().tcp2flange)
     return tuple(tuple(float(x) for x in row) for row in m)
 
 
