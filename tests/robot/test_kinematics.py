@@ -485,15 +485,25 @@ def test_principal_solutions_batch_uses_q6_free_at_the_wrist_singularity():
 
 
 def test_reachable_chain_is_the_loop_of_check_reachable():
-    # check_reachable is the chain of one pose, so the two agree by construction; along a path
-    # with special (singular wrist: q6 follows the last answer) and unreachable poses.
+    # check_reachable is the chain of one pose, and the chain's windows of guessed references
+    # are checked against the loop's rule: the two agree. Along paths with special (singular
+    # wrist: q6 follows the last answer) and unreachable poses, and a smooth path whose wrist
+    # and base wind through several turns (each 2 pi shift change breaks a window's guess).
     start = np.array([np.pi / 2, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
-    for seed, robot, kw in ((0, UR5E, {}), (1, NARROW, {"min_singularity": 0.2, "min_shoulder_m": 0.05}),
-                            (2, UR5E, {"min_singularity": 0.0, "min_shoulder_m": 0.0})):
-        poses = _pose_sequence(np.random.default_rng(seed))
+    rng = np.random.default_rng(3)
+    walk = np.cumsum(rng.normal(scale=0.01, size=(600, 6)), axis=0) + [0.3, -1.2, 1.4, -1.7, -1.5, 0.2]
+    walk[:, 0] += np.linspace(0.0, 3 * np.pi, 600)
+    walk[:, 5] -= np.linspace(0.0, 4 * np.pi, 600)
+    winding = UR5E.forward(walk)
+    for poses, robot, kw in ((_pose_sequence(np.random.default_rng(0)), UR5E, {}),
+                             (_pose_sequence(np.random.default_rng(1)), NARROW,
+                              {"min_singularity": 0.2, "min_shoulder_m": 0.05}),
+                             (_pose_sequence(np.random.default_rng(2)), UR5E,
+                              {"min_singularity": 0.0, "min_shoulder_m": 0.0}),
+                             (winding, UR5E, {})):
         got = robot.check_reachable_chain(poses, start, **kw)
         _assert_same_results(got, _reference_chain(robot, poses, start, **kw))
-        assert 0.3 * len(poses) < sum(r.ok for r in got) < len(poses)
+        assert 0.3 * len(poses) < sum(r.ok for r in got)
 
 
 def test_reachable_chain_reports_bad_input_like_the_loop():

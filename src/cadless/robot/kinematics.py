@@ -19,9 +19,11 @@ left/right x wrist up/down x elbow up/down, each joint then shifted by a multipl
 a single pose is a batch of one, so :meth:`~DHRobot.inverse`, :meth:`~DHRobot.check_reachable`,
 :meth:`~DHRobot.check_reachable_chain` and :meth:`~DHRobot.principal_solutions_batch`
 cannot disagree. What does not depend on the reference joints (the branches, their
-2 pi shift ranges, duplicates, singularity measures) is computed for all poses at once;
-only the choice nearest the reference runs per pose, since along a chain the reference is
-the previous pose's answer. Hand-written rather than a library: the IK bindings on PyPI
+2 pi shift ranges, duplicates, singularity measures) is computed for all poses at once.
+Along a chain the reference is the previous pose's answer; the choices are still made a
+window of poses at a time, on a guess of their references that is then checked against
+that rule, so the result is exactly the pose-by-pose one (:meth:`DHRobot._exact_prefix`).
+Hand-written rather than a library: the IK bindings on PyPI
 (ikfast's) solve one pose at a time, with neither the joint-limit shifts nor the
 singularity reasons reported here.
 
@@ -276,8 +278,9 @@ class DHRobot:
             sols = np.concatenate(branches) if branches else np.zeros((0, 6))
             dist = _distance(sols, near)
         else:
-            sols, dist = self._nearest(cands, 0, near)
-            sols, dist = sols[dist < math.inf], dist[dist < math.inf]
+            sols = _nearest_shifts(cands.joints[0], cands.k_lo[0], cands.k_hi[0], near, cands.lo, cands.hi)
+            sols = sols[~np.isnan(sols[:, 0])]
+            dist = _distance(sols, near)
         return sols[np.argsort(dist, kind="stable")]
 
     def check_reachable(
@@ -328,8 +331,8 @@ class DHRobot:
 
         The results of the loop ``near = joints_start_rad; for each pose:
         r = check_reachable(pose, near); if r.ok: near = r.joints_rad`` (``check_reachable``
-        is this method on one pose). The branches of all poses are solved at once; only
-        the choice nearest the previous answer runs pose by pose.
+        is this method on one pose). The branches of all poses are solved at once, the
+        choices a window at a time (:meth:`_exact_prefix`), exactly as pose by pose.
 
         Parameters
         ----------
@@ -369,17 +372,61 @@ class DHRobot:
         cands = self._candidates(poses, np.full(len(poses), q6_free))
         regular = cands.regular(min_singularity, min_shoulder_m)
         results: list[Reachability] = []
-        for i, pose in enumerate(poses):
+        width = 8  # poses picked at once: doubles while the guesses hold, halves where one does not
+        while len(results) < len(poses):
+            i = len(results)
             if cands.free_q6[i] and near[5] != q6_free:  # a singular wrist: q6 follows the reference
-                own = self._candidates(pose[None], near[5:6])
-                r = self._reach(own, 0, own.regular(min_singularity, min_shoulder_m)[0], pose, near,
-                                min_singularity, min_shoulder_m)
+                own = self._candidates(poses[i:i + 1], near[5:6])
+                done = self._exact_prefix(own, own.regular(min_singularity, min_shoulder_m), 0, 1, poses[i:i + 1],
+                                          near, min_singularity, min_shoulder_m)
             else:
-                r = self._reach(cands, i, regular[i], pose, near, min_singularity, min_shoulder_m)
-            results.append(r)
-            if r.ok:
-                near = r.joints_rad
+                # Up to the next singular wrist after pose i, whose q6 depends on its reference.
+                j = min(len(poses), i + width)
+                free = np.flatnonzero(cands.free_q6[i + 1:j])
+                j = i + 1 + int(free[0]) if len(free) else j
+                done = self._exact_prefix(cands, regular, i, j, poses, near, min_singularity, min_shoulder_m)
+                width = min(2 * width, 1024) if len(done) == j - i else max(1, width // 2)
+            results += done
+            reached = [r.joints_rad for r in done if r.ok]
+            near = reached[-1] if reached else near
         return results
+
+    def _exact_prefix(self, cands: _Candidates, regular: np.ndarray, i: int, j: int, poses: np.ndarray,
+                      near: np.ndarray, min_singularity: float, min_shoulder_m: float) -> list[Reachability]:
+        """The chain's results from pose ``i`` on, as many of ``i .. j - 1`` as one guess gives
+        (at least one); ``regular`` (N, 8) marks the non-singular branches.
+
+        Every pose's pick is solved nearest ``near`` (the guess: right for the first pose, and
+        for the next ones while the path keeps its branch and 2 pi shifts), then again, each
+        nearest the guess before it (the chain's rule). Up to the first pose whose two picks
+        differ the guesses are the chain's answers exactly, and so is that pose's second pick
+        (its reference was right); nothing is approximated.
+        """
+        joints, ok = self._picks(cands, regular, i, j, near[None])
+        ref, m = np.broadcast_to(near, joints.shape), 1
+        if j - i > 1:
+            last = np.maximum.accumulate(np.where(ok, np.arange(j - i), -1))
+            prev = np.concatenate([[-1], last[:-1]])  # the last reachable pose before each
+            ref = np.where((prev >= 0)[:, None], joints[np.maximum(prev, 0)], near)
+            guess, guess_ok = joints, ok
+            joints, ok = self._picks(cands, regular, i, j, ref)
+            same = (ok == guess_ok) & np.all((joints == guess) | ~ok[:, None], axis=1)
+            m = j - i if same.all() else int(np.argmin(same)) + 1
+        joints = joints[:m].copy()
+        joints.setflags(write=False)  # each result's joints_rad is a read-only row of it
+        return [Reachability(True, joints[k], "") if ok[k] else
+                self._failure(cands, i + k, poses[i + k], ref[k], min_singularity, min_shoulder_m) for k in range(m)]
+
+    def _picks(self, cands: _Candidates, regular: np.ndarray, i: int, j: int, ref: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """For poses ``i .. j - 1`` and their references (j - i or 1, 6): the non-singular
+        solution nearest the reference (j - i, 6) and whether there is one (j - i,); equal
+        distances go to the lower branch."""
+        wrapped = _nearest_shifts(cands.joints[i:j], cands.k_lo[i:j], cands.k_hi[i:j], ref[:, None], cands.lo, cands.hi)
+        allowed = np.where(regular[i:j], _distance(wrapped, ref[:, None]), math.inf)
+        b = np.argmin(allowed, axis=1)  # the first minimum
+        rows = np.arange(j - i)
+        return wrapped[rows, b], allowed[rows, b] < math.inf
 
     def principal_solutions_batch(self, flange2base: Any, q6_free: Any = 0.0) -> np.ndarray:
         """The 8 analytic IK branches of many flange poses at once; joint limits not applied.
@@ -520,9 +567,9 @@ class DHRobot:
             k_hi = np.floor((hi + _ANGLE_EPS - joints) / _TWO_PI)
             exists = ~np.isnan(joints[..., 0])  # (N, 8)
             usable = exists & np.all(k_lo <= k_hi, axis=2)
-            gap = np.abs(joints[:, :, None] - joints[:, None])  # (N, 8, 8, 6), angles in (-pi, pi]: gap <= 2 pi
-            same = np.all(np.minimum(gap, _TWO_PI - gap) <= _ANGLE_EPS, axis=3)
-        duplicate = np.any(same & _EARLIER & usable[:, None, :], axis=2)
+            gap = np.abs(joints[:, _FIRST] - joints[:, _SECOND])  # (N, 28 pairs, 6), angles in (-pi, pi]: gap <= 2 pi
+            same = np.all(np.minimum(gap, _TWO_PI - gap) <= _ANGLE_EPS, axis=2) & usable[:, _FIRST]
+        duplicate = same.astype(np.int8) @ _SECOND_OF_PAIR > 0  # (N, 8): equal to an earlier usable branch
         joints = np.where((usable & ~duplicate)[..., None], joints, np.nan)
         a2, a3, d5 = float(self.a_m[1]), float(self.a_m[2]), float(self.d_m[4])
         q2, q3, q4 = joints[..., 1], joints[..., 2], joints[..., 3]
@@ -532,27 +579,15 @@ class DHRobot:
         return _Candidates(joints, lo, hi, k_lo, k_hi, exists.any(axis=1), free_q6, np.abs(np.sin(joints[..., 4])),
                            np.abs(np.sin(q3)), shoulder, np.cos(q3) > 0)
 
-    def _nearest(self, cands: _Candidates, i: int, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pose ``i``'s branches, each joint at its 2 pi shift nearest ``near`` (8, 6), and their
-        distances to ``near`` (8,), inf for a dropped branch."""
+    def _failure(self, cands: _Candidates, i: int, pose: np.ndarray, near: np.ndarray, min_singularity: float,
+                 min_shoulder_m: float) -> Reachability:
+        """Why pose ``i`` of ``cands`` has no non-singular solution: the singularity of the
+        solution nearest ``near``, or why there is none."""
         wrapped = _nearest_shifts(cands.joints[i], cands.k_lo[i], cands.k_hi[i], near, cands.lo, cands.hi)
         dist = _distance(wrapped, near)
-        return wrapped, np.where(np.isnan(dist), math.inf, dist)
-
-    def _reach(self, cands: _Candidates, i: int, regular: np.ndarray, pose: np.ndarray, near: np.ndarray,
-               min_singularity: float, min_shoulder_m: float) -> Reachability:
-        """:meth:`check_reachable` of pose ``i`` of ``cands``; ``regular`` (8,) marks its
-        non-singular branches."""
-        wrapped, dist = self._nearest(cands, i, near)
-        allowed = np.where(regular, dist, math.inf)
-        b = int(np.argmin(allowed))  # the first minimum: equal distances go to the lower branch
-        if allowed[b] < math.inf:
-            joints = wrapped[b].copy()
-            joints.setflags(write=False)
-            return Reachability(True, joints, "")
-        b = int(np.argmin(dist))
-        if dist[b] == math.inf:
+        if np.all(np.isnan(dist)):
             return Reachability(False, None, self._explain_unreachable(pose, bool(cands.exists[i])))
+        b = int(np.nanargmin(dist))
         s5, s3, shoulder = float(cands.sin5[i, b]), float(cands.sin3[i, b]), float(cands.shoulder[i, b])
         if s5 < min_singularity:
             return Reachability(False, None, f"wrist singularity (|sin q5| = {s5:.3f})")
@@ -580,8 +615,9 @@ class DHRobot:
 
 
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
-#: ``_EARLIER[b, c]``: branch c comes before branch b.
-_EARLIER = np.tril(np.ones((8, 8), dtype=bool), -1)
+#: The 28 pairs of branches (first < second), and which branch is the second of each (28, 8).
+_FIRST, _SECOND = np.triu_indices(8, 1)
+_SECOND_OF_PAIR = (_SECOND[:, None] == np.arange(8)).astype(np.int8)
 
 
 @dataclass(frozen=True, eq=False)
