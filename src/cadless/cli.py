@@ -555,6 +555,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     res = _evaluate_trajectory(Path(args.out), args.truth, not args.no_execution)
     problems = ((res or {}).get("trajectory_accuracy") or {}).get("verdict", {}).get("problems", []) \
         + ((res or {}).get("force") or {}).get("verdict", {}).get("problems", [])
+    force_verdict = ((res or {}).get("force") or {}).get("verdict", {})
+    for line in force_verdict.get("notes", []):
+        print(f"note: {line} (the program runs at {force_verdict.get('band_setpoint_n', 0):g} N: not a verdict)",
+              file=sys.stderr)
     for line in problems:
         print(f"{'WARNING' if args.warn_only else 'FAILED'}: {line}", file=sys.stderr)
     if problems and not args.warn_only:

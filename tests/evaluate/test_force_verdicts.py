@@ -43,3 +43,19 @@ def test_a_force_outside_the_band_for_long_fails():
     f[500:800] = 10.0
     f[500:550] = 4.0                      # 2.6 %: within the allowance
     assert force_verdicts([force_kpis(_log(f))], max_force_n=30.0) == []
+
+
+def test_the_band_is_judged_only_at_the_chosen_setpoints_the_peak_everywhere():
+    low = np.full(2000, 2.0)
+    low[500:1200] = 0.5                   # contact lost on a third of the path at 2 N
+    own = np.full(2000, 10.0)
+    k_low, k_own = force_kpis(_log(low, setpoint_n=2.0)), force_kpis(_log(own))
+    assert force_verdicts([k_low, k_own], max_force_n=30.0, band_setpoints_n=(10.0,)) == []
+    assert len(force_verdicts([k_low, k_own], max_force_n=30.0)) == 1      # judged everywhere by default
+    own[800:1400] = 4.0
+    problems = force_verdicts([k_low, force_kpis(_log(own))], max_force_n=30.0, band_setpoints_n=(10.0,))
+    assert len(problems) == 1 and problems[0].startswith("force 10 N: outside 5.0..15.0 N")
+    low[900:903] = 45.0                   # a peak above the limit fails at any setpoint
+    problems = force_verdicts([force_kpis(_log(low, setpoint_n=2.0)), k_own], max_force_n=30.0,
+                              band_setpoints_n=(10.0,))
+    assert len(problems) == 1 and "peak 45.0 N exceeds the limit 30 N" in problems[0]

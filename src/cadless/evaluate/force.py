@@ -13,9 +13,10 @@ verdict (:func:`collision_verdicts`).
 from __future__ import annotations
 
 import json
+import math
 import logging
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,13 +59,14 @@ class ForceKpiConfig:
 
 
 def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
-                   cfg: ForceKpiConfig = ForceKpiConfig()) -> list[str]:
+                   cfg: ForceKpiConfig = ForceKpiConfig(), band_setpoints_n: Collection[float] | None = None
+                   ) -> list[str]:
     """What a user must not miss in a force sweep: one line per failed check.
 
     A run fails when its peak force exceeds ``max_force_n`` (the job's
-    ``limits.max_force_n``), or when the force lies outside ``+-band_fraction`` of the
-    setpoint for more than ``max_outside_fraction`` of the following phase (touch-down and
-    settling excluded).
+    ``limits.max_force_n``), or, for the setpoints in ``band_setpoints_n`` (None: every
+    run), when the force lies outside ``+-band_fraction`` of the setpoint for more than
+    ``max_outside_fraction`` of the following phase (touch-down and settling excluded).
     """
     out = []
     for r in runs:
@@ -73,7 +75,8 @@ def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
             out.append(f"force {sp:g} N: peak {r['max_n']:.1f} N exceeds the limit {max_force_n:g} N "
                        "(limits.max_force_n)")
         frac = r.get("outside_band_fraction", 0.0)
-        if frac > cfg.max_outside_fraction:
+        judged = band_setpoints_n is None or any(abs(sp - b) < 1e-9 for b in band_setpoints_n)
+        if judged and frac > cfg.max_outside_fraction:
             out.append(f"force {sp:g} N: outside {sp * (1 - cfg.band_fraction):.1f}..{sp * (1 + cfg.band_fraction):.1f} N "
                        f"for {100 * frac:.1f} % of the contact path (more than {100 * cfg.max_outside_fraction:g} %)")
     return out
@@ -263,14 +266,21 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     runs = force_sweep(backend, traj, setpoints_n, progress=progress, checked=checked)
     execution = None if checked is None else _execution_report(runs, checked[1], scene)
     max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
-    problems = force_verdicts([k for k, _ in runs], max_force_n)
+    # The band is the program's own: it runs at its setpoint. The papers' other setpoints
+    # characterise the force loop on this path (the papers lose contact at the lowest one).
+    own_sp = float(min(setpoints_n, key=lambda f: abs(float(f) - own)))
+    kpis = [k for k, _ in runs]
+    problems = force_verdicts(kpis, max_force_n, band_setpoints_n=(own_sp,))
+    notes = [line for line in force_verdicts(kpis, math.inf) if line not in problems]
     problems += collision_verdicts(execution["collisions"] if execution else [])
     for line in problems:
         log.warning("%s", line)
+    for line in notes:
+        log.debug("%s (not the program's setpoint %g N: noted, not failed)", line, own_sp)
     report = {"backend": backend.name, "trajectory_setpoint_n": own,
-              "runs": [k for k, _ in runs],
-              "verdict": {"ok": not problems, "problems": problems, "max_force_n": max_force_n,
-                          "band_fraction": ForceKpiConfig().band_fraction},
+              "runs": kpis,
+              "verdict": {"ok": not problems, "problems": problems, "notes": notes, "max_force_n": max_force_n,
+                          "band_setpoint_n": own_sp, "band_fraction": ForceKpiConfig().band_fraction},
               "definition": "over the following of the contact waypoints (after touch-down and settling); "
                             "contact lost = no physical tip contact", "execution": execution}
     curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}

@@ -370,9 +370,13 @@ def _force_section(fo: dict[str, Any], fcur: dict[str, Any]) -> list[str]:
     verdict = fo.get("verdict") or {}
     for line in verdict.get("problems", []):
         parts.append(f"<p class='warn'><b>FAILED:</b> {html.escape(line)}</p>")
+    for line in verdict.get("notes", []):
+        parts.append(f"<p class='note'>Noted (not the program's setpoint): {html.escape(line)}</p>")
     if verdict.get("ok"):
-        parts.append(f"<p class='note'>Verdict: every run stays within the force limit ({verdict.get('max_force_n')} N) "
-                     "and within +-50 % of its setpoint after touch-down.</p>")
+        own = verdict.get("band_setpoint_n")
+        band = "its setpoint" if own is None else f"the program's setpoint ({own:g} N)"
+        parts.append(f"<p class='note'>Verdict: every run stays within the force limit ({verdict.get('max_force_n')} N), "
+                     f"and the run at {band} within +-50 % of it after touch-down.</p>")
     return parts
 
 
