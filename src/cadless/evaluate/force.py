@@ -82,6 +82,23 @@ def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
     return out
 
 
+def sweep_verdict(kpis: Sequence[dict[str, Any]], own_setpoint_n: float, max_force_n: float,
+                  execution: dict[str, Any] | None) -> dict[str, Any]:
+    """``metrics.json`` ``force.verdict`` of a sweep: the band judged at the program's own setpoint
+    (the run nearest ``own_setpoint_n``: the force the program runs at), the peak everywhere,
+    the collisions of the executed program; the papers' other setpoints outside their band
+    are ``notes`` (they characterise the force loop on this path; the papers lose contact at
+    the lowest one)."""
+    band_sp = float(min((k["setpoint_n"] for k in kpis), key=lambda f: abs(float(f) - own_setpoint_n)))
+    problems = force_verdicts(kpis, max_force_n, band_setpoints_n=(band_sp,))
+    notes = [line for line in force_verdicts(kpis, math.inf) if line not in problems]
+    problems += collision_verdicts(execution["collisions"] if execution else [])
+    for line in problems:
+        log.warning("%s", line)
+    return {"ok": not problems, "problems": problems, "notes": notes, "max_force_n": max_force_n,
+            "band_setpoint_n": band_sp, "band_fraction": ForceKpiConfig().band_fraction}
+
+
 #: Most collision lines among the verdicts (the rest is counted; all are in metrics.json).
 MAX_COLLISION_LINES = 10
 
@@ -266,21 +283,9 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     runs = force_sweep(backend, traj, setpoints_n, progress=progress, checked=checked)
     execution = None if checked is None else _execution_report(runs, checked[1], scene)
     max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
-    # The band is the program's own: it runs at its setpoint. The papers' other setpoints
-    # characterise the force loop on this path (the papers lose contact at the lowest one).
-    own_sp = float(min(setpoints_n, key=lambda f: abs(float(f) - own)))
     kpis = [k for k, _ in runs]
-    problems = force_verdicts(kpis, max_force_n, band_setpoints_n=(own_sp,))
-    notes = [line for line in force_verdicts(kpis, math.inf) if line not in problems]
-    problems += collision_verdicts(execution["collisions"] if execution else [])
-    for line in problems:
-        log.warning("%s", line)
-    for line in notes:
-        log.debug("%s (not the program's setpoint %g N: noted, not failed)", line, own_sp)
-    report = {"backend": backend.name, "trajectory_setpoint_n": own,
-              "runs": kpis,
-              "verdict": {"ok": not problems, "problems": problems, "notes": notes, "max_force_n": max_force_n,
-                          "band_setpoint_n": own_sp, "band_fraction": ForceKpiConfig().band_fraction},
+    report = {"backend": backend.name, "trajectory_setpoint_n": own, "runs": kpis,
+              "verdict": sweep_verdict(kpis, own, max_force_n, execution),
               "definition": "over the following of the contact waypoints (after touch-down and settling); "
                             "contact lost = no physical tip contact", "execution": execution}
     curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}
