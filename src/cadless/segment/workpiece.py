@@ -2,10 +2,29 @@
 
 Distance filter (height above the table), RANSAC table plane, working-area crop,
 statistical outlier removal, then the largest 26-connected cluster.
+
+The table band. The papers remove everything within the RANSAC inlier distance (2 mm) of
+the table plane, which also cuts the lowest 2 mm of every side face: the true surface at
+the foot of a face then lies more than 2 mm from the nearest kept point (issue 15:
+two thirds of what a 4 + 3 view scan missed of the l_shape and the wedge). Inside that
+band a point is table only when it cannot be told from the table:
+
+- it is within the table's own noise: ``table_noise_sigmas`` standard deviations of the
+  heights of the plane's inliers (the fused table's residual spread, 0.1-0.2 mm on the
+  simulated D415 scans), or
+- its normal is within ``foot_min_angle_deg`` of the table normal. 45 deg is the bisector
+  of a side face standing square on the table: a normal closer to the face's than to the
+  table's is the face's. The fused table's own normals stay within 15-18 deg of the
+  plane normal (their 1st percentile), the rounded corner at the foot of a face spans
+  the angles between.
+
+and a band point is kept only in a connected cluster that also holds points above the
+band (it is the foot of something standing there, not a crease of the table).
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +37,8 @@ from cadless.segment.filters import (cluster_labels, crop_mask, statistical_inli
 from cadless.segment.table import Plane, PlaneConfig, fit_table_plane
 from cadless.surface import PointSet
 
+
+log = logging.getLogger(__name__)
 
 EXTRACTION_MODES = ("auto", "table", "scene")
 #: Smallest connected-cluster cell in ``"scene"`` mode (``cluster_cell_m`` None).
@@ -33,7 +54,16 @@ class ExtractionConfig:
     plane : PlaneConfig
         The RANSAC table plane (papers: 2 mm, 3 points, 1000 iterations).
     min_height_m : float or None
-        Points lower than this above the table are table. None: ``plane.distance_m``.
+        Points lower than this above the table are table. None: the table band (see the
+        module docstring): below ``plane.distance_m`` only the foot of a face is kept.
+    table_noise_sigmas : float
+        With ``min_height_m`` None, points within this many standard deviations of the
+        table inliers' heights are table whatever their normal (4: a Gaussian residual
+        exceeds it once in 30 000 points).
+    foot_min_angle_deg : float
+        With ``min_height_m`` None, a point below ``plane.distance_m`` (and above the
+        table's noise) is the foot of a face when its normal is farther than this from the
+        table normal (45: the bisector of a face standing square on the table).
     max_height_m : float
         Distance filter: points higher than this above the table are background.
     sor_neighbors : int
@@ -68,6 +98,8 @@ class ExtractionConfig:
 
     plane: PlaneConfig = field(default_factory=PlaneConfig)
     min_height_m: float | None = None
+    table_noise_sigmas: float = 4.0
+    foot_min_angle_deg: float = 45.0
     max_height_m: float = 1.0
     sor_neighbors: int = 20
     sor_std_ratio: float = 2.0
@@ -84,6 +116,10 @@ class ExtractionConfig:
         self.plane.check()
         if self.max_height_m <= 0:
             raise InputError(f"extraction.max_height_m: expected > 0, got {self.max_height_m}")
+        if self.table_noise_sigmas < 0:
+            raise InputError(f"extraction.table_noise_sigmas: expected >= 0, got {self.table_noise_sigmas}")
+        if not 0.0 <= self.foot_min_angle_deg <= 90.0:
+            raise InputError(f"extraction.foot_min_angle_deg: expected 0-90 deg, got {self.foot_min_angle_deg}")
         if self.sor_neighbors < 1 or self.sor_std_ratio <= 0:
             raise InputError("extraction.sor_neighbors must be >= 1 and sor_std_ratio > 0, got "
                              f"{self.sor_neighbors}, {self.sor_std_ratio}")
@@ -161,23 +197,31 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
             return _extract_scene(pts, area, cfg, counts, voxel_size_m)
         raise PlaneNotFoundError(f"{exc}; if the scene has no table (a shelf bin, a room), run with "
                                  "--extract scene (or --extract auto)") from None
-    h = table.height(pts.points_m)
     lo = cfg.plane.distance_m if cfg.min_height_m is None else cfg.min_height_m
-    pts = pts.subset((h > lo) & (h < cfg.max_height_m))
+    foot = _foot_of_faces(pts, table, cfg)
+    h = table.height(pts.points_m)
+    keep = ((h > lo) | foot) & (h < cfg.max_height_m)
+    pts, foot = pts.subset(keep), foot[keep]
     counts["above_table"] = len(pts)
-    pts = pts.subset(crop_mask(pts.points_m, area, xy_only=True))
+    inside = crop_mask(pts.points_m, area, xy_only=True)
+    pts, foot = pts.subset(inside), foot[inside]
     counts["crop"] = len(pts)
-    if len(pts) < cfg.min_points:
+    if len(pts) - foot.sum() < cfg.min_points:
         raise WorkpieceNotFoundError(
-            f"extraction: only {len(pts)} points above the table plane (more than {lo * 1e3:g} mm "
+            f"extraction: only {len(pts) - foot.sum()} points above the table plane (more than {lo * 1e3:g} mm "
             f"above it) in the working area; nothing on the table was seen (need {cfg.min_points}; "
             f"{table.inliers} table inliers)")
-    pts = pts.subset(_sor(pts.points_m, cfg, voxel_size_m))
+    sor = _sor(pts.points_m, cfg, voxel_size_m)
+    pts, foot = pts.subset(sor), foot[sor]
     counts["outliers_removed"] = len(pts)
-    if cfg.keep_largest_cluster and len(pts):
-        cell = cfg.cluster_cell_m or 3.0 * voxel_size_m
-        labels = cluster_labels(pts.points_m, cell)
-        pts = pts.subset(labels == 0)
+    if (cfg.keep_largest_cluster or foot.any()) and len(pts):
+        labels = cluster_labels(pts.points_m, cfg.cluster_cell_m or 3.0 * voxel_size_m)
+        # A foot belongs to something standing on the table: its cluster holds points above the band.
+        standing = labels[~foot]
+        keep = labels == standing.min() if cfg.keep_largest_cluster and len(standing) else np.isin(labels, standing)
+        log.debug("extraction: %d points of faces' feet kept below %.1f mm", int((keep & foot).sum()), lo * 1e3)
+        pts = pts.subset(keep)
+    if cfg.keep_largest_cluster:
         counts["largest_cluster"] = len(pts)
     if len(pts) < cfg.min_points:
         raise WorkpieceNotFoundError(
@@ -188,6 +232,35 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
     touches = tuple([f"{ax}-" for ax, a, b in zip("xy", lo_p[:2], area.min_m[:2]) if a - b < tol]
                     + [f"{ax}+" for ax, a, b in zip("xyz", hi_p, area.max_m) if b - a < tol])
     return Extraction(pts, table, area, counts, touches)
+
+
+def _foot_of_faces(pts: PointSet, table: Plane, cfg: ExtractionConfig) -> np.ndarray:
+    """(N,) bool: points in the table band that are the foot of a face (see the module docstring).
+
+    Parameters
+    ----------
+    pts : PointSet
+        Base frame; normals unit and outward (zero normals are never a foot).
+    table : Plane
+        Its normal toward the cameras.
+    cfg : ExtractionConfig
+        ``min_height_m`` given: no band (the papers' cut), all False.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    h = table.height(pts.points_m)
+    if cfg.min_height_m is not None or len(h) == 0:
+        return np.zeros(len(h), bool)
+    n = pts.normals
+    steep = (n @ table.normal < np.cos(np.radians(cfg.foot_min_angle_deg))) & (np.einsum("ij,ij->i", n, n) > 0.25)
+    inliers = h[(np.abs(h) < cfg.plane.distance_m) & ~steep]  # the feet of faces are no table noise
+    noise_m = cfg.table_noise_sigmas * float(np.sqrt(np.mean(inliers ** 2))) if len(inliers) else 0.0
+    foot = (h > noise_m) & (h <= cfg.plane.distance_m) & steep
+    log.debug("extraction: table noise %.2f mm (%g sigma of %d inliers), %d foot candidates",
+              noise_m * 1e3, cfg.table_noise_sigmas, len(inliers), int(foot.sum()))
+    return foot
 
 
 def _sor(points_m: np.ndarray, cfg: ExtractionConfig, voxel_size_m: float) -> np.ndarray:
