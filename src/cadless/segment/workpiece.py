@@ -35,12 +35,19 @@ from cadless.geometry import AxisBox
 from cadless.segment.filters import (cluster_labels, crop_mask, statistical_inliers,
                                      statistical_inliers_uniform)
 from cadless.segment.table import Plane, PlaneConfig, fit_table_plane
+from cadless.spatial import KDTree
 from cadless.surface import PointSet
 
 
 log = logging.getLogger(__name__)
 
 EXTRACTION_MODES = ("auto", "table", "scene")
+#: A foot point lies under the part: seen along the table normal, within this many fusion
+#: voxels (the resolution of the fused surface) of a point above the band. The foot of a
+#: face is under the face's own points, within the noise of the face's position; a ridge
+#: of the fused table beside the foot, 2-4 mm out, is not (the 3-voxel cluster cell would
+#: join it to the part).
+FOOT_REACH_VOXELS = 1.0
 #: Smallest connected-cluster cell in ``"scene"`` mode (``cluster_cell_m`` None).
 SCENE_MIN_CLUSTER_CELL_M = 0.02
 
@@ -214,13 +221,14 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
     sor = _sor(pts.points_m, cfg, voxel_size_m)
     pts, foot = pts.subset(sor), foot[sor]
     counts["outliers_removed"] = len(pts)
-    if (cfg.keep_largest_cluster or foot.any()) and len(pts):
+    if foot.any():
+        on = _under_the_part(pts.points_m, foot, table, FOOT_REACH_VOXELS * voxel_size_m)
+        log.debug("extraction: %d of %d foot candidates lie under the part above %.1f mm", int(on.sum()),
+                  int(foot.sum()), lo * 1e3)
+        pts, foot = pts.subset(~foot | on), foot[~foot | on]
+    if cfg.keep_largest_cluster and len(pts):
         labels = cluster_labels(pts.points_m, cfg.cluster_cell_m or 3.0 * voxel_size_m)
-        # A foot belongs to something standing on the table: its cluster holds points above the band.
-        standing = labels[~foot]
-        keep = labels == standing.min() if cfg.keep_largest_cluster and len(standing) else np.isin(labels, standing)
-        log.debug("extraction: %d points of faces' feet kept below %.1f mm", int((keep & foot).sum()), lo * 1e3)
-        pts = pts.subset(keep)
+        pts = pts.subset(labels == 0)
     if cfg.keep_largest_cluster:
         counts["largest_cluster"] = len(pts)
     if len(pts) < cfg.min_points:
@@ -261,6 +269,33 @@ def _foot_of_faces(pts: PointSet, table: Plane, cfg: ExtractionConfig) -> np.nda
     log.debug("extraction: table noise %.2f mm (%g sigma of %d inliers), %d foot candidates",
               noise_m * 1e3, cfg.table_noise_sigmas, len(inliers), int(foot.sum()))
     return foot
+
+
+def _under_the_part(points_m: np.ndarray, foot: np.ndarray, table: Plane, reach_m: float) -> np.ndarray:
+    """(N,) bool: the foot candidates that lie, seen along the table normal, within ``reach_m``
+    of a point above the band (the face above them, or the part over an undercut).
+
+    Parameters
+    ----------
+    points_m : (N, 3) float64, metres
+    foot : (N,) bool
+        The candidates; the others are above the band.
+    table : Plane
+    reach_m : float
+        Largest distance in the table plane.
+
+    Returns
+    -------
+    (N,) bool
+        True only at candidates.
+    """
+    on = np.zeros(len(points_m), bool)
+    if not foot.any() or foot.all():
+        return on
+    flat = points_m - np.outer(table.height(points_m), table.normal)  # projected onto the table plane
+    d, _ = KDTree(flat[~foot]).query(flat[foot])
+    on[np.flatnonzero(foot)[d <= reach_m]] = True
+    return on
 
 
 def _sor(points_m: np.ndarray, cfg: ExtractionConfig, voxel_size_m: float) -> np.ndarray:
