@@ -18,8 +18,10 @@ band a point is table only when it cannot be told from the table:
   plane normal (their 1st percentile), the rounded corner at the foot of a face spans
   the angles between.
 
-and a band point is kept only in a connected cluster that also holds points above the
-band (it is the foot of something standing there, not a crease of the table).
+and a band point is kept only under the part: seen along the table normal, within one
+voxel of the part found above the band (after outlier removal and the largest cluster, so
+that a band point never joins anything to the part: on randomized scene 7 a blob on the
+table 11 mm from the part was joined through the band when the band was clustered too).
 """
 
 from __future__ import annotations
@@ -205,32 +207,33 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
         raise PlaneNotFoundError(f"{exc}; if the scene has no table (a shelf bin, a room), run with "
                                  "--extract scene (or --extract auto)") from None
     lo = cfg.plane.distance_m if cfg.min_height_m is None else cfg.min_height_m
-    foot = _foot_of_faces(pts, table, cfg)
+    in_band = pts.subset(_foot_of_faces(pts, table, cfg))   # judged once the part is known
     h = table.height(pts.points_m)
-    keep = ((h > lo) | foot) & (h < cfg.max_height_m)
-    pts, foot = pts.subset(keep), foot[keep]
+    pts = pts.subset((h > lo) & (h < cfg.max_height_m))
     counts["above_table"] = len(pts)
-    inside = crop_mask(pts.points_m, area, xy_only=True)
-    pts, foot = pts.subset(inside), foot[inside]
+    pts = pts.subset(crop_mask(pts.points_m, area, xy_only=True))
     counts["crop"] = len(pts)
-    if len(pts) - foot.sum() < cfg.min_points:
+    if len(pts) < cfg.min_points:
         raise WorkpieceNotFoundError(
-            f"extraction: only {len(pts) - foot.sum()} points above the table plane (more than {lo * 1e3:g} mm "
+            f"extraction: only {len(pts)} points above the table plane (more than {lo * 1e3:g} mm "
             f"above it) in the working area; nothing on the table was seen (need {cfg.min_points}; "
             f"{table.inliers} table inliers)")
-    sor = _sor(pts.points_m, cfg, voxel_size_m)
-    pts, foot = pts.subset(sor), foot[sor]
+    pts = pts.subset(_sor(pts.points_m, cfg, voxel_size_m))
     counts["outliers_removed"] = len(pts)
-    if foot.any():
-        on = _under_the_part(pts.points_m, foot, table, FOOT_REACH_VOXELS * voxel_size_m)
-        log.debug("extraction: %d of %d foot candidates lie under the part above %.1f mm", int(on.sum()),
-                  int(foot.sum()), lo * 1e3)
-        pts, foot = pts.subset(~foot | on), foot[~foot | on]
     if cfg.keep_largest_cluster and len(pts):
-        labels = cluster_labels(pts.points_m, cfg.cluster_cell_m or 3.0 * voxel_size_m)
+        cell = cfg.cluster_cell_m or 3.0 * voxel_size_m
+        labels = cluster_labels(pts.points_m, cell)
         pts = pts.subset(labels == 0)
-    if cfg.keep_largest_cluster:
         counts["largest_cluster"] = len(pts)
+    if len(in_band) and len(pts):
+        # Only under the part found above the band: a foot point never joins anything to it.
+        on = _under(in_band.points_m, pts.points_m, table, FOOT_REACH_VOXELS * voxel_size_m, lo,
+                    in_band.normals, pts.normals)
+        log.debug("extraction: %d of %d foot candidates lie under the part", int(on.sum()), len(in_band))
+        pts = PointSet(*(np.concatenate([a, b[on]]) for a, b in zip((pts.points_m, pts.normals, pts.colors),
+                                                                     (in_band.points_m, in_band.normals,
+                                                                      in_band.colors))))
+        counts["foot_of_faces"] = len(pts)
     if len(pts) < cfg.min_points:
         raise WorkpieceNotFoundError(
             f"extraction: the largest cluster above the table has {len(pts)} points "
@@ -271,31 +274,40 @@ def _foot_of_faces(pts: PointSet, table: Plane, cfg: ExtractionConfig) -> np.nda
     return foot
 
 
-def _under_the_part(points_m: np.ndarray, foot: np.ndarray, table: Plane, reach_m: float) -> np.ndarray:
-    """(N,) bool: the foot candidates that lie, seen along the table normal, within ``reach_m``
-    of a point above the band (the face above them, or the part over an undercut).
+def _under(points_m: np.ndarray, part_m: np.ndarray, table: Plane, reach_m: float, band_m: float,
+           normals: np.ndarray | None = None, part_normals: np.ndarray | None = None) -> np.ndarray:
+    """(N,) bool: ``points_m`` that lie, seen along the table normal, within ``reach_m`` of a
+    point of ``part_m`` (the face above them), and within ``band_m + reach_m`` of the part
+    (the face starts at the top of the band; the table under an overhang is farther).
 
     Parameters
     ----------
     points_m : (N, 3) float64, metres
-    foot : (N,) bool
-        The candidates; the others are above the band.
+        The foot candidates.
+    part_m : (M, 3) float64, metres
+        The part above the band, M >= 1.
     table : Plane
     reach_m : float
         Largest distance in the table plane.
+    band_m : float
+        Height of the band.
+    normals, part_normals : (N, 3), (M, 3) float64, optional
+        When given, a point's normal must be within 45 deg of its nearest part point's (it
+        continues that face; a speck of the fused surface above the band has the table's).
 
     Returns
     -------
     (N,) bool
-        True only at candidates.
     """
-    on = np.zeros(len(points_m), bool)
-    if not foot.any() or foot.all():
-        return on
-    flat = points_m - np.outer(table.height(points_m), table.normal)  # projected onto the table plane
-    d, _ = KDTree(flat[~foot]).query(flat[foot])
-    on[np.flatnonzero(foot)[d <= reach_m]] = True
-    return on
+    def flat(p: np.ndarray) -> np.ndarray:  # projected onto the table plane
+        return p - np.outer(table.height(p), table.normal)
+
+    d2, _ = KDTree(flat(part_m)).query(flat(points_m))
+    d3, i3 = KDTree(part_m).query(points_m)  # not the table in the shadow of an overhang
+    near = (d2 <= reach_m) & (d3 <= band_m + reach_m)
+    if normals is not None and part_normals is not None:  # it continues that face: normals within 45 deg
+        near &= np.einsum("ij,ij->i", normals, part_normals[np.minimum(i3, len(part_m) - 1)]) > np.cos(np.pi / 4)
+    return near
 
 
 def _sor(points_m: np.ndarray, cfg: ExtractionConfig, voxel_size_m: float) -> np.ndarray:
