@@ -12,6 +12,9 @@ band a point is table only when it cannot be told from the table:
 - it is within the table's own noise: ``table_noise_sigmas`` standard deviations of the
   heights of the plane's inliers (the fused table's residual spread, 0.1-0.2 mm on the
   simulated D415 scans), or
+- its normal faces down by more than the fused normals' scatter (15 deg): the underside
+  of an overhang, where the gap to the table is thinner than the band and the fusion's
+  truncation and the fused surface averages table and part (``FOOT_MAX_DOWN_DEG``), or
 - its normal is within ``foot_min_angle_deg`` of the table normal. 45 deg is the bisector
   of a side face standing square on the table: a normal closer to the face's than to the
   table's is the face's. The fused table's own normals stay within 15-18 deg of the
@@ -50,6 +53,13 @@ EXTRACTION_MODES = ("auto", "table", "scene")
 #: of the fused table beside the foot, 2-4 mm out, is not (the 3-voxel cluster cell would
 #: join it to the part).
 FOOT_REACH_VOXELS = 1.0
+#: A foot faces sideways or up: the fused normals of the lowest vertices of a face standing
+#: on the table scatter down to 5-7 deg below horizontal (their 5th percentile, simulated
+#: D415 scans), the fused table's normals within 14-18 deg of its normal (1st percentile,
+#: away from parts). A band point facing down by more than that scatter is the underside of
+#: an overhang: the gap under it is thinner than the band and the fusion's truncation, the
+#: fused surface there averages the table and the part (5-10 mm off a lying 120 mm cylinder).
+FOOT_MAX_DOWN_DEG = 15.0
 #: Smallest connected-cluster cell in ``"scene"`` mode (``cluster_cell_m`` None).
 SCENE_MIN_CLUSTER_CELL_M = 0.02
 
@@ -226,13 +236,7 @@ def extract_workpiece(scene: PointSet, area: AxisBox, cfg: ExtractionConfig = Ex
         pts = pts.subset(labels == 0)
         counts["largest_cluster"] = len(pts)
     if len(in_band) and len(pts):
-        # Only under the part found above the band: a foot point never joins anything to it.
-        on = _under(in_band.points_m, pts.points_m, table, FOOT_REACH_VOXELS * voxel_size_m, lo,
-                    in_band.normals, pts.normals)
-        log.debug("extraction: %d of %d foot candidates lie under the part", int(on.sum()), len(in_band))
-        pts = PointSet(*(np.concatenate([a, b[on]]) for a, b in zip((pts.points_m, pts.normals, pts.colors),
-                                                                     (in_band.points_m, in_band.normals,
-                                                                      in_band.colors))))
+        pts = _with_feet(pts, in_band, table, FOOT_REACH_VOXELS * voxel_size_m, lo)
         counts["foot_of_faces"] = len(pts)
     if len(pts) < cfg.min_points:
         raise WorkpieceNotFoundError(
@@ -265,13 +269,31 @@ def _foot_of_faces(pts: PointSet, table: Plane, cfg: ExtractionConfig) -> np.nda
     if cfg.min_height_m is not None or len(h) == 0:
         return np.zeros(len(h), bool)
     n = pts.normals
-    steep = (n @ table.normal < np.cos(np.radians(cfg.foot_min_angle_deg))) & (np.einsum("ij,ij->i", n, n) > 0.25)
-    inliers = h[(np.abs(h) < cfg.plane.distance_m) & ~steep]  # the feet of faces are no table noise
-    noise_m = cfg.table_noise_sigmas * float(np.sqrt(np.mean(inliers ** 2))) if len(inliers) else 0.0
-    foot = (h > noise_m) & (h <= cfg.plane.distance_m) & steep
+    up = n @ table.normal
+    steep = (up < np.cos(np.radians(cfg.foot_min_angle_deg))) & (np.einsum("ij,ij->i", n, n) > 0.25)
+    table_pts = (np.abs(h) < cfg.plane.distance_m) & ~steep   # the feet of faces are no table noise
+    if not table_pts.any():
+        return np.zeros(len(h), bool)
+    noise_m = cfg.table_noise_sigmas * float(np.sqrt(np.mean(h[table_pts] ** 2)))
+    # Facing down this close to the table, by more than the fused normals' scatter, is the
+    # underside of an overhang, not a foot (see FOOT_MAX_DOWN_DEG).
+    foot = ((h > noise_m) & (h <= cfg.plane.distance_m) & steep
+            & (up > -np.sin(np.radians(FOOT_MAX_DOWN_DEG))))
     log.debug("extraction: table noise %.2f mm (%g sigma of %d inliers), %d foot candidates",
-              noise_m * 1e3, cfg.table_noise_sigmas, len(inliers), int(foot.sum()))
+              noise_m * 1e3, cfg.table_noise_sigmas, int(table_pts.sum()), int(foot.sum()))
     return foot
+
+
+def _with_feet(part: PointSet, in_band: PointSet, table: Plane, reach_m: float, band_m: float) -> PointSet:
+    """``part`` and the foot candidates ``in_band`` under it (:func:`_under`), base frame.
+
+    Only under the part found above the band: a foot point never joins anything to it.
+    """
+    on = _under(in_band.points_m, part.points_m, table, reach_m, band_m, in_band.normals, part.normals)
+    log.debug("extraction: %d of %d foot candidates lie under the part", int(on.sum()), len(in_band))
+    return PointSet(np.concatenate([part.points_m, in_band.points_m[on]]),
+                    np.concatenate([part.normals, in_band.normals[on]]),
+                    np.concatenate([part.colors, in_band.colors[on]]))
 
 
 def _under(points_m: np.ndarray, part_m: np.ndarray, table: Plane, reach_m: float, band_m: float,
