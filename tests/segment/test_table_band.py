@@ -32,7 +32,8 @@ PAPERS_CUT = ExtractionConfig(min_height_m=0.002, uniform_spacing_m=0)
 
 def _synthetic(rng):
     """Table (0.1 mm noise, up normals), a 60 x 40 x 30 mm box whose +x face reaches the
-    table, table points with steep normals away from the box and a ridge 3 mm beside its foot.
+    table, table points with steep normals away from the box, a ridge 3 mm beside its foot
+    and points at its foot facing 30 deg down.
 
     Returns the points, their normals, and index masks (foot of the +x face, steep table)."""
     xy = rng.uniform(-0.14, 0.14, (30000, 2))
@@ -44,10 +45,13 @@ def _synthetic(rng):
     side = np.array([[0.03 + rng.normal(0, 1e-4), y, z] for y in g if abs(y) < 0.02 for z in zs])
     steep = np.column_stack([rng.uniform(-0.12, -0.06, (300, 2)), rng.uniform(0.0006, 0.0019, 300)])
     ridge = np.column_stack([np.full(40, 0.033), np.linspace(-0.015, 0.015, 40), np.full(40, 0.0013)])
-    pts = np.vstack([table, top, side, steep, ridge])
+    # at the face, facing 30 deg down: the fused table under an overhang, not a foot
+    under = np.column_stack([np.full(40, 0.0303), np.linspace(-0.015, 0.015, 40), np.full(40, 0.0012)])
+    pts = np.vstack([table, top, side, steep, ridge, under])
     tilt = np.radians(60.0)
     normals = np.vstack([np.tile([0, 0, 1.0], (len(table) + len(top), 1)), np.tile([1.0, 0, 0], (len(side), 1)),
-                         np.tile([np.sin(tilt), 0, np.cos(tilt)], (len(steep) + len(ridge), 1))])
+                         np.tile([np.sin(tilt), 0, np.cos(tilt)], (len(steep) + len(ridge), 1)),
+                         np.tile([np.cos(np.radians(30.0)), 0, -0.5], (len(under), 1))])
     i_side = len(table) + len(top)
     foot = np.zeros(len(pts), bool)
     foot[i_side:i_side + len(side)] = side[:, 2] < 0.002
