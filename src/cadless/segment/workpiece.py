@@ -21,10 +21,14 @@ band a point is table only when it cannot be told from the table:
   plane normal (their 1st percentile), the rounded corner at the foot of a face spans
   the angles between.
 
-and a band point is kept only under the part: seen along the table normal, within one
-voxel of the part found above the band (after outlier removal and the largest cluster, so
-that a band point never joins anything to the part: on randomized scene 7 a blob on the
-table 11 mm from the part was joined through the band when the band was clustered too).
+and a band point is kept only under the part: the part is found above the band first
+(outlier removal, the largest cluster), so that a band point never joins anything to it
+(on randomized scene 7 a blob on the table 11 mm from the part was joined through the band
+when the band was clustered too); then a band point must lie, seen along the table normal,
+within one voxel of a part point (``FOOT_REACH_VOXELS``), within the band's height plus a
+voxel of the part in space (not the table under an overhang), and with a normal within
+45 deg of its nearest part point's (it continues that face). The points of
+``Extraction.counts`` gain ``foot_of_faces`` (the part with its feet).
 """
 
 from __future__ import annotations
