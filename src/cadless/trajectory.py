@@ -80,6 +80,11 @@ class Trajectory:
         Per segment: the configuration its first waypoint is reached in by a joint move
         (``movej`` to the pose's inverse kinematics nearest to it), NaN where the segment is
         entered by a linear move from the previous one (:mod:`cadless.robot.configuration`).
+    via_joints_rad : (S, 6) float64, radians, or None
+        Per segment with an entry: a configuration the program moves to by a joint move
+        (``movej`` to these joints) before that entry, from where the previous segment
+        ended (a route through a posture clear of the scene, :mod:`cadless.robot.collision`);
+        NaN where there is none.
     """
 
     positions_m: np.ndarray
@@ -94,6 +99,7 @@ class Trajectory:
     labels: tuple[str, ...] = ()
     clearance_m: np.ndarray | None = None
     entry_joints_rad: np.ndarray | None = None
+    via_joints_rad: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.positions_m)
@@ -113,6 +119,11 @@ class Trajectory:
             if len(entry) != len(self.labels):
                 raise InputError(f"trajectory: entry_joints_rad has {len(entry)} rows for {len(self.labels)} segments")
             object.__setattr__(self, "entry_joints_rad", None if np.isnan(entry).all() else entry)
+        if self.via_joints_rad is not None:
+            via = np.asarray(self.via_joints_rad, dtype=np.float64).reshape(-1, 6)
+            if len(via) != len(self.labels):
+                raise InputError(f"trajectory: via_joints_rad has {len(via)} rows for {len(self.labels)} segments")
+            object.__setattr__(self, "via_joints_rad", None if np.isnan(via).all() else via)
 
     @classmethod
     def from_passes(cls, passes: Sequence[Pass], tcp2flange: np.ndarray, payload_kg: float = 0.0,
@@ -154,7 +165,8 @@ class Trajectory:
 
     def split(self) -> tuple[Trajectory, ...]:
         """One single-segment trajectory per segment (for reading a pass at a time)."""
-        return tuple(replace(self.subset(idx, (label,)), entry_joints_rad=self.entry_joint(k)[None])
+        return tuple(replace(self.subset(idx, (label,)), entry_joints_rad=self.entry_joint(k)[None],
+                             via_joints_rad=self.via_joint(k)[None])
                      for k, (idx, label) in enumerate(zip(self.segment_indices(), self.labels)))
 
     def entry_joint(self, segment: int) -> np.ndarray:
@@ -163,6 +175,12 @@ class Trajectory:
             return np.full(6, np.nan)
         return self.entry_joints_rad[segment]
 
+    def via_joint(self, segment: int) -> np.ndarray:
+        """(6,) float64: the via configuration before ``segment``'s entry, NaN when it has none."""
+        if self.via_joints_rad is None:
+            return np.full(6, np.nan)
+        return self.via_joints_rad[segment]
+
     def subset(self, index: np.ndarray, labels: tuple[str, ...] | None = None) -> Trajectory:
         """The waypoints selected by an index, renumbered as segment 0 when ``labels`` has one entry."""
         seg = np.zeros(len(index), np.int64) if labels is not None and len(labels) == 1 else self.segment[index]
@@ -170,7 +188,8 @@ class Trajectory:
                           self.force_n[index], self.kind[index], seg, self.tcp2flange, self.payload_kg,
                           self.cog_m, self.labels if labels is None else labels,
                           None if self.clearance_m is None else self.clearance_m[index],
-                          self.entry_joints_rad if labels is None else None)
+                          self.entry_joints_rad if labels is None else None,
+                          self.via_joints_rad if labels is None else None)
 
     @property
     def label(self) -> str:
@@ -234,6 +253,9 @@ def _segment_summary(traj: Trajectory, i: int, label: str, idx: np.ndarray, leng
     q = traj.entry_joint(i)
     if np.isfinite(q).all():   # entered by a joint move in this configuration (robot.configuration)
         out["entry_joints_rad"] = [rounded(v) for v in q]
+        via = traj.via_joint(i)
+        if np.isfinite(via).all():   # through this configuration first (robot.collision)
+            out["via_joints_rad"] = [rounded(v) for v in via]
     return out
 
 
@@ -302,10 +324,13 @@ def trajectory_from_dict(doc: object, where: str = "trajectory.json") -> Traject
     labels = {s["segment"]: s["label"][:80] for _, s in numbered if isinstance(s.get("label"), str)}
     entries = {s["segment"]: _numbers(s["entry_joints_rad"], 6, f"{where} segments[{k}].entry_joints_rad")
                for k, s in numbered if s.get("entry_joints_rad") is not None and s["segment"] in segs}
+    vias = {s["segment"]: _numbers(s["via_joints_rad"], 6, f"{where} segments[{k}].via_joints_rad")
+            for k, s in numbered if s.get("via_joints_rad") is not None and s["segment"] in entries}
     return Trajectory(np.array(pos).reshape(-1, 3), rot, np.array(speed), np.array(force), np.array(kind),
                       np.asarray(number), tcp2flange, float(payload), np.asarray(cog),
                       tuple(labels.get(k, "") for k in sorted(segs)), None,
-                      np.array([entries.get(k, [np.nan] * 6) for k in sorted(segs)]).reshape(-1, 6) if entries else None)
+                      np.array([entries.get(k, [np.nan] * 6) for k in sorted(segs)]).reshape(-1, 6) if entries else None,
+                      np.array([vias.get(k, [np.nan] * 6) for k in sorted(segs)]).reshape(-1, 6) if vias else None)
 
 
 def _numbers(v: object, n: int, where: str) -> list[float]:

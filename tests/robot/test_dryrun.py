@@ -170,8 +170,20 @@ def test_dryrun_is_refused_outside_the_workspace(tmp_path):
     from cadless.geometry import AxisBox
 
     traj = _checked(_passes())
-    top = float(traj.positions_m[:, 2].max())
-    limits = SafetyLimits(workspace=AxisBox((-0.85, -0.85, -0.05), (0.85, 0.85, top + 0.01)))
+    # The box's face on the side where the dry run (20 mm off each pose) reaches farthest past
+    # the program goes half-way between the two.
+    from cadless.robot.dryrun import dryrun_trajectory
+
+    off = dryrun_trajectory(traj).positions_m
+    lo, hi = np.array([-0.85, -0.85, -0.05]), np.array([0.85, 0.85, 0.9])
+    past = np.r_[off.max(axis=0) - traj.positions_m.max(axis=0), traj.positions_m.min(axis=0) - off.min(axis=0)]
+    k = int(np.argmax(past))
+    assert past[k] > 0.01
+    if k < 3:
+        hi[k] = traj.positions_m[:, k].max() + past[k] / 2
+    else:
+        lo[k - 3] = traj.positions_m[:, k - 3].min() - past[k] / 2
+    limits = SafetyLimits(workspace=AxisBox(tuple(lo), tuple(hi)))
     dry = plan_dryrun(traj, _cell(), _program_params(), limits)
     assert dry.problem is not None and "workspace" in dry.problem
     # The program itself is written; asking for the dry run writes nothing at all.

@@ -25,17 +25,21 @@ the move and the body.
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from cadless.errors import StageError
-from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
-from cadless.robot.configuration import chain, first_jump, rz
-from cadless.robot.frames import HOME_JOINTS_RAD, entry_blocks, joint_moves
+from cadless.robot.configuration import chain, chain_pass, pass_jump, rz
+from cadless.robot.frames import (HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, executed_chain, flange2base_from_tcp,
+                                  joint_moves, sample_movel, tcp2base_matrices)
 from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
+
+
+log = logging.getLogger(__name__)
 
 
 class CollisionError(StageError):
@@ -79,6 +83,9 @@ class Motion:
     joint_move : (N,) bool or None
         Waypoints reached by a joint move (``movej``: a segment entered in another arm
         configuration) rather than a linear one.
+    via_rad : (N, 6) float64, radians, or None
+        For a waypoint reached by a joint move: the configuration the move passes through
+        first (two joint moves, ``movej(via)`` then into the waypoint); NaN: none.
     """
 
     positions_m: np.ndarray
@@ -87,6 +94,7 @@ class Motion:
     segment: np.ndarray
     joints_rad: np.ndarray
     joint_move: np.ndarray | None = None
+    via_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,6 +117,9 @@ class MoveReport:
         Free moves along tool z next to the surface (into the pose above the first
         contact, out of the pose above the last): held to the contact clearance, as
         the pass itself (the wrist is as low there as over the surface).
+    flip : (N + 1,) bool or None
+        Linear moves along which the joints jump (a configuration change a controller
+        cannot follow in a ``movel``); their clearance is -inf.
     """
 
     clearance_m: np.ndarray
@@ -117,6 +128,7 @@ class MoveReport:
     contact_move: np.ndarray
     closest_m: np.ndarray
     leg: np.ndarray | None = None
+    flip: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def worst(self, free: bool) -> int:
@@ -140,24 +152,6 @@ class MoveReport:
                              "subtracted) to the table, workpiece, scene and keep-out boxes along each move; "
                              "contact moves exclude the tool against the workpiece")
         return {**out, **self.extra}
-
-
-def _slerp(r0: np.ndarray, r1: np.ndarray, t: np.ndarray) -> np.ndarray:
-    rv = matrix_to_rotvec(r0.T @ r1)
-    return np.array([r0 @ rotvec_to_matrix(ti * rv) for ti in t]).reshape(-1, 3, 3)
-
-
-def sample_movel(p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray, step_m: float,
-                 tool_reach_m: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
-    """Samples of a Cartesian move (excluding its start, including its end).
-
-    The count makes the TCP move at most ``step_m`` per sample, and a point
-    ``tool_reach_m`` from the TCP at most ``step_m`` for the rotation.
-    """
-    angle = float(np.linalg.norm(matrix_to_rotvec(r0.T @ r1)))
-    n = max(1, int(math.ceil(max(float(np.linalg.norm(p1 - p0)), angle * tool_reach_m) / step_m)))
-    t = np.arange(1, n + 1) / n
-    return p0 + t[:, None] * (p1 - p0), _slerp(r0, r1, t)
 
 
 def _ik_chain(cell: CellModel, positions_m: np.ndarray, rotations: np.ndarray, tcp2flange: np.ndarray,
@@ -253,6 +247,7 @@ class MoveSampler:
         self.contact: list[np.ndarray] = []
         self.owner: list[np.ndarray] = []
         self.unreachable: set[int] = set()
+        self.flips: set[int] = set()           # moves whose joints jump between two samples
         self.cache = {} if cache is None else cache
         self.levers_m = joint_levers_m(cell)
         self.keys: dict[int, bytes] = {}       # move -> its cache key (measured here)
@@ -269,8 +264,7 @@ class MoveSampler:
         return hit
 
     def step_m(self, contact: bool) -> float:
-        need = self.cfg.contact_clearance_m if contact else self.cfg.min_clearance_m
-        return max(need, 0.002) / 2
+        return _step_m(self.cfg, contact)
 
     def add_movel(self, move: int, p0: np.ndarray, r0: np.ndarray, q0: np.ndarray, p1: np.ndarray,
                   r1: np.ndarray, contact: bool) -> np.ndarray:
@@ -281,6 +275,8 @@ class MoveSampler:
         step = self.step_m(contact)
         ps, rs = sample_movel(p0, r0, p1, r1, step)
         q, ok = _ik_chain(self.cell, ps, rs, self.tcp2flange, q0)
+        if ok.all() and np.abs(np.diff(np.vstack([q0, q]), axis=0)).max() > MAX_JOINT_STEP_RAD:
+            self.flips.add(move)   # a controller would stop (or flip the arm) there
         if not ok.all():
             self.unreachable.add(move)
             q = q[ok] if ok.any() else np.zeros((0, 6))
@@ -296,6 +292,12 @@ class MoveSampler:
         """Add a joint-space move."""
         if self._lookup(move, "j", q0, q1) is None:
             self._add(move, _densify_joints(q0, q1[None], self.step_m(False), self.levers_m, self.cell), False)
+
+    def add_via(self, move: int, q0: np.ndarray, via: np.ndarray, q1: np.ndarray) -> None:
+        """Add two joint-space moves, ``q0`` to ``via`` to ``q1``, as one move."""
+        if self._lookup(move, "v", q0, via, q1) is None:
+            self._add(move, _densify_joints(q0, np.vstack([via, q1]), self.step_m(False), self.levers_m, self.cell),
+                      False)
 
     def add_configs(self, move: int, q: np.ndarray, contact: bool) -> None:
         """Add configurations as they are (contact waypoints, already closely spaced)."""
@@ -325,12 +327,14 @@ class MoveSampler:
             clear[mv], body[mv], obj[mv] = c[first], b[first], o[first]
             fl = self.cell.robot.forward(q[first])
             closest[mv] = (fl @ self.tcp2flange)[:, :3, 3]
-        for m in self.unreachable:
+        for m in self.unreachable | self.flips:
             clear[m] = -np.inf
         for m, key in self.keys.items():
-            self.cache[key] = (clear[m], body[m], obj[m], closest[m].copy(), self.ends.get(m))
-        for m, (c, b, o, t, _) in self.known.items():
+            self.cache[key] = (clear[m], body[m], obj[m], closest[m].copy(), self.ends.get(m), m in self.flips)
+        for m, (c, b, o, t, _, flip) in self.known.items():
             clear[m], body[m], obj[m], closest[m] = c, b, o, t
+            if flip:
+                self.flips.add(m)
         return clear, body, obj, closest
 
 
@@ -380,7 +384,11 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
         if contact and a == CONTACT and b == CONTACT:
             sampler.add_configs(i, motion.joints_rad[i], True)
         elif motion.joint_move is not None and motion.joint_move[i]:
-            sampler.add_movej(i, motion.joints_rad[i - 1], motion.joints_rad[i])
+            via = None if motion.via_rad is None else motion.via_rad[i]
+            if via is not None and np.isfinite(via).all():
+                sampler.add_via(i, motion.joints_rad[i - 1], via, motion.joints_rad[i])
+            else:
+                sampler.add_movej(i, motion.joints_rad[i - 1], motion.joints_rad[i])
         else:
             sampler.add_movel(i, motion.positions_m[i - 1], motion.rotations[i - 1], motion.joints_rad[i - 1],
                               motion.positions_m[i], motion.rotations[i], contact)
@@ -388,7 +396,9 @@ def check_motion(motion: Motion, cell: CellModel, tcp2flange: np.ndarray,
         sampler.add_movej(n, motion.joints_rad[-1], home_nearest(cell, home, motion.joints_rad[-1]))
     clear, body, obj, closest = sampler.measure(n + 1)
     clear[~np.isfinite(clear) & (clear > 0)] = cell.cutoff_m
-    return MoveReport(clear, body, obj, is_contact_move, closest, leg)
+    flip = np.zeros(n + 1, bool)
+    flip[sorted(sampler.flips)] = True
+    return MoveReport(clear, body, obj, is_contact_move, closest, leg, flip)
 
 
 @dataclass(frozen=True, eq=False)
@@ -407,6 +417,9 @@ class Waypoints:
     entry_joints_rad : (S, 6) float64 or None
         Per segment, the configuration it is entered in by a joint move (NaN: a linear move
         from the previous segment); see :attr:`cadless.trajectory.Trajectory.entry_joints_rad`.
+    via_joints_rad : (S, 6) float64 or None
+        Per segment, a configuration the program moves to by a joint move before its entry
+        (NaN: none); see :attr:`cadless.trajectory.Trajectory.via_joints_rad`.
     """
 
     positions_m: np.ndarray
@@ -417,11 +430,18 @@ class Waypoints:
     segment: np.ndarray
     labels: tuple[str, ...]
     entry_joints_rad: np.ndarray | None = None
+    via_joints_rad: np.ndarray | None = None
 
     def take(self, index: np.ndarray) -> Waypoints:
         return Waypoints(self.positions_m[index], self.rotations[index], self.speed_m_s[index],
                          self.force_n[index], self.kind[index], self.segment[index], self.labels,
-                         self.entry_joints_rad)
+                         self.entry_joints_rad, self.via_joints_rad)
+
+    def via(self, segment: int) -> np.ndarray | None:
+        """The via configuration before ``segment``'s entry, or None."""
+        if self.via_joints_rad is None or not np.isfinite(self.via_joints_rad[segment]).all():
+            return None
+        return self.via_joints_rad[segment]
 
     def entry(self, segment: int) -> np.ndarray | None:
         """The joint-move entry configuration of ``segment``, or None."""
@@ -443,8 +463,12 @@ def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
         where = (f"the travel from segment {s0} ({l0}) to segment {s1} ({l1})" if s0 != s1
                  else f"segment {s1} ({l1}), waypoint {move}")
     c = report.clearance_m[move]
-    what = "is not reachable by the robot" if not np.isfinite(c) else \
-        f"brings the {body} within {1e3 * c:.1f} mm of the {obj}"
+    if report.flip is not None and report.flip[move]:
+        what = (f"changes the arm configuration along the move (a joint jump of more than "
+                f"{math.degrees(MAX_JOINT_STEP_RAD):.0f} deg: a controller would stop or flip the arm)")
+    else:
+        what = "is not reachable by the robot" if not np.isfinite(c) else \
+            f"brings the {body} within {1e3 * c:.1f} mm of the {obj}"
     return f"{where} {what}"
 
 
@@ -491,8 +515,76 @@ def _with_lifts(base: Waypoints, levels: dict[int, int], tcp2flange: np.ndarray,
     travel = np.array([base.speed_m_s[min(o[1], n - 1)] if o[1] >= 0 else base.speed_m_s[o[0]] for o in order])
     built = Waypoints(pos, base.rotations[src], travel, np.where(gap >= 0, 0.0, base.force_n[src]),
                       np.array([o[3] for o in order], np.int8), base.segment[src], base.labels,
-                      base.entry_joints_rad)
+                      base.entry_joints_rad, base.via_joints_rad)
     return built, np.where(gap >= 0, -1, src), gap
+
+
+def _via_candidates(a: np.ndarray, b: np.ndarray, home: np.ndarray) -> list[np.ndarray]:
+    """Configurations to route a joint move from ``a`` to ``b`` through, most natural first:
+    the home (each joint the 2 pi turn of its value nearest to ``a``, to ``b``, to their
+    mean), then the arm upright (shoulder -90 deg, elbow straight) over the base angle of
+    ``b``, of ``a`` and between, the wrist as at ``b``. Radians."""
+    mid = (a + b) / 2
+    out = [home + 2 * np.pi * np.round((ref - home) / (2 * np.pi)) for ref in (a, b, mid)]
+    for q1 in (b[0], a[0], mid[0]):
+        out.append(np.r_[q1, -np.pi / 2, 0.0, b[3:]])
+    return out
+
+
+def _clear_via(cell: CellModel, a: np.ndarray, b: np.ndarray, cfg: CollisionConfig) -> np.ndarray | None:
+    """The first of :func:`_via_candidates` through which both joint moves (``a`` to it, it to
+    ``b``) keep the whole robot ``cfg.min_clearance_m`` from the scene, or None."""
+    home = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
+    limits = np.asarray(cell.robot.joint_limits_rad, float)
+    levers = joint_levers_m(cell)
+    for via in _via_candidates(a, b, home):
+        if np.any(via < limits[:, 0]) or np.any(via > limits[:, 1]):
+            continue
+        path = _densify_joints(a, np.vstack([via, b]), _step_m(cfg, False), levers, cell)
+        c, _, _ = cell.clearance(path)
+        if float(c.min()) - cell.model_error_m >= cfg.min_clearance_m:
+            return via
+    return None
+
+
+def _route_by_vias(base: Waypoints, built: Waypoints, joints: np.ndarray, bad: np.ndarray, report: MoveReport,
+                   cell: CellModel, cfg: CollisionConfig, tried: set[bytes]) -> tuple[Waypoints, list[str]] | None:
+    """``base`` with a via configuration (:func:`_clear_via`) for each failing joint move into a
+    pass that has one; None when none was found (each move is searched once, by its ends)."""
+    jm = joint_moves(built.segment, built.entry_joints_rad)
+    vias = None
+    notes = []
+    for i in map(int, bad):
+        if not (0 < i < len(built.positions_m) and jm[i]) or report.flip[i]:
+            continue
+        key = joints[i - 1].tobytes() + joints[i].tobytes()
+        if key in tried:
+            continue
+        tried.add(key)
+        via = _clear_via(cell, joints[i - 1], joints[i], cfg)
+        if via is None:
+            continue
+        s = int(built.segment[i])
+        if vias is None:
+            vias = (np.full((len(base.labels), 6), np.nan) if base.via_joints_rad is None
+                    else np.array(base.via_joints_rad, dtype=np.float64))
+        vias[s] = via
+        notes.append(f"segment {s} ({base.labels[s] or 'pass'}): the joint move into it goes through a posture "
+                     "clear of the scene")
+    return None if vias is None else (replace(base, via_joints_rad=vias), notes)
+
+
+def _done(label: str, labels: set[str]) -> bool:
+    """Whether ``label`` or a pass it was cut from (``face left`` of ``face left/1``) is in ``labels``."""
+    parts = label.split("/")
+    return any("/".join(parts[:k]) in labels for k in range(1, len(parts) + 1))
+
+
+def _segment_after(i: int, base: Waypoints, base_of: np.ndarray, gap_of: np.ndarray) -> int:
+    """The base segment a free move ending at built waypoint ``i`` leads into (-1: none, the
+    move back home)."""
+    j = _gap_of_move(i, base_of, gap_of, len(base.positions_m))
+    return int(base.segment[j]) if 0 <= j < len(base.positions_m) else -1
 
 
 def _gap_of_move(i: int, base_of: np.ndarray, gap_of: np.ndarray, n_base: int) -> int:
@@ -528,6 +620,7 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
     rows: list[tuple] = []
     labels: list[str] = []
     entries: list[np.ndarray] = []
+    vias: list[np.ndarray] = []
     notes: list[str] = []
     for s in range(len(w.labels)):
         idx = np.flatnonzero(w.segment == s)
@@ -553,6 +646,8 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
             labels.append(label if len(runs) == 1 else f"{label}/{k}")
             entry = w.entry(s) if k == 0 else None   # the pieces after the first continue linearly
             entries.append(np.full(6, np.nan) if entry is None else entry)
+            via = w.via(s) if k == 0 else None
+            vias.append(np.full(6, np.nan) if via is None else via)
             z0, z1 = w.rotations[run[0]][:, 2], w.rotations[run[-1]][:, 2]
             rows.append((w.positions_m[run[0]] - d_app * z0, w.rotations[run[0]], v_app, 0.0, APPROACH, seg))
             for j, i in enumerate(run):
@@ -564,8 +659,10 @@ def _rebuild_passes(w: Waypoints, keep_contact: np.ndarray) -> tuple[Waypoints, 
                          np.zeros(0, np.int64), ()), notes
     cols = list(zip(*rows))
     entry_rows = np.array(entries) if w.entry_joints_rad is not None else None
+    via_rows = np.array(vias) if w.via_joints_rad is not None else None
     return Waypoints(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]),
-                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels), entry_rows), notes
+                     np.array(cols[4], np.int8), np.array(cols[5], np.int64), tuple(labels), entry_rows,
+                     via_rows), notes
 
 
 #: Turns of the tool about its own axis tried on a pass that meets the scene (a round pad
@@ -574,39 +671,113 @@ TOOL_TURNS_RAD = tuple(math.radians(a) for a in (90, 180, 270, 45, 135, 225, 315
 
 
 def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell: CellModel,
-                 cfg: CollisionConfig) -> tuple[Waypoints, list[str]]:
-    """Turn each of ``segments`` about tool z by the angle of :data:`TOOL_TURNS_RAD` that
-    leaves the fewest of its contact configurations too close to the scene (ties: the
-    largest clearance); a segment no turn improves is left as it is."""
-    rot = w.rotations.copy()
+                 cfg: CollisionConfig, joint_move: bool = False) -> tuple[Waypoints, list[str]]:
+    """Re-plan each of ``segments`` in the way through it that leaves the fewest of its
+    configurations too close to the scene: each turn about tool z of :data:`TOOL_TURNS_RAD`,
+    each entered as it is (continuing from the previous pass, or its joint-move entry) and in
+    every inverse-kinematics branch of its first waypoint by a joint move (``movej``; ties:
+    a clear joint move, then the largest clearance; a new joint move only where it is
+    better). A segment nothing improves is left as it is. ``joint_move``: only joint-move
+    entries (the linear move into the pass changes the arm's configuration on the way).
+    Segments are re-planned in order, each from where the one before it now ends."""
+    entries = (np.full((len(w.labels), 6), np.nan) if w.entry_joints_rad is None
+               else np.array(w.entry_joints_rad, dtype=np.float64))
+    cur = replace(w, rotations=w.rotations.copy(), entry_joints_rad=entries)
     notes = []
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q_all, ok_all = chained_joints(cell, w, tcp2flange, start)
-    for seg in segments:
+    q_all, ok_all = chained_joints(cell, cur, tcp2flange, start, cfg)
+    for seg in sorted(segments):
         idx = np.flatnonzero(w.segment == seg)
-        prev = idx[0] - 1
-        # The pass starts from where the previous one ended (its turn, if any, changes little
-        # there), or from its joint-move entry.
-        near = w.entry(seg)
-        if near is None:
-            near = q_all[prev] if prev >= 0 and ok_all[prev] else start
-        best = None
-        for angle in (0.0,) + TOOL_TURNS_RAD:
-            r = w.rotations[idx] @ rz(angle)
-            q, ok = _ik_chain(cell, w.positions_m[idx], r, tcp2flange, near)
-            if first_jump(q, ok, w.kind[idx]) is not None:   # unreachable, or the arm would flip in the pass
-                continue
-            c, _, _ = cell.clearance(q, w.kind[idx] == CONTACT)
-            c = c - cell.model_error_m
-            score = (int((c < cfg.contact_clearance_m).sum()), -float(c.min()))
-            if best is None or score < best[0]:
-                best = (score, angle, r)
-        if best is not None and best[1] != 0.0:
-            rot[idx] = best[2]
-            notes.append(f"segment {seg} ({w.labels[seg] or 'pass'}): tool turned {math.degrees(best[1]):.0f} deg "
+        best = _best_way(cur, idx, q_all, ok_all, start, tcp2flange, cell, cfg, joint_move)
+        if best is None:
+            continue
+        angle, entry, r = best
+        if angle != 0.0:
+            cur.rotations[idx] = r
+            notes.append(f"segment {seg} ({w.labels[seg] or 'pass'}): tool turned {math.degrees(angle):.0f} deg "
                          "about its axis to keep the robot clear of the scene")
-    return Waypoints(w.positions_m, rot, w.speed_m_s, w.force_n, w.kind, w.segment, w.labels,
-                     w.entry_joints_rad), notes
+        if entry is not None and not np.array_equal(entry, entries[seg]):
+            entries[seg] = entry
+            notes.append(f"segment {seg} ({w.labels[seg] or 'pass'}): entered by a joint move in the arm "
+                         "configuration that keeps the robot clear of the scene")
+        if seg != max(segments):   # the later passes start where this one now ends
+            q_all, ok_all = chained_joints(cell, cur, tcp2flange, start, cfg)
+    return replace(cur, entry_joints_rad=entries if np.isfinite(entries).any() else None), notes
+
+
+#: Contact waypoints of a pass scored per candidate way through it (:func:`_best_way`); the
+#: chosen way is then verified on all of them.
+SCORED_WAYPOINTS = 48
+
+
+def _sparse(kind: np.ndarray) -> np.ndarray:
+    """Indices of a pass kept for scoring: every non-contact waypoint and about
+    :data:`SCORED_WAYPOINTS` contact waypoints, evenly, the first and last included."""
+    c = np.flatnonzero(kind == CONTACT)
+    stride = max(1, int(math.ceil(len(c) / SCORED_WAYPOINTS)))
+    keep = np.zeros(len(kind), bool)
+    keep[kind != CONTACT] = True
+    keep[c[::stride]] = True
+    if len(c):
+        keep[c[-1]] = True
+    return np.flatnonzero(keep)
+
+
+def _best_way(w: Waypoints, idx: np.ndarray, q_all: np.ndarray, ok_all: np.ndarray, start: np.ndarray,
+              tcp2flange: np.ndarray, cell: CellModel, cfg: CollisionConfig, joint_move: bool = False
+              ) -> tuple[float, np.ndarray | None, np.ndarray] | None:
+    """(turn, entry joints or None, rotations) of the best way through the pass ``idx``
+    (:func:`_turn_passes`), or None when it is the pass as it is (``joint_move``: only
+    the joint-move entries compete).
+
+    Each candidate is scored on :func:`_sparse` waypoints (a contact waypoint every few
+    millimetres: the arm's configuration changes little between them); the best ones are
+    then verified, in order, on the whole pass (no jump between contact waypoints)."""
+    prev = int(idx[0]) - 1
+    q_prev = q_all[prev] if prev >= 0 and ok_all[prev] else start
+    before = (w.positions_m[prev], w.rotations[prev]) if prev >= 0 and ok_all[prev] else None
+    entry0 = w.entry(int(w.segment[idx[0]]))
+    sub = _sparse(w.kind[idx])
+    pos, kind = w.positions_m[idx], w.kind[idx]
+    levers = joint_levers_m(cell)
+    steps = (_step_m(cfg, False), _step_m(cfg, True))
+    scored, current = [], None
+    for angle in (0.0,) + TOOL_TURNS_RAD:
+        r = w.rotations[idx] @ rz(angle)
+        f2b = flange2base_from_tcp(tcp2base_matrices(pos[:1], r[:1]), tcp2flange)[0]
+        ways = [entry0] + [q for q in cell.robot.inverse(f2b, q_prev)]
+        for k, entry in enumerate(ways):
+            if joint_move and k == 0:
+                continue
+            near, frm = (q_prev, before) if entry is None else (entry, None)
+            q, ok, jump = chain_pass(cell.robot, pos[sub], r[sub], kind[sub], tcp2flange, near, frm, *steps)
+            if pass_jump(ok, jump) is not None:   # unreachable, or the arm would flip
+                continue
+            c, _, _ = cell.clearance(q, kind[sub] == CONTACT)
+            c = c - cell.model_error_m
+            score = (int((c < cfg.contact_clearance_m).sum()), 0, -float(c.min()))
+            if angle == 0.0 and k == 0:
+                current = score
+            scored.append((score, len(scored), angle, entry, r, near, frm, q[0], k > 0))
+    scored.sort(key=lambda t: (t[0], t[1]))
+    # Among the best (fewest configurations too close), a new joint move clear as it is first.
+    for j, t in enumerate(scored):
+        if t[0][0] > scored[0][0][0]:
+            break
+        if t[8]:
+            cj, _, _ = cell.clearance(_densify_joints(q_prev, t[7][None], steps[0], levers, cell))
+            scored[j] = ((t[0][0], int(float(cj.min()) - cell.model_error_m < cfg.min_clearance_m), t[0][2]),
+                         *t[1:])
+    scored.sort(key=lambda t: (t[0], t[1]))
+    log.debug("segment %d: as it is %s, best %s", int(w.segment[idx[0]]), current,
+              scored[0][0] if scored else None)
+    for score, _, angle, entry, r, near, frm, _, _ in scored:
+        if not joint_move and current is not None and score >= current:
+            return None
+        _, ok, jump = chain_pass(cell.robot, pos, r, kind, tcp2flange, near, frm, *steps)
+        if pass_jump(ok, jump) is None:
+            return angle, entry, r
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -632,7 +803,7 @@ class Repaired:
 
 def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: CollisionConfig) -> np.ndarray:
     start = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
-    q, ok = chained_joints(cell, w, tcp2flange, start)
+    q, ok = chained_joints(cell, w, tcp2flange, start, cfg)
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         raise CollisionError(f"collision check: waypoint {i} (segment {int(w.segment[i])}, "
@@ -640,19 +811,32 @@ def _joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, cfg: Collisio
     return q
 
 
-def chained_joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, start_rad: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """(joints (N, 6), ok (N,)) of a program as it executes: each waypoint's solution nearest to
-    the previous one, and a segment entered by a joint move from its entry configuration."""
-    qs, oks = [], []
-    for lo, hi, entry in entry_blocks(w.segment, w.entry_joints_rad):
-        near = entry if entry is not None else (qs[-1][-1] if qs and oks[-1][-1] else start_rad)
-        q, ok = _ik_chain(cell, w.positions_m[lo:hi], w.rotations[lo:hi], tcp2flange, near)
-        qs.append(q)
-        oks.append(ok)
-    if not qs:
-        return np.zeros((0, 6)), np.zeros(0, bool)
-    return np.vstack(qs), np.concatenate(oks)
+def motion_of(w: Waypoints, joints_rad: np.ndarray) -> Motion:
+    """The :class:`Motion` of a program with its joints: joint moves at the segments' entries,
+    through their via configurations."""
+    jm = joint_moves(w.segment, w.entry_joints_rad)
+    via = None
+    if w.via_joints_rad is not None:
+        via = np.full((len(w.positions_m), 6), np.nan)
+        for i in np.flatnonzero(jm):
+            via[i] = w.via_joints_rad[int(w.segment[i])]
+    return Motion(w.positions_m, w.rotations, w.kind, w.segment, joints_rad, jm, via)
+
+
+def chained_joints(cell: CellModel, w: Waypoints, tcp2flange: np.ndarray, start_rad: np.ndarray,
+                   cfg: CollisionConfig = CollisionConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """(joints (N, 6), ok (N,)) of a program as it executes (:func:`cadless.robot.frames.executed_chain`):
+    from home or a segment's joint-move entry, every linear move followed continuously at the
+    collision check's own sampling, so that a move's checked samples end where the next one starts."""
+    q, ok, _ = executed_chain(cell.robot, w.positions_m, w.rotations, w.kind, w.segment, w.entry_joints_rad,
+                              tcp2flange, start_rad, _step_m(cfg, False), _step_m(cfg, True))
+    return q, ok
+
+
+def _step_m(cfg: CollisionConfig, contact: bool) -> float:
+    """Sampling step of a move (half the clearance asked for, at least 1 mm), metres."""
+    need = cfg.contact_clearance_m if contact else cfg.min_clearance_m
+    return max(need, 0.002) / 2
 
 
 def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
@@ -710,31 +894,44 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     notes: list[str] = []
     base = w
     levels: dict[int, int] = {}
-    turned: set[int] = set()
+    turned: set[str] = set()    # labels of the passes re-planned (turned, entered in another configuration)
+    tried: set[bytes] = set()   # joint moves a via was searched for
+    entered: set[int] = set()   # segments given a joint-move entry for a configuration change on the way
     measured: dict = {}   # moves measured in an earlier round (most stay as they were)
     for _ in range(max_rounds):
         built, base_of, gap_of = _with_lifts(base, levels, tcp2flange, cell, cfg)
         joints = _joints(cell, built, tcp2flange, cfg)
-        report = check_motion(Motion(built.positions_m, built.rotations, built.kind, built.segment, joints,
-                                     joint_moves(built.segment, built.entry_joints_rad)), cell, tcp2flange, cfg,
-                              measured)
+        report = check_motion(motion_of(built, joints), cell, tcp2flange, cfg, measured)
         bad = _failing(report, cfg)
+        log.debug("collision check round: %d failing move(s): %s", len(bad),
+                  "; ".join(_describe(built, report, int(i)) for i in bad[:3]))
         if not len(bad):
             if levels:
                 notes.append(f"{len(levels)} travel move(s) re-routed over the scene")
             return Repaired(built, joints, report, notes)
         in_contact = [int(i) for i in bad if report.contact_move[i]]
-        segs = sorted({int(built.segment[i]) for i in in_contact} - turned)
+        segs = sorted(s for s in {int(built.segment[i]) for i in in_contact} if not _done(base.labels[s], turned))
         if segs:
             base, more = _turn_passes(base, segs, tcp2flange, cell, cfg)
             notes += more
-            turned |= set(segs)
+            turned |= {base.labels[s] for s in segs}
             levels = {}
             continue
-        if in_contact:
+        if in_contact:   # the pieces keep their pass's turn (their labels extend its label)
             base = _trim_contacts(base, built, base_of, report, in_contact, notes)
-            turned = set(range(len(base.labels)))   # the pieces keep their pass's turn
             levels = {}
+            continue
+        flips = sorted({_segment_after(int(i), base, base_of, gap_of) for i in bad if report.flip[i]} - entered)
+        flips = [s for s in flips if s >= 0]
+        if flips:   # a linear move the arm cannot follow: into the next pass by a joint move instead
+            base, more = _turn_passes(base, flips, tcp2flange, cell, cfg, joint_move=True)
+            notes += more
+            entered |= set(flips)
+            continue
+        routed = _route_by_vias(base, built, joints, bad, report, cell, cfg, tried)
+        if routed is not None:   # a joint move into a pass goes through a posture clear of the scene
+            base, more = routed
+            notes += more
             continue
         for i in sorted({_gap_of_move(int(i), base_of, gap_of, len(base.positions_m)) for i in bad}):
             levels[i] = levels.get(i, -1) + 1
@@ -771,14 +968,14 @@ class CellScene:
 def waypoints_of(traj: Trajectory) -> Waypoints:
     """The :class:`Waypoints` of a planned trajectory."""
     return Waypoints(traj.positions_m, traj.rotations, traj.speed_m_s, traj.force_n, traj.kind.astype(np.int8),
-                     traj.segment.astype(np.int64), tuple(traj.labels), traj.entry_joints_rad)
+                     traj.segment.astype(np.int64), tuple(traj.labels), traj.entry_joints_rad, traj.via_joints_rad)
 
 
 def trajectory_of(w: Waypoints, like: Trajectory, clearance_m: np.ndarray | None = None) -> Trajectory:
     """A :class:`cadless.trajectory.Trajectory` of ``w`` with the tool (``tcp2flange``,
     payload) of ``like`` and the clearance of the move into each waypoint."""
     return Trajectory(w.positions_m, w.rotations, w.speed_m_s, w.force_n, w.kind, w.segment, like.tcp2flange,
-                      like.payload_kg, like.cog_m, w.labels, clearance_m, w.entry_joints_rad)
+                      like.payload_kg, like.cog_m, w.labels, clearance_m, w.entry_joints_rad, w.via_joints_rad)
 
 
 def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: CellScene | None = None,

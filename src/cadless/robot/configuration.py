@@ -37,8 +37,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cadless.errors import UnreachableError
-from cadless.robot.frames import (HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, flange2base_from_tcp,
-                                  tcp2base_matrices)
+from cadless.robot.frames import (FREE_STEP_M, HOME_JOINTS_RAD, LEG_STEP_M, MAX_JOINT_STEP_RAD, chain_moves,
+                                  flange2base_from_tcp, move_steps_m, tcp2base_matrices)
 from cadless.robot.kinematics import UR5E, DHRobot
 from cadless.trajectory import APPROACH, CONTACT, RETRACT, Trajectory
 
@@ -79,6 +79,43 @@ def chain(robot: DHRobot, positions_m: np.ndarray, rotations: np.ndarray, tcp2fl
     return np.array([r.joints_rad if r.ok else np.full(6, np.nan) for r in res]), ok
 
 
+def chain_pass(robot: DHRobot, positions_m: np.ndarray, rotations: np.ndarray, kind: np.ndarray,
+               tcp2flange: np.ndarray, near_rad: np.ndarray, before: tuple[np.ndarray, np.ndarray] | None = None,
+               free_step_m: float = FREE_STEP_M, leg_step_m: float = LEG_STEP_M
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(joints (K, 6), ok (K,), jump (K,)) of one pass as the program executes it.
+
+    ``before`` (position (3,), rotation (3, 3)) is the waypoint the program is at, in joints
+    ``near_rad``: the pass is reached from it by a linear move (``movel``), followed
+    continuously (:func:`cadless.robot.frames.chain_moves`). Without it the pass is entered
+    by a joint move to its first waypoint's solution nearest ``near_rad`` (from home, or a
+    ``movej(get_inverse_kin(pose, qnear=...))`` entry). ``jump`` as in ``chain_moves``
+    (element 0 with ``before``: the move into the pass). Radians, metres.
+    """
+    k = len(positions_m)
+    if before is not None:
+        pos = np.vstack([before[0][None], positions_m])
+        rot = np.concatenate([before[1][None], rotations])
+        steps = move_steps_m(np.r_[APPROACH, kind], np.r_[-1, np.zeros(k, np.int64)], free_step_m, leg_step_m)
+        q, ok, jump = chain_moves(robot, pos, rot, tcp2flange, steps, np.asarray(near_rad, float))
+        return q[1:], ok[1:], jump[1:]
+    if not k:
+        return np.zeros((0, 6)), np.zeros(0, bool), np.zeros(0)
+    f2b = flange2base_from_tcp(tcp2base_matrices(positions_m[:1], rotations[:1]), tcp2flange)[0]
+    first = robot.check_reachable(f2b, near_rad)
+    if not first.ok:
+        return np.full((k, 6), np.nan), np.zeros(k, bool), np.zeros(k)
+    steps = move_steps_m(kind, np.zeros(k, np.int64), free_step_m, leg_step_m)
+    return chain_moves(robot, positions_m, rotations, tcp2flange, steps, np.asarray(first.joints_rad, float))
+
+
+def pass_jump(ok: np.ndarray, jump: np.ndarray) -> int | None:
+    """Index of the first waypoint of a pass that is unreachable or whose move into it jumps
+    (:func:`chain_pass`), or None."""
+    bad = np.flatnonzero(~ok | (jump > MAX_JOINT_STEP_RAD))
+    return int(bad[0]) if len(bad) else None
+
+
 def first_jump(joints_rad: np.ndarray, ok: np.ndarray, kind: np.ndarray) -> int | None:
     """Index of the first waypoint that is unreachable or jumps from the previous contact
     waypoint (a configuration change inside the pass), or None."""
@@ -90,17 +127,19 @@ def first_jump(joints_rad: np.ndarray, ok: np.ndarray, kind: np.ndarray) -> int 
     return int(bad[0]) + 1 if len(bad) else None
 
 
-def _try(robot: DHRobot, traj: Trajectory, idx: np.ndarray, near: np.ndarray, entry: np.ndarray | None
-         ) -> tuple[PassPlan | None, int | None]:
-    """The pass from ``near`` (or entered at ``entry``), as planned and turned; (plan, None) or
+def _try(robot: DHRobot, traj: Trajectory, idx: np.ndarray, near: np.ndarray, entry: np.ndarray | None,
+         before: tuple[np.ndarray, np.ndarray] | None) -> tuple[PassPlan | None, int | None]:
+    """The pass from ``near`` at the waypoint ``before`` (a linear move into it; None: from
+    home), or entered at ``entry`` (a joint move), as planned and turned; (plan, None) or
     (None, index of the first jump as planned)."""
     pos, kind = traj.positions_m[idx], traj.kind[idx]
     start = near if entry is None else entry
+    prev = before if entry is None else None
     jump_at = None
     for turn in (0.0,) + TURNS_RAD:
         rot = traj.rotations[idx] @ rz(turn)
-        q, ok = chain(robot, pos, rot, traj.tcp2flange, start)
-        j = first_jump(q, ok, kind)
+        q, ok, jump = chain_pass(robot, pos, rot, kind, traj.tcp2flange, start, prev)
+        j = pass_jump(ok, jump)
         if j is None:
             return PassPlan(idx, rot, entry, q, turn, traj.labels[int(traj.segment[idx[0]])]), None
         if turn == 0.0:
@@ -115,14 +154,16 @@ def _entries(robot: DHRobot, traj: Trajectory, idx: np.ndarray, near: np.ndarray
     return robot.inverse(f2b, near)
 
 
-def plan_pass(robot: DHRobot, traj: Trajectory, idx: np.ndarray, near: np.ndarray) -> tuple[PassPlan | None, int]:
+def plan_pass(robot: DHRobot, traj: Trajectory, idx: np.ndarray, near: np.ndarray,
+              before: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[PassPlan | None, int]:
     """A jump-free way through one pass (steps 1-3 of the module docstring), or (None, the
-    index within ``idx`` of the first jump as planned)."""
-    plan, jump_at = _try(robot, traj, idx, near, None)
+    index within ``idx`` of the first jump as planned). ``before``: the waypoint (position,
+    rotation) the program is at in joints ``near`` (None: at home)."""
+    plan, jump_at = _try(robot, traj, idx, near, None, before)
     if plan is not None:
         return plan, -1
     for q0 in _entries(robot, traj, idx, near):
-        plan, _ = _try(robot, traj, idx, near, q0)
+        plan, _ = _try(robot, traj, idx, near, q0, None)
         if plan is not None:
             return plan, -1
     return None, int(jump_at if jump_at is not None else 0)
@@ -187,6 +228,7 @@ def resolve_configurations(traj: Trajectory, robot: DHRobot = UR5E,
         Naming the segment and the waypoint, when no way through a pass is found.
     """
     near = np.asarray(start_rad, dtype=np.float64)
+    before: tuple[np.ndarray, np.ndarray] | None = None   # where the last pass ended (None: at home)
     plans: list[tuple[Trajectory, PassPlan]] = []
     notes: list[str] = []
     changed = False
@@ -196,7 +238,7 @@ def resolve_configurations(traj: Trajectory, robot: DHRobot = UR5E,
         work = [(traj, idx, traj.labels[s], 0)]
         while work:
             src, ix, label, splits = work.pop(0)
-            plan, jump = plan_pass(robot, src, ix, near)
+            plan, jump = plan_pass(robot, src, ix, near, before)
             if plan is None:
                 parts = _split(src, ix, jump) if splits < MAX_SPLITS else None
                 if parts is None:
@@ -219,6 +261,7 @@ def resolve_configurations(traj: Trajectory, robot: DHRobot = UR5E,
             changed = changed or bool(plan.turn_rad) or plan.entry_joints_rad is not None
             plans.append((src, replace(plan, label=label)))
             near = plan.joints_rad[-1]
+            before = (src.positions_m[ix[-1]], plan.rotations[-1])
     if not changed:
         return traj, notes
     return _assemble(traj, plans), notes

@@ -35,10 +35,10 @@ from typing import Any
 import numpy as np
 
 from cadless.robot.cellmodel import BODIES, OBJECTS, CellModel, ToolGeometry, cell_model
-from cadless.robot.collision import CellScene, CollisionConfig, Motion, chained_joints, check_motion, waypoints_of
+from cadless.robot.collision import CellScene, CollisionConfig, chained_joints, check_motion, motion_of, waypoints_of
 from cadless.robot.cycletime import CycleTime, MotionParams, cycle_time
 from cadless.robot.dryrun_config import DryRunConfig
-from cadless.robot.frames import (HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, flange2base_from_tcp, joint_moves,
+from cadless.robot.frames import (HOME_JOINTS_RAD, MAX_JOINT_STEP_RAD, flange2base_from_tcp,
                                   tcp2base_matrices)
 from cadless.robot.kinematics import Reachability
 from cadless.robot.safety import SafetyLimitError, SafetyLimits, check_trajectory
@@ -220,8 +220,7 @@ def check_dryrun(dry: Trajectory, cell: CellModel, limits: SafetyLimits = Safety
         i = int(np.flatnonzero(~ok)[0])
         return DryRunCheck(f"{DRYRUN_FILE}: {_where(dry, i)} is not reachable by the {cell.robot.name} ({why[i]})",
                            joints_rad=q)
-    report = check_motion(Motion(dry.positions_m, dry.rotations, dry.kind, dry.segment, q,
-                                 joint_moves(dry.segment, dry.entry_joints_rad)), cell, dry.tcp2flange, collision)
+    report = check_motion(motion_of(waypoints_of(dry), q), cell, dry.tcp2flange, collision)
     near = _pass_moves(dry.kind, dry.segment) | (report.leg if report.leg is not None else False)
     clear, body, obj = report.clearance_m.copy(), report.body.copy(), report.obj.copy()
     # Nothing may touch in a dry run: the offset contact poses with the tool against the workpiece too.

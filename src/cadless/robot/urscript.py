@@ -197,6 +197,7 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
             jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
             if qnear is not home:
                 out.append("  # entered in another arm configuration: a joint move (collision-checked as such)")
+                out += _via_lines(seg, jv)
             out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={qnear}), {jv})")
         else:
             out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
@@ -228,6 +229,16 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
         out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
     out.append("")
     return out
+
+
+def _via_lines(seg: Trajectory, jv: str) -> list[str]:
+    """The ``movej`` to the segment's via configuration (``via_joints_rad``) before its entry; none
+    without one."""
+    via = seg.via_joint(0)
+    if not np.isfinite(via).all():
+        return []
+    return ["  # through a posture clear of the scene first (collision-checked)",
+            "  movej([" + ", ".join(_f(v) for v in via) + f"], {jv})"]
 
 
 def trajectory_to_dryrun_urscript(dry: Trajectory, cfg: URScriptConfig = URScriptConfig(),
@@ -293,6 +304,8 @@ def _dry_segment(si: int, seg: Trajectory, cfg: URScriptConfig, jv: str, home: s
     qnear = "[" + ", ".join(_f(x) for x in entry) + "]" if np.isfinite(entry).all() else home
     for j, k in enumerate(np.flatnonzero(seg.kind == APPROACH)):
         if j == 0 and qnear is not None:
+            if qnear is not home:
+                out += _via_lines(seg, jv)
             out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={qnear}), {jv})")
         else:
             out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={acc}, v={_f(v[k])})")

@@ -96,6 +96,18 @@ def entry_configurations(traj: Trajectory) -> dict[int, np.ndarray]:
     return out
 
 
+def via_configurations(traj: Trajectory) -> dict[int, np.ndarray]:
+    """``{waypoint: joints}``: for the entries of :func:`entry_configurations` that have one,
+    the configuration the program moves to first (``movej(via)``, ``via_joints_rad``)."""
+    out = {}
+    for s, idx in enumerate(traj.segment_indices()):
+        q, v = traj.entry_joint(s), traj.via_joint(s)
+        first = idx[traj.kind[idx] == APPROACH][:1]
+        if len(first) and np.isfinite(q).all() and np.isfinite(v).all():
+            out[int(first[0])] = v
+    return out
+
+
 class _Recorder:
     """The samples of one execution at the control rate (the columns of :class:`ExecutionLog`)."""
 
@@ -181,6 +193,7 @@ class _Execution:
         self.expected_s = float(np.sum(legs / traj.speed_m_s[1:])) + 1.0 + 2 * self.cfg.settle_s
         self.q_ref = np.zeros(6)
         self.entries = entry_configurations(traj)
+        self.vias = via_configurations(traj)
         self.configuration_notes: list[dict[str, Any]] = []
 
     # ---------------------------------------------------------------- ticks
@@ -326,6 +339,8 @@ class _Execution:
             if not contact[i + 1] and i + 1 in self.entries:   # into another arm configuration: movej
                 self.at(i + 1, "joint move into another arm configuration", FREE)
                 q1 = self.ik(pos[i + 1], rots[i + 1], self.entries[i + 1], i + 1, closed_form=True)
+                if i + 1 in self.vias:   # through a posture clear of the scene first, as the URScript
+                    self.move_joints(self.q_ref.copy(), np.asarray(self.vias[i + 1], float), i + 1)
                 self.move_joints(self.q_ref.copy(), q1, i + 1)
                 cur_p, cur_r, i = pos[i + 1].copy(), rots[i + 1].copy(), i + 1
                 continue
