@@ -519,13 +519,29 @@ def _with_lifts(base: Waypoints, levels: dict[int, int], tcp2flange: np.ndarray,
     return built, np.where(gap >= 0, -1, src), gap
 
 
-def _via_candidates(a: np.ndarray, b: np.ndarray, home: np.ndarray) -> list[np.ndarray]:
+#: Heights above the scene's top tried for a via over a joint move's ends, metres.
+VIA_HEIGHTS_M = (0.10, 0.20)
+
+
+def _via_candidates(cell: CellModel, a: np.ndarray, b: np.ndarray, home: np.ndarray,
+                    cfg: CollisionConfig) -> list[np.ndarray]:
     """Configurations to route a joint move from ``a`` to ``b`` through, most natural first:
-    the home (each joint the 2 pi turn of its value nearest to ``a``, to ``b``, to their
-    mean), then the arm upright (shoulder -90 deg, elbow straight) over the base angle of
-    ``b``, of ``a`` and between, the wrist as at ``b``. Radians."""
+    above the end ``b`` and above the start ``a`` (the flange raised to :data:`VIA_HEIGHTS_M`
+    over the scene's top, same orientation, the branch of that end), the home (each joint
+    the 2 pi turn of its value nearest to ``a``, to ``b``, to their mean), then the arm
+    upright (shoulder -90 deg, elbow straight) over the base angle of ``b``, of ``a`` and
+    between, the wrist as at ``b``. Radians."""
+    out = []
+    for h in VIA_HEIGHTS_M:
+        for q in (b, a):
+            f2b = cell.robot.forward(q)
+            low = float(cell.robot.link_frames(q[None])[0, 1:, 2, 3].min())   # the arm's lowest joint
+            f2b[2, 3] += max(0.0, cell.top_m + cfg.min_clearance_m + h - low)
+            sols = cell.robot.inverse(f2b, q)
+            if len(sols):
+                out.append(sols[0])
     mid = (a + b) / 2
-    out = [home + 2 * np.pi * np.round((ref - home) / (2 * np.pi)) for ref in (a, b, mid)]
+    out += [home + 2 * np.pi * np.round((ref - home) / (2 * np.pi)) for ref in (a, b, mid)]
     for q1 in (b[0], a[0], mid[0]):
         out.append(np.r_[q1, -np.pi / 2, 0.0, b[3:]])
     return out
@@ -537,11 +553,14 @@ def _clear_via(cell: CellModel, a: np.ndarray, b: np.ndarray, cfg: CollisionConf
     home = np.asarray(cfg.home_joints_rad if cfg.home_joints_rad is not None else HOME_JOINTS_RAD, float)
     limits = np.asarray(cell.robot.joint_limits_rad, float)
     levers = joint_levers_m(cell)
-    for via in _via_candidates(a, b, home):
+    for via in _via_candidates(cell, a, b, home, cfg):
         if np.any(via < limits[:, 0]) or np.any(via > limits[:, 1]):
             continue
         path = _densify_joints(a, np.vstack([via, b]), _step_m(cfg, False), levers, cell)
-        c, _, _ = cell.clearance(path)
+        c, bb, oo = cell.clearance(path)
+        k = int(np.argmin(c))
+        log.debug("  via %s: min %.1f mm at %d/%d (%s-%s)", np.round(via, 2), 1e3 * c[k], k, len(c), BODIES[bb[k]],
+                  OBJECTS[oo[k]])
         if float(c.min()) - cell.model_error_m >= cfg.min_clearance_m:
             return via
     return None
@@ -562,6 +581,8 @@ def _route_by_vias(base: Waypoints, built: Waypoints, joints: np.ndarray, bad: n
             continue
         tried.add(key)
         via = _clear_via(cell, joints[i - 1], joints[i], cfg)
+        log.debug("via for the joint move into waypoint %d (segment %d): %s", i, int(built.segment[i]),
+                  "none clear" if via is None else np.round(via, 3))
         if via is None:
             continue
         s = int(built.segment[i])
@@ -572,6 +593,26 @@ def _route_by_vias(base: Waypoints, built: Waypoints, joints: np.ndarray, bad: n
         notes.append(f"segment {s} ({base.labels[s] or 'pass'}): the joint move into it goes through a posture "
                      "clear of the scene")
     return None if vias is None else (replace(base, via_joints_rad=vias), notes)
+
+
+def _to_joint_move(base: Waypoints, built: Waypoints, joints: np.ndarray, gap: int, entered: set[int]) -> bool:
+    """Whether the travel into base waypoint ``gap`` is a linear move into the first waypoint
+    of a segment not yet given a joint-move entry here (one it can be given)."""
+    if not 0 < gap < len(base.positions_m) or base.segment[gap] == base.segment[gap - 1]:
+        return False
+    s = int(base.segment[gap])
+    first = int(np.searchsorted(built.segment, s))
+    return s not in entered and base.entry(s) is None and bool(np.isfinite(joints[first]).all())
+
+
+def _with_entry(base: Waypoints, built: Waypoints, joints: np.ndarray, gap: int) -> Waypoints:
+    """``base`` with the segment starting at base waypoint ``gap`` entered by a joint move in the
+    configuration the program has there now (its first waypoint in ``built``)."""
+    s = int(base.segment[gap])
+    entries = (np.full((len(base.labels), 6), np.nan) if base.entry_joints_rad is None
+               else np.array(base.entry_joints_rad, dtype=np.float64))
+    entries[s] = joints[int(np.searchsorted(built.segment, s))]
+    return replace(base, entry_joints_rad=entries)
 
 
 def _done(label: str, labels: set[str]) -> bool:
@@ -710,6 +751,19 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
 SCORED_WAYPOINTS = 48
 
 
+def _elbow_within(sols: np.ndarray) -> list[np.ndarray]:
+    """Inverse-kinematics solutions with the elbow turned into (-pi, pi] (the same pose; an elbow
+    past 180 deg folds the forearm back through the upper arm on the way there), duplicates
+    removed."""
+    out: list[np.ndarray] = []
+    for q in sols:
+        q = q.copy()
+        q[2] = math.pi - (math.pi - q[2]) % (2 * math.pi)
+        if not any(np.allclose(q, o, atol=1e-9) for o in out):
+            out.append(q)
+    return out
+
+
 def _sparse(kind: np.ndarray) -> np.ndarray:
     """Indices of a pass kept for scoring: every non-contact waypoint and about
     :data:`SCORED_WAYPOINTS` contact waypoints, evenly, the first and last included."""
@@ -745,7 +799,7 @@ def _best_way(w: Waypoints, idx: np.ndarray, q_all: np.ndarray, ok_all: np.ndarr
     for angle in (0.0,) + TOOL_TURNS_RAD:
         r = w.rotations[idx] @ rz(angle)
         f2b = flange2base_from_tcp(tcp2base_matrices(pos[:1], r[:1]), tcp2flange)[0]
-        ways = [entry0] + [q for q in cell.robot.inverse(f2b, q_prev)]
+        ways = [entry0] + _elbow_within(cell.robot.inverse(f2b, q_prev))
         for k, entry in enumerate(ways):
             if joint_move and k == 0:
                 continue
@@ -935,7 +989,13 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
             continue
         for i in sorted({_gap_of_move(int(i), base_of, gap_of, len(base.positions_m)) for i in bad}):
             levels[i] = levels.get(i, -1) + 1
-            if levels[i] >= len(cfg.lift_extra_m):
+            if levels[i] >= len(cfg.lift_extra_m) and _to_joint_move(base, built, joints, i, entered):
+                base = _with_entry(base, built, joints, i)   # a linear travel no lift clears: a joint move
+                notes.append(f"segment {int(base.segment[i])} ({base.labels[int(base.segment[i])] or 'pass'}): "
+                             "entered by a joint move (no linear travel over the scene is clear)")
+                entered.add(int(base.segment[i]))
+                levels.pop(i)
+            elif levels[i] >= len(cfg.lift_extra_m):
                 worst = int(bad[np.argmin(report.clearance_m[bad])])
                 raise CollisionError("collision check: " + _describe(built, report, worst)
                                      + ", and no route over the scene was found "
