@@ -528,7 +528,8 @@ def _via_candidates(cell: CellModel, a: np.ndarray, b: np.ndarray, home: np.ndar
     """Configurations to route a joint move from ``a`` to ``b`` through, most natural first:
     above the end ``b`` and above the start ``a`` (the flange raised to :data:`VIA_HEIGHTS_M`
     over the scene's top, same orientation, the branch of that end), the home (each joint
-    the 2 pi turn of its value nearest to ``a``, to ``b``, to their mean), then the arm
+    the 2 pi turn of its value nearest to ``a``, to ``b``, to their mean; the elbow within
+    +-180 deg), then the arm
     upright (shoulder -90 deg, elbow straight) over the base angle of ``b``, of ``a`` and
     between, the wrist as at ``b``. Radians."""
     out = []
@@ -541,7 +542,7 @@ def _via_candidates(cell: CellModel, a: np.ndarray, b: np.ndarray, home: np.ndar
             if len(sols):
                 out.append(sols[0])
     mid = (a + b) / 2
-    out += [home + 2 * np.pi * np.round((ref - home) / (2 * np.pi)) for ref in (a, b, mid)]
+    out += _elbow_within([home + 2 * np.pi * np.round((ref - home) / (2 * np.pi)) for ref in (a, b, mid)])
     for q1 in (b[0], a[0], mid[0]):
         out.append(np.r_[q1, -np.pi / 2, 0.0, b[3:]])
     return out
