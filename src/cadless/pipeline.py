@@ -844,11 +844,11 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         traj = plan_trajectory(workpiece, plan_job)
         check_trajectory(traj, plan_job.limits)
         traj, config_notes = resolve_configurations(traj)  # no arm flip inside a pass (issue 14)
-        check_reachable_path(traj)
+        check_reachable_path(traj, as_executed=True)  # as the controller follows it (issue 14)
         tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
         traj, motion = repair_trajectory(traj, workpiece.points_m, scene, tool)  # issue 14: collision-checked motion
         check_trajectory(traj, plan_job.limits)
-        check_reachable_path(traj)
+        check_reachable_path(traj, as_executed=True)
     except StageError as exc:
         if raise_errors:
             raise

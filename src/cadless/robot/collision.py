@@ -558,10 +558,7 @@ def _clear_via(cell: CellModel, a: np.ndarray, b: np.ndarray, cfg: CollisionConf
         if np.any(via < limits[:, 0]) or np.any(via > limits[:, 1]):
             continue
         path = _densify_joints(a, np.vstack([via, b]), _step_m(cfg, False), levers, cell)
-        c, bb, oo = cell.clearance(path)
-        k = int(np.argmin(c))
-        log.debug("  via %s: min %.1f mm at %d/%d (%s-%s)", np.round(via, 2), 1e3 * c[k], k, len(c), BODIES[bb[k]],
-                  OBJECTS[oo[k]])
+        c, _, _ = cell.clearance(path)
         if float(c.min()) - cell.model_error_m >= cfg.min_clearance_m:
             return via
     return None

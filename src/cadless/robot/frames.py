@@ -75,7 +75,8 @@ def tcp2base_matrices(positions_m: np.ndarray, rotations: np.ndarray) -> np.ndar
 
 
 def check_reachable_path(traj: Trajectory, robot: DHRobot = UR5E,
-                         joints_start_rad: tuple[float, ...] | np.ndarray = HOME_JOINTS_RAD) -> np.ndarray:
+                         joints_start_rad: tuple[float, ...] | np.ndarray = HOME_JOINTS_RAD,
+                         as_executed: bool = False) -> np.ndarray:
     """Inverse kinematics of every waypoint of a trajectory (TCP target -> flange pose).
 
     Parameters
@@ -85,12 +86,17 @@ def check_reachable_path(traj: Trajectory, robot: DHRobot = UR5E,
     robot : DHRobot
         Kinematic model (joint limits, singularity margins of ``check_reachable``).
     joints_start_rad : (6,) float, radians
-        Configuration the first solution is chosen nearest to.
+        Configuration the first solution is chosen nearest to (the home).
+    as_executed : bool
+        Chain the waypoints as the program executes them (see Returns).
 
     Returns
     -------
     joints_rad : (N, 6) float64, radians
-        One solution per waypoint, each nearest to the previous one.
+        One solution per waypoint, each nearest to the previous one; with ``as_executed``,
+        as the program executes (:func:`executed_chain`: the first waypoint and each
+        joint-move entry nearest to the start or the entry, every linear move from there
+        followed continuously, as the collision check and a controller follow it).
 
     Raises
     ------
@@ -104,16 +110,20 @@ def check_reachable_path(traj: Trajectory, robot: DHRobot = UR5E,
     n = len(flange2base)
     if n == 0:
         return np.zeros((0, 6))
-    # All waypoints' IK at once; each is chosen nearest to the last reachable one before it,
-    # and a segment entered by a joint move starts from its entry configuration.
-    results = []
-    for lo, hi, entry in chain_blocks(traj):
-        start = entry if entry is not None else (results[-1].joints_rad if results and results[-1].ok else near)
-        results += robot.check_reachable_chain(flange2base[lo:hi], start)
-    ok = np.array([r.ok for r in results], dtype=bool)
-    joints = np.full((n, 6), np.nan)
-    if ok.any():
-        joints[ok] = [r.joints_rad for r in results if r.ok]
+    if as_executed:   # executed_chain: every linear move followed continuously
+        joints, ok, _ = executed_chain(robot, traj.positions_m, traj.rotations, traj.kind, traj.segment,
+                                       traj.entry_joints_rad, traj.tcp2flange, near)
+        results = [None] * n
+    else:   # all waypoints' IK at once; each nearest to the last reachable one before it, and a
+        # segment entered by a joint move from its entry configuration
+        results = []
+        for lo, hi, entry in chain_blocks(traj):
+            start = entry if entry is not None else (results[-1].joints_rad if results and results[-1].ok else near)
+            results += robot.check_reachable_chain(flange2base[lo:hi], start)
+        ok = np.array([r.ok for r in results], dtype=bool)
+        joints = np.full((n, 6), np.nan)
+        if ok.any():
+            joints[ok] = [r.joints_rad for r in results if r.ok]
     # The configuration each waypoint was chosen nearest to (the start, before the first).
     last_ok = np.maximum.accumulate(np.where(ok, np.arange(n), -1))
     prev = np.concatenate([[-1], last_ok[:-1]])
@@ -123,10 +133,13 @@ def check_reachable_path(traj: Trajectory, robot: DHRobot = UR5E,
     contact_pair = np.zeros(n, dtype=bool)
     contact_pair[1:] = (kind[1:] == CONTACT) & (kind[:-1] == CONTACT)
     jump = ok & contact_pair & (step > MAX_JOINT_STEP_RAD)
+    for i in np.flatnonzero(~ok):
+        if results[i] is None:
+            results[i] = robot.check_reachable(flange2base[i], ref[i])
     bad: list[tuple[int, str]] = []
     for i in np.flatnonzero(~ok | jump):
         if not ok[i]:
-            bad.append((int(i), results[i].reason))
+            bad.append((int(i), results[i].reason or "not reachable along the move into it"))
         else:
             bad.append((int(i), f"joint jump of {math.degrees(float(step[i])):.0f} deg from the previous "
                                 "waypoint (configuration change)"))
