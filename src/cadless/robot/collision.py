@@ -747,6 +747,9 @@ def _turn_passes(w: Waypoints, segments: list[int], tcp2flange: np.ndarray, cell
 #: Contact waypoints of a pass scored per candidate way through it (:func:`_best_way`); the
 #: chosen way is then verified on all of them.
 SCORED_WAYPOINTS = 48
+#: Inverse-kinematics branches of a pass's entry tried with the tool turned: those that
+#: scored best unturned.
+TURNED_BRANCHES = 2
 
 
 def _elbow_within(sols: np.ndarray) -> list[np.ndarray]:
@@ -795,9 +798,14 @@ def _best_way(w: Waypoints, idx: np.ndarray, q_all: np.ndarray, ok_all: np.ndarr
     steps = (_step_m(cfg, False), _step_m(cfg, True))
     scored, current = [], None
     for angle in (0.0,) + TOOL_TURNS_RAD:
+        if scored and min(t[0][0] for t in scored) == 0 and any(t[0][0] == 0 and not t[8] for t in scored):
+            break   # a way with nothing too close and no new joint move: none can be better
         r = w.rotations[idx] @ rz(angle)
         f2b = flange2base_from_tcp(tcp2base_matrices(pos[:1], r[:1]), tcp2flange)[0]
         ways = [entry0] + _elbow_within(cell.robot.inverse(f2b, q_prev))
+        if angle != 0.0:   # turned: only the branches that scored best unturned (a turn moves the wrist)
+            best_q = [t[7] for t in sorted(scored, key=lambda t: (t[0], t[1])) if t[8]][:TURNED_BRANCHES]
+            ways = [entry0] + [q for q in ways[1:] if any(np.abs(q[:5] - b[:5]).max() < 1.0 for b in best_q)]
         for k, entry in enumerate(ways):
             if joint_move and k == 0:
                 continue
