@@ -14,13 +14,21 @@ Each move is sampled at a step derived from the clearance asked for (half of it,
 fastest-moving point of the arm: per joint, a bound on how far its outboard robot, tool
 and camera reach from its axis, :func:`joint_levers_m`), not at a fixed count; every
 sample's inverse kinematics is the solution nearest to the previous one, as the
-controller's would be. All samples of all moves are measured in one batched call of
+controller's would be, and the joints at each waypoint are where that sampled move ends
+(:func:`cadless.robot.frames.executed_chain`): a controller follows a ``movel``
+continuously in the configuration it is in, so each pass is checked in the configuration
+it is executed in. A ``movel`` along which the joints jump between two samples (more than
+:data:`~cadless.robot.frames.MAX_JOINT_STEP_RAD`) is a failing move. All samples of all
+moves are measured in one batched call of
 :meth:`cadless.robot.cellmodel.CellModel.clearance`.
 
-:func:`check_and_repair` re-routes a colliding travel: up to a height clear of the
-scene's top, over, and down (the integrator's usual way), at increasing heights; only when
-no route is found the job is refused with :class:`CollisionError` naming the segment,
-the move and the body.
+:func:`check_and_repair` re-plans a pass that meets the scene (tool turns and joint-move
+entries in each inverse-kinematics branch, chosen with the collision check), trims what
+is still too close, turns a ``movel`` that changes configuration into a joint move,
+routes a colliding joint move through a via posture, and re-routes a colliding travel: up
+to a height clear of the scene's top, over, and down (the integrator's usual way), at
+increasing heights; only when no route is found the job is refused with
+:class:`CollisionError` naming the segment, the move and the body.
 """
 
 from __future__ import annotations
@@ -923,6 +931,36 @@ def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, repor
     return out
 
 
+def _lift_travel(base: Waypoints, built: Waypoints, base_of: np.ndarray, gap_of: np.ndarray, joints: np.ndarray,
+                 bad: np.ndarray, report: MoveReport, levels: dict[int, int], entered: set[int],
+                 cfg: CollisionConfig, notes: list[str]) -> Waypoints:
+    """One more lift level for the travel of each failing free move (``levels``, updated); a
+    linear travel into a pass that no lift clears becomes a joint move (``entered``,
+    updated). Returns the base waypoints (with the new entries).
+
+    Raises
+    ------
+    CollisionError
+        When a travel is lifted to the last level and cannot become a joint move.
+    """
+    for i in sorted({_gap_of_move(int(i), base_of, gap_of, len(base.positions_m)) for i in bad}):
+        levels[i] = levels.get(i, -1) + 1
+        if levels[i] < len(cfg.lift_extra_m):
+            continue
+        if not _to_joint_move(base, built, joints, i, entered):
+            worst = int(bad[np.argmin(report.clearance_m[bad])])
+            raise CollisionError("collision check: " + _describe(built, report, worst)
+                                 + ", and no route over the scene was found "
+                                 f"(lifted up to {1e3 * cfg.lift_extra_m[-1]:.0f} mm above the clear height)")
+        base = _with_entry(base, built, joints, i)   # a linear travel no lift clears: a joint move
+        s = int(base.segment[i])
+        notes.append(f"segment {s} ({base.labels[s] or 'pass'}): entered by a joint move (no linear travel "
+                     "over the scene is clear)")
+        entered.add(s)
+        levels.pop(i)
+    return base
+
+
 def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
                      cfg: CollisionConfig = CollisionConfig(), max_rounds: int = 16) -> Repaired:
     """Check every move of a program and repair what collides (see the module docstring).
@@ -963,8 +1001,9 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
         joints = _joints(cell, built, tcp2flange, cfg)
         report = check_motion(motion_of(built, joints), cell, tcp2flange, cfg, measured)
         bad = _failing(report, cfg)
-        log.debug("collision check round: %d failing move(s): %s", len(bad),
-                  "; ".join(_describe(built, report, int(i)) for i in bad[:3]))
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("collision check round: %d failing move(s): %s", len(bad),
+                      "; ".join(_describe(built, report, int(i)) for i in bad[:3]))
         if not len(bad):
             if levels:
                 notes.append(f"{len(levels)} travel move(s) re-routed over the scene")
@@ -993,19 +1032,7 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
             base, more = routed
             notes += more
             continue
-        for i in sorted({_gap_of_move(int(i), base_of, gap_of, len(base.positions_m)) for i in bad}):
-            levels[i] = levels.get(i, -1) + 1
-            if levels[i] >= len(cfg.lift_extra_m) and _to_joint_move(base, built, joints, i, entered):
-                base = _with_entry(base, built, joints, i)   # a linear travel no lift clears: a joint move
-                notes.append(f"segment {int(base.segment[i])} ({base.labels[int(base.segment[i])] or 'pass'}): "
-                             "entered by a joint move (no linear travel over the scene is clear)")
-                entered.add(int(base.segment[i]))
-                levels.pop(i)
-            elif levels[i] >= len(cfg.lift_extra_m):
-                worst = int(bad[np.argmin(report.clearance_m[bad])])
-                raise CollisionError("collision check: " + _describe(built, report, worst)
-                                     + ", and no route over the scene was found "
-                                     f"(lifted up to {1e3 * cfg.lift_extra_m[-1]:.0f} mm above the clear height)")
+        base = _lift_travel(base, built, base_of, gap_of, joints, bad, report, levels, entered, cfg, notes)
     worst = int(bad[np.argmin(report.clearance_m[bad])])
     raise CollisionError(f"collision check: {_describe(built, report, worst)}, still after {max_rounds} rounds of "
                          "repair (turning the tool, trimming passes, lifting travel)")

@@ -13,7 +13,9 @@ next pass.
 first that gives a pass without a jump (each pass is chained from where the previous one
 ended, as the program executes it):
 
-1. the pass as planned, continuing from the previous pass;
+1. the pass as planned, continuing from the previous pass (the travel into it followed
+   continuously, as the controller follows a ``movel``: :func:`chain_pass`; a travel along
+   which the joints jump needs one of the entries of 3.);
 2. the tool turned about its own axis (a round pad works the same at any turn; the wrist
    and the camera move): turns of 15 deg steps, smallest first;
 3. entering the pass in another arm configuration: each inverse-kinematics branch of the
