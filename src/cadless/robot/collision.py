@@ -907,6 +907,26 @@ def _step_m(cfg: CollisionConfig, contact: bool) -> float:
     return max(need, 0.002) / 2
 
 
+#: A contact pass trimmed by the collision check keeps pieces at least this long (metres of
+#: path), else it is left out (or the area refused): the default pad's radius; a shorter
+#: remnant works less than the pad covers standing still.
+MIN_REMNANT_M = 0.020
+
+
+def _kept_length_m(positions_m: np.ndarray, contact: np.ndarray, keep: np.ndarray) -> float:
+    """Path length (metres) of the longest run of kept consecutive contact waypoints."""
+    idx = np.flatnonzero(contact)
+    if len(idx) < 2:
+        return 0.0
+    kept = keep[idx]
+    best = 0.0
+    run = 0.0
+    for a, b, ka, kb in zip(idx[:-1], idx[1:], kept[:-1], kept[1:]):
+        run = run + float(np.linalg.norm(positions_m[b] - positions_m[a])) if (ka and kb) else 0.0
+        best = max(best, run)
+    return best
+
+
 def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
                    in_contact: list[int], notes: list[str]) -> Waypoints:
     """``base`` without the contact waypoints of the failing contact moves (their passes
@@ -917,7 +937,7 @@ def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, repor
         keep[base_of[k]] = False
     for seg in np.unique(base.segment[~keep]):
         c = (base.segment == seg) & (base.kind == CONTACT)
-        if (c & keep).sum() < 2:
+        if _kept_length_m(base.positions_m, c, keep) < MIN_REMNANT_M:
             first = next(i for i in in_contact if built.segment[i] == seg)
             why = _describe(built, report, first)
             if not _area_keeps_a_pass(base, keep, int(seg)):
