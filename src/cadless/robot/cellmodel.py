@@ -33,6 +33,7 @@ import numpy as np
 from cadless.errors import InputError
 from cadless.geometry import check_points, check_transform
 from cadless.robot.kinematics import UR5E, DHRobot
+from cadless.robot.mount import CAMERA_HALF_SIZE_M, camera_housing_spheres
 
 #: Bodies of the sphere model (the index is ``Spheres.body``).
 BODIES = ("base", "shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3", "tool", "camera")
@@ -56,9 +57,6 @@ UR5E_CAPSULES = (
     (4, "wrist_2", (0.0, 0.0, -0.03), (0.0, 0.0, 0.0997), 0.045),
     (5, "wrist_3", (0.0, 0.0, -0.03), (0.0, 0.0, 0.0996 - 0.045), 0.045),
 )
-#: Camera housing (Intel RealSense D415: 99 x 23 x 20 mm), camera optical frame: the
-#: long side along x, the front glass at z = 0.
-CAMERA_HALF_SIZE_M = (0.0495, 0.0115, 0.010)
 
 
 @dataclass(frozen=True)
@@ -178,12 +176,8 @@ def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), c
         c, rad = capsule_spheres(np.zeros(3), back, tool.shaft_radius_m, error_m)
         rows += [(6, *x, rad, TOOL_BODY, False) for x in c]
     if cam2flange is not None:
-        cam = check_transform(cam2flange, "cam2flange")
-        hx, hy, hz = CAMERA_HALF_SIZE_M
-        xs = np.linspace(-hx + hy, hx - hy, max(2, int(math.ceil((2 * hx - 2 * hy) / hy)) + 1))
-        c_cam = np.stack([xs, np.zeros_like(xs), np.full_like(xs, -hz)], axis=1)
-        c_fl = c_cam @ cam[:3, :3].T + cam[:3, 3]
-        rows += [(6, *p, float(math.hypot(hy, hz)), BODIES.index("camera"), False) for p in c_fl]
+        c_fl, cam_r = camera_housing_spheres(cam2flange)
+        rows += [(6, *p, cam_r, BODIES.index("camera"), False) for p in c_fl]
     a = np.array([r[:5] for r in rows])
     sph = Spheres(a[:, 0].astype(int), a[:, 1:4], a[:, 4], np.array([r[5] for r in rows]),
                   np.array([r[6] for r in rows], dtype=bool))

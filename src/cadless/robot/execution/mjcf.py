@@ -27,7 +27,8 @@ import numpy as np
 
 from cadless.errors import InputError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
-from cadless.robot.cellmodel import CAMERA_HALF_SIZE_M, UR5E_CAPSULES
+from cadless.robot.cellmodel import UR5E_CAPSULES
+from cadless.robot.mount import CAMERA_HALF_SIZE_M
 from cadless.robot.execution.heightfield import HeightField
 from cadless.robot.frames import HOME_JOINTS_RAD
 from cadless.robot.kinematics import UR5E, DHRobot
