@@ -870,10 +870,10 @@ def _with_mount_hint(exc: Exception, scene: Any, plan_job: Any) -> Exception:
     from cadless.robot.collision import CollisionError  # deferred: start-up time of every command
     from cadless.robot.mount import mount_hint
 
-    if not isinstance(exc, CollisionError) or "camera" not in str(exc) or scene is None:
+    if not isinstance(exc, CollisionError) or exc.body != "camera" or scene is None:
         return exc
     hint = mount_hint(scene.cam2flange, plan_job.tool.tcp2flange, clearance_m=MOUNT_HINT_CLEARANCE_M)
-    return CollisionError(f"{exc}; {hint}") if hint else exc
+    return CollisionError(f"{exc}; {hint}", exc.body) if hint else exc
 
 
 #: A camera housing that ends closer than this behind the TCP's plane explains a camera

@@ -78,10 +78,11 @@ def test_a_camera_collision_in_planning_names_the_mount():
     from cadless.robot.collision import CellScene, CollisionError
 
     job = Job().plan_job()
-    err = CollisionError("collision check: segment 0 (center), waypoint 1 brings the camera within -19.3 mm")
+    err = CollisionError("collision check: segment 0 (center), waypoint 1 brings the camera within -19.3 mm",
+                         "camera")
     out = _with_mount_hint(err, CellScene(cam2flange=_cam((50.0, 0.0, 113.0))), job)
     assert isinstance(out, CollisionError) and str(out).startswith(str(err)) and "tool.tcp_mm" in str(out)
     behind = CellScene(cam2flange=_cam((50.0, 0.0, 40.0)))
     assert _with_mount_hint(err, behind, job) is err                     # the mount does not explain it
-    wrist = CollisionError("collision check: segment 0 (center), waypoint 1 brings wrist_3 within -2 mm")
+    wrist = CollisionError("collision check: segment 0 (center), waypoint 1 brings wrist_3 within -2 mm", "wrist_3")
     assert _with_mount_hint(wrist, CellScene(cam2flange=_cam((50.0, 0.0, 113.0))), job) is wrist

@@ -82,21 +82,20 @@ def force_verdicts(runs: Sequence[dict[str, Any]], max_force_n: float,
     return out
 
 
-def sweep_verdict(kpis: Sequence[dict[str, Any]], own_setpoint_n: float, max_force_n: float,
+def sweep_verdict(kpis: Sequence[dict[str, Any]], band_setpoint_n: float, max_force_n: float,
                   execution: dict[str, Any] | None) -> dict[str, Any]:
-    """``metrics.json`` ``force.verdict`` of a sweep: the band judged at the program's own setpoint
-    (the run nearest ``own_setpoint_n``: the force the program runs at), the peak everywhere,
+    """``metrics.json`` ``force.verdict`` of a sweep: the band judged at ``band_setpoint_n`` (the
+    sweep's setpoint nearest the program's own: the force the program runs at), the peak everywhere,
     the collisions of the executed program; the papers' other setpoints outside their band
     are ``notes`` (they characterise the force loop on this path; the papers lose contact at
     the lowest one)."""
-    band_sp = float(min((k["setpoint_n"] for k in kpis), key=lambda f: abs(float(f) - own_setpoint_n)))
-    problems = force_verdicts(kpis, max_force_n, band_setpoints_n=(band_sp,))
+    problems = force_verdicts(kpis, max_force_n, band_setpoints_n=(band_setpoint_n,))
     notes = [line for line in force_verdicts(kpis, math.inf) if line not in problems]
     problems += collision_verdicts(execution["collisions"] if execution else [])
     for line in problems:
         log.warning("%s", line)
     return {"ok": not problems, "problems": problems, "notes": notes, "max_force_n": max_force_n,
-            "band_setpoint_n": band_sp, "band_fraction": ForceKpiConfig().band_fraction}
+            "band_setpoint_n": band_setpoint_n, "band_fraction": ForceKpiConfig().band_fraction}
 
 
 #: Most collision lines among the verdicts (the rest is counted; all are in metrics.json).
@@ -278,14 +277,15 @@ def evaluate_force_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     hf = heightfield_from_mesh(cad.vertices, cad.triangles, cell_m=heightfield_cell_m, table_z_m=table_z_m)
     backend = get_backend(backend_name, heightfield=hf, cfg=backend_cfg)
     scene = scene_from_run(out_dir, traj.tcp2flange, tool or ToolGeometry(), keepout_boxes_m) if collisions else None
+    own_sp = float(min(setpoints_n, key=lambda f: abs(float(f) - own)))   # the setpoint the program runs at
     checked = None if scene is None else (get_backend(backend_name, heightfield=hf, cfg=backend_cfg, scene=scene),
-                                          float(min(setpoints_n, key=lambda f: abs(float(f) - own))))
+                                          own_sp)
     runs = force_sweep(backend, traj, setpoints_n, progress=progress, checked=checked)
     execution = None if checked is None else _execution_report(runs, checked[1], scene)
     max_force_n = float(SafetyLimits().max_force_n if max_force_n is None else max_force_n)
     kpis = [k for k, _ in runs]
     report = {"backend": backend.name, "trajectory_setpoint_n": own, "runs": kpis,
-              "verdict": sweep_verdict(kpis, own, max_force_n, execution),
+              "verdict": sweep_verdict(kpis, own_sp, max_force_n, execution),
               "definition": "over the following of the contact waypoints (after touch-down and settling); "
                             "contact lost = no physical tip contact", "execution": execution}
     curves = {f"{k['setpoint_n']:g}": force_curve(lg) for k, lg in runs}

@@ -51,7 +51,18 @@ log = logging.getLogger(__name__)
 
 
 class CollisionError(StageError):
-    """No collision-free motion was found (names the segment, the move and the body)."""
+    """No collision-free motion was found (names the segment, the move and the body).
+
+    Attributes
+    ----------
+    body : str or None
+        The body (:data:`cadless.robot.cellmodel.BODIES`) that came too close, when the
+        refusal is a clearance one; None otherwise (unreachable, a joint jump).
+    """
+
+    def __init__(self, message: str, body: str | None = None):
+        super().__init__(message)
+        self.body = body
 
 
 @dataclass(frozen=True)
@@ -478,6 +489,13 @@ def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
         what = "is not reachable by the robot" if not np.isfinite(c) else \
             f"brings the {body} within {1e3 * c:.1f} mm of the {obj}"
     return f"{where} {what}"
+
+
+def _body_at(report: MoveReport, move: int) -> str | None:
+    """The body :func:`_describe` names for ``move`` (None: unreachable or a joint jump)."""
+    if (report.flip is not None and report.flip[move]) or not np.isfinite(report.clearance_m[move]):
+        return None
+    return BODIES[int(report.body[move])]
 
 
 def _failing(report: MoveReport, cfg: CollisionConfig) -> np.ndarray:
@@ -941,13 +959,14 @@ def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, repor
             first = next(i for i in in_contact if built.segment[i] == seg)
             why = _describe(built, report, first)
             if not _area_keeps_a_pass(base, keep, int(seg)):
-                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)")
+                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)",
+                                     _body_at(report, first))
             notes.append(f"{why}: the pass is left out (the area's other passes are clear)")
     out, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
     notes += more
     if not len(out.positions_m):
         raise CollisionError("collision check: " + _describe(built, report, in_contact[0])
-                             + "; no contact waypoint is left clear of the scene")
+                             + "; no contact waypoint is left clear of the scene", _body_at(report, in_contact[0]))
     return out
 
 
@@ -971,7 +990,8 @@ def _lift_travel(base: Waypoints, built: Waypoints, base_of: np.ndarray, gap_of:
             worst = int(bad[np.argmin(report.clearance_m[bad])])
             raise CollisionError("collision check: " + _describe(built, report, worst)
                                  + ", and no route over the scene was found "
-                                 f"(lifted up to {1e3 * cfg.lift_extra_m[-1]:.0f} mm above the clear height)")
+                                 f"(lifted up to {1e3 * cfg.lift_extra_m[-1]:.0f} mm above the clear height)",
+                                 _body_at(report, worst))
         base = _with_entry(base, built, joints, i)   # a linear travel no lift clears: a joint move
         s = int(base.segment[i])
         notes.append(f"segment {s} ({base.labels[s] or 'pass'}): entered by a joint move (no linear travel "
@@ -1055,7 +1075,7 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
         base = _lift_travel(base, built, base_of, gap_of, joints, bad, report, levels, entered, cfg, notes)
     worst = int(bad[np.argmin(report.clearance_m[bad])])
     raise CollisionError(f"collision check: {_describe(built, report, worst)}, still after {max_rounds} rounds of "
-                         "repair (turning the tool, trimming passes, lifting travel)")
+                         "repair (turning the tool, trimming passes, lifting travel)", _body_at(report, worst))
 
 
 @dataclass(frozen=True, eq=False)

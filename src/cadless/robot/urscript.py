@@ -190,17 +190,9 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
     first = c[0]
     out.append(f"  # segment {si}: {seg.label or 'pass'}, {len(c)} contact waypoints, {_f(force)} N")
     out.append(f"  textmsg(\"cadless: segment {si}\")")
-    entry = seg.entry_joint(0)
-    qnear = "[" + ", ".join(_f(v) for v in entry) + "]" if np.isfinite(entry).all() else home
-    for j, k in enumerate(a):
-        if j == 0 and qnear is not None:  # from home, or into another arm configuration (robot.configuration)
-            jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
-            if qnear is not home:
-                out.append("  # entered in another arm configuration: a joint move (collision-checked as such)")
-                out += _via_lines(seg, jv)
-            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={qnear}), {jv})")
-        else:
-            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
+    jv = f"a={_f(cfg.joint_accel_rad_s2)}, v={_f(cfg.joint_speed_rad_s)}"
+    out += _approach_lines(seg, rvs, home, jv, _f(cfg.accel_m_s2),
+                           "  # entered in another arm configuration: a joint move (collision-checked as such)")
     dist = float(np.linalg.norm(p[first] - p[a[-1]])) if len(a) else 0.02
     out.append("  sleep(0.2)")
     out.append("  zero_ftsensor()")
@@ -228,6 +220,26 @@ def _segment(si: int, seg: Trajectory, limits: SafetyLimits, cfg: URScriptConfig
     for k in rt:
         out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={_f(cfg.accel_m_s2)}, v={_f(seg.speed_m_s[k])})")
     out.append("")
+    return out
+
+
+def _approach_lines(seg: Trajectory, rvs: np.ndarray, home: str | None, jv: str, acc: str,
+                    entry_note: str | None = None) -> list[str]:
+    """The approach moves of a segment, as program.script and the dry run both make them: the
+    first one a ``movej`` to the solution nearest ``home`` (the program's first move) or nearest
+    the segment's entry configuration (``entry_joints_rad``, after its via posture), the
+    others ``movel`` at their speeds; ``rvs`` the segment's rotation vectors."""
+    p = seg.positions_m
+    entry = seg.entry_joint(0)
+    qnear = "[" + ", ".join(_f(v) for v in entry) + "]" if np.isfinite(entry).all() else home
+    out: list[str] = []
+    for j, k in enumerate(np.flatnonzero(seg.kind == APPROACH)):
+        if j == 0 and qnear is not None:  # from home, or into another arm configuration (robot.configuration)
+            if qnear is not home:
+                out += ([entry_note] if entry_note else []) + _via_lines(seg, jv)
+            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={qnear}), {jv})")
+        else:
+            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={acc}, v={_f(seg.speed_m_s[k])})")
     return out
 
 
@@ -300,15 +312,7 @@ def _dry_segment(si: int, seg: Trajectory, cfg: URScriptConfig, jv: str, home: s
     acc = _f(cfg.accel_m_s2)
     out = [f"  # segment {si}: {seg.label or 'pass'}, {len(c)} waypoints off the surface",
            f"  textmsg(\"cadless dry run: segment {si}\")"]
-    entry = seg.entry_joint(0)   # entered in another arm configuration, as in program.script
-    qnear = "[" + ", ".join(_f(x) for x in entry) + "]" if np.isfinite(entry).all() else home
-    for j, k in enumerate(np.flatnonzero(seg.kind == APPROACH)):
-        if j == 0 and qnear is not None:
-            if qnear is not home:
-                out += _via_lines(seg, jv)
-            out.append(f"  movej(get_inverse_kin({_pose(p[k], rv=rvs[k])}, qnear={qnear}), {jv})")
-        else:
-            out.append(f"  movel({_pose(p[k], rv=rvs[k])}, a={acc}, v={_f(v[k])})")
+    out += _approach_lines(seg, rvs, home, jv, acc)   # entered as in program.script
     out.append(f"  movel({_pose(p[c[0]], rv=rvs[c[0]])}, a={acc}, v={_f(v[c[0]])})")
     radii = blend_radii(p[c], cfg.blend_fraction, cfg.max_blend_m)
     for k, i in enumerate(c[1:], start=1):
