@@ -17,21 +17,31 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import sys
 import threading
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+# numpy's OpenBLAS in one thread unless the user chose (read once, when numpy loads). cadless's
+# matrix products are (N, 3) by (3, k): far too small to gain from BLAS threads, and a run
+# already spreads its work over threads of its own (frame decoding, the gap analysis beside
+# the export, views two at a time). There OpenBLAS's threads only cost: each call wakes and
+# waits for them, and calls from two Python threads queue on its lock. Measured on the 2-core
+# VM (APC scene): one view's projection of 112k points 31-52 ms with its threads, 2 ms without;
+# the run's gap analysis 1.7-1.9 s -> 1.1-1.3 s, outputs bitwise the same (docs/benchmarks.md).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from cadless import __version__
-from cadless.cli_choices import LazyChoices as _Choices
-from cadless.cli_rescan import add_parsers as _rescan_parsers
-from cadless.errors import CadlessError, InputError, StageError
-from cadless.liberrors import clean_library_message, library_errors
-from cadless.plausibility import CHECKS
-from cadless.safeio import bound_message
+import numpy as np  # noqa: E402 - after the BLAS thread setting
+
+from cadless import __version__  # noqa: E402
+from cadless.cli_choices import LazyChoices as _Choices  # noqa: E402
+from cadless.cli_rescan import add_parsers as _rescan_parsers  # noqa: E402
+from cadless.errors import CadlessError, InputError, StageError  # noqa: E402
+from cadless.liberrors import clean_library_message, library_errors  # noqa: E402
+from cadless.plausibility import CHECKS  # noqa: E402
+from cadless.safeio import bound_message  # noqa: E402
 
 log = logging.getLogger("cadless")
 
@@ -1002,7 +1012,6 @@ def entry() -> None:  # pragma: no cover - the console script
     fifth of a whole ``cadless run``; the process exits directly instead, after flushing
     the streams and the logging handlers.
     """
-    import os
     import signal
 
     # SIGTERM/SIGHUP unwind like Ctrl-C: temporary folders are removed, the old result kept.
