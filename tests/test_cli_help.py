@@ -51,3 +51,18 @@ def test_job_help_points_into_the_repository(capsys):
     text = capsys.readouterr().out
     assert "docs/jobs.md" in text and "contracts section 5" not in text
     assert "--voxel-mm" in text and "default" in text.split("--voxel-mm", 2)[2].split("--", 1)[0]
+
+
+def test_building_the_parsers_imports_no_registry_and_choices_still_check():
+    """Start-up: argparse lists an option's choices as it is added; the registries behind them
+    (exporters, simulator sensors, pose sources...) are imported only when a value is checked."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from cadless.cli import _parser; p = _parser(); "
+            "print(sorted(m for m in ('cadless.robot.exporters', 'cadless.scan.sensor', "
+            "'cadless.scan.simulate') if m in sys.modules)); "
+            "p.parse_args(['simulate', 'x', '--sensor', 'nope'])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "[]", r.stdout + r.stderr
+    assert r.returncode == 2 and "invalid choice: 'nope' (choose from 'd415', 'd435', 'kinect')" in r.stderr

@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402 - after the BLAS thread setting
 
 from cadless import __version__  # noqa: E402
 from cadless.cli_choices import LazyChoices as _Choices  # noqa: E402
+from cadless.cli_choices import building as _building_parsers  # noqa: E402
 from cadless.cli_rescan import add_parsers as _rescan_parsers  # noqa: E402
 from cadless.errors import CadlessError, InputError, StageError  # noqa: E402
 from cadless.liberrors import clean_library_message, library_errors  # noqa: E402
@@ -221,9 +222,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="log more on stderr: -v progress and warnings, -vv debug (default: errors only)")
     p.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     sub = p.add_subparsers(title="commands", metavar="COMMAND")
-    for add in (_demo_parser, _simulate_parser, _run_parser, _evaluate_parser, _bench_parser, _plan_parser,
-                _view_parsers, _device_parsers, _rescan_parsers):  # rescan, plan-scan, scan-until: issue 15
-        add(sub)
+    with _building_parsers():  # no registry imported to build them (cadless.cli_choices)
+        for add in (_demo_parser, _simulate_parser, _run_parser, _evaluate_parser, _bench_parser, _plan_parser,
+                    _view_parsers, _device_parsers, _rescan_parsers):  # rescan, plan-scan, scan-until: issue 15
+            add(sub)
     return p
 
 
