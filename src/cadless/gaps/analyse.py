@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,7 +118,8 @@ def point_areas_m2(workpiece: PointSet, model: Mesh | None) -> np.ndarray:
 
 def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.ndarray], cam2base: np.ndarray,
                  camera: Any, table: Any, volume: AxisBox, cfg: GapConfig = GapConfig(),
-                 job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None) -> GapAnalysis:
+                 job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None,
+                 grid: SpaceGrid | None = None) -> GapAnalysis:
     """What the scan missed (see the module docstring).
 
     Parameters
@@ -140,13 +142,24 @@ def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.nd
         Frames per scan, in order (a merged run); ``coverage_by_group`` is added.
     rng : numpy.random.Generator or int or None
         Chooses the points kept per patch.
+    grid : SpaceGrid, optional
+        :func:`~cadless.gaps.space.carve_space` of these depths, poses, ``volume`` and
+        ``cfg.space``, when already carved (``cadless run`` carves it during the fusion).
     """
     cfg = cfg.check()
-    grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
-    area = point_areas_m2(workpiece, model)
-    views = observe_surface(workpiece.points_m, workpiece.normals, area, depths, cam2base, camera,
-                            camera.depth_scale, surface_tolerance_m(grid, cfg), cfg.max_incidence_deg)
-    return assemble_gaps(grid, workpiece, views, table, cfg, job, groups, rng)
+    if grid is None:
+        grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
+    gen, job = np.random.default_rng(rng), job or no_job_area()
+    # The frontier needs the grid, not the views: found on another thread while the views are
+    # (numpy and Open3D release the GIL). It draws from ``gen`` before the surface patches, as
+    # in :func:`assemble_gaps`, so the result is the same.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-frontier") as pool:
+        unseen = pool.submit(unseen_patches, grid, workpiece, table, cfg, job, gen)
+        area = point_areas_m2(workpiece, model)
+        views = observe_surface(workpiece.points_m, workpiece.normals, area, depths, cam2base, camera,
+                                camera.depth_scale, surface_tolerance_m(grid, cfg), cfg.max_incidence_deg)
+        frontier, vicinity, holes = unseen.result()
+    return _with_surface(grid, frontier, vicinity, holes, workpiece, views, table, cfg, job, groups, gen)
 
 
 def surface_tolerance_m(grid: SpaceGrid, cfg: GapConfig, depth_m: float = 0.6) -> float:
@@ -159,11 +172,23 @@ def surface_tolerance_m(grid: SpaceGrid, cfg: GapConfig, depth_m: float = 0.6) -
 def assemble_gaps(grid: SpaceGrid, workpiece: PointSet, views: SurfaceViews, table: Any, cfg: GapConfig,
                   job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None) -> GapAnalysis:
     """Frontier, patches and totals from a carved grid and the workpiece's views (fast: no images)."""
-    gen = np.random.default_rng(rng)
-    job = job or no_job_area()
+    gen, job = np.random.default_rng(rng), job or no_job_area()
+    frontier, vicinity, unseen = unseen_patches(grid, workpiece, table, cfg, job, gen)
+    return _with_surface(grid, frontier, vicinity, unseen, workpiece, views, table, cfg, job, groups, gen)
+
+
+def unseen_patches(grid: SpaceGrid, workpiece: PointSet, table: Any, cfg: GapConfig, job: JobArea,
+                   gen: np.random.Generator) -> tuple[Frontier, AxisBox, list[GapPatch]]:
+    """The frontier of the grid, the workpiece's vicinity and the ``unseen`` patches (draws from ``gen``)."""
     frontier = find_frontier(grid, solid_below=solid_below_table(grid, table))
     vicinity = workpiece_vicinity(workpiece, cfg.vicinity_margin_m, table)
-    unseen = frontier_patches(frontier, vicinity.contains, job.contains, cfg.min_patch_area_m2, gen)
+    return frontier, vicinity, frontier_patches(frontier, vicinity.contains, job.contains, cfg.min_patch_area_m2, gen)
+
+
+def _with_surface(grid: SpaceGrid, frontier: Frontier, vicinity: AxisBox, unseen: list[GapPatch],
+                  workpiece: PointSet, views: SurfaceViews, table: Any, cfg: GapConfig, job: JobArea,
+                  groups: Sequence[int] | None, gen: np.random.Generator) -> GapAnalysis:
+    """The analysis, with the weak-surface patches (drawn from ``gen`` after the unseen ones) and the totals."""
     weak = surface_patches(workpiece.points_m, workpiece.normals, views, cfg.grazing_deg, cfg.surface_cell_m,
                            job.contains, cfg.min_patch_area_m2, gen)
     patches = tuple(sorted(unseen, key=lambda p: (p.on != "workpiece", -p.area_m2))

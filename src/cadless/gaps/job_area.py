@@ -84,12 +84,18 @@ class JobArea:
             d = self.box_dirs[k] if k < len(self.box_dirs) else None
             inside |= b.contains(p) & (True if n is None or d is None else n @ d >= cos_max)
         if len(self.points_m) and len(p):
-            dist, idx = KDTree(self.points_m).query(p)
-            near = dist <= self.radius_m
-            if n is not None and self.point_normals is not None:
-                pn = self.point_normals[np.minimum(idx, len(self.point_normals) - 1)]
-                near &= np.einsum("ij,ij->i", n, pn) >= cos_max
-            inside |= near
+            # Only points within the area points' bounds + the radius can be near one (the
+            # frontier spans the whole working volume): the rest skip the nearest-point search.
+            pad = self.radius_m * (1.0 + 1e-9) + 1e-12
+            lo, hi = self.points_m.min(axis=0) - pad, self.points_m.max(axis=0) + pad
+            cand = np.flatnonzero(np.all((p >= lo) & (p <= hi), axis=1))
+            if len(cand):
+                dist, idx = KDTree(self.points_m).query(p[cand])
+                near = dist <= self.radius_m
+                if n is not None and self.point_normals is not None:
+                    pn = self.point_normals[np.minimum(idx, len(self.point_normals) - 1)]
+                    near &= np.einsum("ij,ij->i", n[cand], pn) >= cos_max
+                inside[cand[near]] = True
         return inside
 
     def to_json(self) -> dict:

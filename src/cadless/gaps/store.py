@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -37,16 +38,39 @@ def write_gaps(folder: str | os.PathLike, analysis: GapAnalysis | None,
     if analysis is None:
         return []
     folder = Path(folder)
-    (folder / GAPS_FILE).write_text(json.dumps({**analysis.to_json(), **(extra or {})}, indent=1))
+    (folder / GAPS_FILE).write_text(json_lines({**analysis.to_json(), **(extra or {})}))
     g, v = analysis.grid, analysis.views
     tmp = folder / f".{STATE_FILE}.tmp.npz"
-    np.savez_compressed(tmp, format=np.array(STATE_FORMAT), version=np.array(STATE_VERSION),
-                        origin_m=g.origin_m, voxel_m=np.array(g.voxel_m), free_views=g.free_views,
-                        hit_views=g.hit_views, seen_by=np.packbits(v.seen_by, axis=1),
-                        frames=np.array(v.seen_by.shape[1]), best_incidence_rad=v.best_incidence_rad.astype(np.float32),
-                        area_m2=v.area_m2.astype(np.float32))
+    _savez_fast(tmp, format=np.array(STATE_FORMAT), version=np.array(STATE_VERSION),
+                origin_m=g.origin_m, voxel_m=np.array(g.voxel_m), free_views=g.free_views,
+                hit_views=g.hit_views, seen_by=np.packbits(v.seen_by, axis=1),
+                frames=np.array(v.seen_by.shape[1]), best_incidence_rad=v.best_incidence_rad.astype(np.float32),
+                area_m2=v.area_m2.astype(np.float32))
     os.replace(tmp, folder / STATE_FILE)
     return [folder / GAPS_FILE, folder / STATE_FILE]
+
+
+def json_lines(doc: dict[str, Any]) -> str:
+    """``doc`` as JSON with one top-level field per line and one element per line of a list
+    of objects (the patches): readable, and written by the json module's C encoder (an
+    ``indent`` makes it use its pure-Python one: 0.07 s instead of 0.02 s for the APC scene's
+    776 patches; the same document when read back)."""
+    fields = []
+    for k, v in doc.items():
+        if isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
+            fields.append(f"{json.dumps(k)}: [\n  " + ",\n  ".join(json.dumps(e) for e in v) + "\n ]")
+        else:
+            fields.append(f"{json.dumps(k)}: {json.dumps(v)}")
+    return "{\n " + ",\n ".join(fields) + "\n}\n"
+
+
+def _savez_fast(path: Path, **arrays: np.ndarray) -> None:
+    """``numpy.savez_compressed`` at zlib level 1 (numpy's is level 6): the same ``.npz`` for
+    ``numpy.load``, in 0.04 s instead of 0.10 s for the APC scene's 2.1 M-voxel grids, 8 % larger."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True, compresslevel=1) as zf:
+        for name, a in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
 
 
 def read_gap_state(folder: str | os.PathLike, points: int) -> tuple[SpaceGrid, SurfaceViews]:
