@@ -116,6 +116,7 @@ class RunContext:
         self.gaps: Any = None  # issue 15: what the scan missed (cadless.gaps), once the workpiece is extracted
         self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
         self.space_job: Any = None  # its space grid, carved alongside the fusion (start_carving)
+        self.view_checks: Any = None  # the view checks, computed alongside the fusion (pose_stage)
         self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
 
     def finish_gaps(self) -> Any:
@@ -278,18 +279,31 @@ def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: 
     early_volume = _start_early_volume(ctx, loader)
     import_stages()
     posed = pose_stage(ctx, loader)
-    decision = decide_volume(ctx, posed, early_volume)
-    from cadless.gaps.stage import start_carving  # deferred: start-up time of every command
+    try:
+        decision = decide_volume(ctx, posed, early_volume)
+        from cadless.gaps.stage import start_carving  # deferred: start-up time of every command
 
-    # The gap analysis's space grid needs only the frames, poses and volume: carved on the
-    # core Open3D's fusion leaves idle (it runs in one thread, cadless.o3d_lazy).
-    ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg)
-    with ctx.timer.stage("fusion"), _fusion_errors():
-        fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
-        for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
-            fusion.add(i, posed.colors[i], posed.depths[i], posed.cam2base[i])
-        model = fusion.extract()
+        # The gap analysis's space grid needs only the frames, poses and volume: carved on the
+        # core Open3D's fusion leaves idle (it runs in one thread, cadless.o3d_lazy).
+        ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg)
+        with ctx.timer.stage("fusion"), _fusion_errors():
+            fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
+            for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
+                fusion.add(i, posed.colors[i], posed.depths[i], posed.cam2base[i])
+            model = fusion.extract()
+    except Exception:
+        enforce_view_checks(ctx)  # wrong poses explain a failed stage: say that first, as before it
+        raise
+    enforce_view_checks(ctx)
     return finish_run(ctx, out, overwrite, posed, decision, fusion.volume, model, live, into)
+
+
+def enforce_view_checks(ctx: RunContext) -> None:
+    """Wait for the view checks :func:`pose_stage` started and enforce them (once)."""
+    if ctx.view_checks is not None:
+        job, ctx.view_checks = ctx.view_checks, None
+        with ctx.timer.stage("plausibility"):
+            ctx.plaus.enforce(job.result())
 
 
 def load_stage(ctx: RunContext, scan_path: str | os.PathLike | Scan, loader: Any) -> Any:
@@ -330,7 +344,8 @@ def import_stages() -> None:
 
 
 def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
-    """Camera poses from ``cfg.poses``, the frames they belong to, and the view checks.
+    """Camera poses from ``cfg.poses`` and the frames they belong to; starts the view checks
+    (``ctx.view_checks``, enforced by :func:`enforce_view_checks` after the fusion).
 
     Frames keep decoding in the background: each stage waits only for the frames it asks
     for (odometry walks them in order while the rest decode on the other core).
@@ -350,8 +365,7 @@ def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
             depths = [depths[i] for i in poses.frames]
         if poses.camera is not None:  # the source corrected the intrinsics (e.g. depth scale)
             scan = dataclasses.replace(scan, camera=poses.camera)
-    with ctx.timer.stage("plausibility"):
-        _check_views(ctx.plaus, poses.cam2base, scan, depths, poses.frames, cfg)
+    ctx.view_checks = _start_view_checks(poses.cam2base, scan, depths, poses.frames, cfg)
     # Decoding ran in the background from the loader's start (overlapping start-up imports
     # and, for odometry, the pose stage); report its own duration.
     ctx.timer.timings_s["load"] = max(ctx.timer.timings_s.get("load", 0.0), loader.elapsed_s or 0.0)
@@ -690,10 +704,17 @@ def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.n
         log.warning("frame %d: no depth inside the working volume; it adds nothing", index)
 
 
-def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray],
-                 frames: Any, cfg: RunConfig) -> None:
-    """Static-pose and view-agreement checks on the camera poses the fusion will use."""
-    plaus.enforce(view_findings(cam2base, scan, depths, frames, cfg))
+def _start_view_checks(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,
+                       cfg: RunConfig) -> Any:
+    """Static-pose and view-agreement checks on the camera poses the fusion will use, on another
+    thread (Future of :func:`view_findings`): they run on the core the fusion leaves idle, and
+    :func:`enforce_view_checks` waits for them after the fusion, before anything else."""
+    from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-views")
+    job = pool.submit(view_findings, cam2base, scan, depths, frames, cfg)
+    pool.shutdown(wait=False)
+    return job
 
 
 def view_findings(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,

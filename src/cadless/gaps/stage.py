@@ -14,6 +14,7 @@ import dataclasses
 import logging
 import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -73,8 +74,6 @@ def start_carving(depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any,
     """
     if not cfg.gaps.enabled:
         return None
-    from concurrent.futures import ThreadPoolExecutor
-
     gc = gap_config(cfg).check()
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-space")
     job = pool.submit(carve_space, depths, cam2base, scan.camera, scan.camera.depth_scale, volume, gc.space)
