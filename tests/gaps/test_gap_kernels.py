@@ -82,3 +82,24 @@ def test_components_equal_the_per_label_loop():
     got = components(ids, labels, area, 5.0)
     want = [ids[labels == lab] for lab in range(40) if area[labels == lab].sum() >= 5.0]
     assert len(got) == len(want) > 0 and all(np.array_equal(g, w) for g, w in zip(got, want))
+
+
+def test_label_voxels_dense_table_equals_the_binary_search(monkeypatch):
+    """The dense cell table and the binary search find the same neighbours: the same labels,
+    duplicates included; and the labels are the 26-connected components."""
+    from cadless.gaps import components as comp
+
+    rng = np.random.default_rng(5)
+    for n, span in ((3000, 40), (4000, 400)):
+        idx = rng.integers(0, span, (n, 3))
+        idx = np.vstack([idx, idx[:50], [[span + 5, span + 5, span + 5]]])   # duplicates, an isolated voxel
+        dense = comp.label_voxels(idx)
+        monkeypatch.setattr(comp, "DENSE_CELLS_PER_VOXEL", 0)
+        monkeypatch.setattr(comp, "DENSE_MIN_CELLS", 0)
+        searched = comp.label_voxels(idx)
+        monkeypatch.undo()
+        assert np.array_equal(dense, searched)
+        assert np.array_equal(dense[n:n + 50], dense[:50])             # a duplicate shares its voxel's label
+        assert dense[-1] == dense.max() and (dense == dense[-1]).sum() == 1
+    few = np.array([[0, 0, 0], [1, 1, 1], [3, 3, 3], [4, 4, 4], [4, 4, 6]])  # corners touch; a gap splits
+    assert comp.label_voxels(few).tolist() == [0, 0, 1, 1, 2]

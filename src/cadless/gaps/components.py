@@ -12,6 +12,11 @@ import itertools
 
 import numpy as np
 
+#: Largest grid cells per voxel for which :func:`label_voxels` uses a dense table (8 bytes a
+#: cell: 16 cells a voxel is 128 bytes per voxel, the size of the index arrays already held).
+DENSE_CELLS_PER_VOXEL = 16
+#: ... and for any grid of at most this many cells (512 KB).
+DENSE_MIN_CELLS = 1 << 16
 #: Half of the 26 neighbour offsets (each undirected pair is visited once).
 HALF_OFFSETS_26 = np.array([o for o in itertools.product((-1, 0, 1), repeat=3) if o > (0, 0, 0)], dtype=np.int64)
 
@@ -39,8 +44,21 @@ def label_voxels(index: np.ndarray) -> np.ndarray:
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
     a_list, b_list = [], []
+    cells = int(np.prod(dims))
+    # Dense enough: a table from cell to voxel finds each neighbour by one lookup; else a
+    # binary search. The same first voxel of each cell either way (the same pairs).
+    lookup = None
+    if cells <= max(DENSE_CELLS_PER_VOXEL * n, DENSE_MIN_CELLS):
+        lookup = np.full(cells, -1, np.int64)
+        lookup[sorted_key[::-1]] = order[::-1]
     for off in HALF_OFFSETS_26:
         nb = _linear(idx - lo + off, dims)
+        if lookup is not None:
+            hit = lookup[nb]
+            found = hit >= 0
+            a_list.append(np.flatnonzero(found))
+            b_list.append(hit[found])
+            continue
         pos = np.clip(np.searchsorted(sorted_key, nb), 0, n - 1)
         found = sorted_key[pos] == nb
         a_list.append(np.flatnonzero(found))
