@@ -321,8 +321,10 @@ def load_stage(ctx: RunContext, scan_path: str | os.PathLike | Scan, loader: Any
 
 def _start_early_volume(ctx: RunContext, loader: Any) -> Any:
     """Infer the working volume from robot poses on the other core while Open3D is imported
-    (robot poses and the volume need numpy only); a future, or None."""
-    if not ctx.cfg.early_working_volume:
+    (robot poses and the volume need numpy only); a future, or None (also when table mode
+    cannot keep it, its only use: a job's working area, scene mode asked for, or scene mode
+    implied by ``scan.json``: an APC scene saves 0.1-0.4 s of CPU during the start-up)."""
+    if not ctx.cfg.early_working_volume or not _early_volume_usable(ctx.cfg, loader.scan):
         return None
     from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs that use it
 
@@ -330,6 +332,15 @@ def _start_early_volume(ctx: RunContext, loader: Any) -> Any:
     future = pool.submit(_robot_working_volume, loader, ctx.cfg, ctx.volume_rng)
     pool.shutdown(wait=False)
     return future
+
+
+def _early_volume_usable(cfg: RunConfig, scan: Scan) -> bool:
+    """Whether :func:`_working_volume` may keep an inferred volume (in table mode only; the
+    configuration's side is :attr:`RunConfig.early_working_volume`, the scan's is here)."""
+    from cadless.segment.mode import mode_from_source  # deferred: start-up time of every command
+
+    implied = mode_from_source(scan.meta) if cfg.extraction.mode == "auto" else None
+    return implied is None or implied.mode == "table"
 
 
 def import_stages() -> None:
