@@ -968,10 +968,10 @@ def with_dryrun(planning: Planning, workpiece: Any, scene: Any, plan_job: Any, c
 def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
     """Write ``trajectory.json``, ``program.script`` and, when its check passed, ``program-dryrun.script``
     into ``folder`` (nothing if planning failed)."""
-    from cadless.robot.exporters import DRYRUN_FILE, RUN_EXPORTS, ExportContext, export  # deferred: start-up time
-
     if planning.trajectory is None:
         return []
+    from cadless.robot.exporters import DRYRUN_FILE, RUN_EXPORTS, ExportContext, export  # deferred: start-up time
+
     dry = planning.dryrun
     names = RUN_EXPORTS + ((DRYRUN_FILE,) if dry is not None and dry.trajectory is not None else ())
     return export(planning.trajectory, folder, names, ctx=ExportContext(limits=plan_job.limits, dryrun=dry))
