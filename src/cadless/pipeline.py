@@ -196,11 +196,31 @@ class FrameFusion:
         self.volume = TSDFVolume(camera, decision.fusion, decision.area)
         self.added = 0
 
-    def add(self, index: int, color: np.ndarray, depth: np.ndarray, cam2base: np.ndarray) -> None:
-        """Fuse one frame ((H, W, 3) uint8, (H, W) uint16 scan units, (4, 4) cam2base)."""
+    def add(self, index: int, color: np.ndarray, depth: np.ndarray, cam2base: np.ndarray,
+            prepared: Any = None) -> None:
+        """Fuse one frame ((H, W, 3) uint8, (H, W) uint16 scan units, (4, 4) cam2base);
+        ``prepared``: the volume's ``prepare`` of it, when already made."""
         self.observer.frame(index, color, depth, cam2base, self.camera)
-        _integrate(self.volume, depth, color, cam2base, index)
+        _integrate(self.volume, depth, color, cam2base, index, prepared)
         self.added += 1
+
+    def add_all(self, colors: list[np.ndarray], depths: list[np.ndarray], cam2base: np.ndarray) -> None:
+        """Fuse every frame in order, each one's crop and edge masks (``prepare``) made on another
+        thread while the one before is fused (Open3D integrates without the GIL); two frames
+        ahead at most, so the copies held stay a few frames' worth."""
+        from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
+
+        n = len(depths)
+
+        def prepare(i: int) -> Any:
+            return self.volume.prepare(depths[i], colors[i], cam2base[i])
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-prepare") as pool:
+            ahead = [pool.submit(prepare, i) for i in range(min(2, n))]
+            for i in progress(range(n), "fuse", n):
+                if i + 2 < n:
+                    ahead.append(pool.submit(prepare, i + 2))
+                self.add(i, colors[i], depths[i], cam2base[i], ahead.pop(0).result())
 
     def extract(self) -> Any:
         """The fused model (:class:`~cadless.surface.Mesh`, base frame)."""
@@ -288,8 +308,7 @@ def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: 
         ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg)
         with ctx.timer.stage("fusion"), _fusion_errors():
             fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
-            for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
-                fusion.add(i, posed.colors[i], posed.depths[i], posed.cam2base[i])
+            fusion.add_all(posed.colors, posed.depths, posed.cam2base)
             model = fusion.extract()
     except Exception:
         enforce_view_checks(ctx)  # wrong poses explain a failed stage: say that first, as before it
@@ -701,14 +720,15 @@ def _early_ok(future: Any) -> bool:
     return True
 
 
-def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray, index: int) -> None:
+def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray, index: int,
+               prepared: Any = None) -> None:
     """Fuse one frame; a frame whose depth touches no block of the volume adds nothing.
 
     Open3D raises ``RuntimeError("... No block is touched in TSDF volume ...")`` for such a
     frame (all its depth outside the range or the working volume); that is no bug.
     """
     try:
-        volume.integrate(depth, color, cam2base)
+        volume.integrate(depth, color, cam2base, prepared)
     except RuntimeError as exc:
         if "No block is touched" not in str(exc):
             raise
