@@ -134,3 +134,27 @@ def test_a_segment_entered_in_another_configuration_is_a_joint_move():
     expected = lead / 0.5 + 0.5 / 0.8 if lead >= 0.5 ** 2 / 0.8 else 2 * math.sqrt(lead / 0.8)
     assert ct.segments[1].approach_s == pytest.approx(expected)
     assert cycle_time(traj, q).segments[1].approach_s == pytest.approx(2 * math.sqrt(0.02 / 0.5))   # movel
+
+
+def test_a_segment_entered_through_a_via_posture_times_both_joint_moves():
+    """An entry with a via posture (robot.collision's joint route) is two movej: to the via,
+    then into the entry, each timed by its leading joint."""
+    from dataclasses import replace
+
+    a, b = _one_pass(seg=0, label="a"), _one_pass(x0=0.04, x1=0.08, seg=1, label="b")
+    traj = Trajectory(np.vstack([a.positions_m, b.positions_m]), np.vstack([a.rotations, b.rotations]),
+                      np.r_[a.speed_m_s, b.speed_m_s], np.r_[a.force_n, b.force_n], np.r_[a.kind, b.kind],
+                      np.r_[a.segment, b.segment], TCP2FLANGE, 0.5, np.zeros(3), ("a", "b"))
+    q = check_reachable_path(traj)
+    first_b = int(np.flatnonzero(traj.segment == 1)[0])
+    via = q[first_b - 1] + np.array([0.0, -1.2, 0.0, 0.0, 0.0, 0.0])   # shoulder lifted 1.2 rad
+    entered = replace(traj, entry_joints_rad=np.vstack([np.full(6, np.nan), q[first_b]]),
+                      via_joints_rad=np.vstack([np.full(6, np.nan), via]))
+
+    def movej(x, y):
+        lead = float(np.abs(y - x).max())
+        return lead / 0.5 + 0.5 / 0.8 if lead >= 0.5 ** 2 / 0.8 else 2 * math.sqrt(lead / 0.8)
+
+    ct = cycle_time(entered, q)
+    assert ct.segments[1].approach_s == pytest.approx(movej(q[first_b - 1], via) + movej(via, q[first_b]))
+    assert ct.segments[1].approach_s > cycle_time(replace(entered, via_joints_rad=None), q).segments[1].approach_s + 2.0

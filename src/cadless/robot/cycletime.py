@@ -246,10 +246,11 @@ def _movej_s(q0: np.ndarray, q1: np.ndarray, params: MotionParams) -> float:
 
 
 def _segment_time(si: int, seg: Trajectory, prev_end: np.ndarray | None, q_from: np.ndarray | None,
-                  q_first: np.ndarray | None, params: MotionParams) -> SegmentTime:
+                  q_first: np.ndarray | None, params: MotionParams, q_via: np.ndarray | None = None) -> SegmentTime:
     """One segment's time; ``prev_end``: where the previous segment ended, left by ``movel``
     (None: reached by ``movej`` from ``q_from`` to ``q_first``, from home or into an entry
-    configuration; without joints that move counts 0 s)."""
+    configuration, through the segment's via posture when it has one; without joints that
+    move counts 0 s)."""
     c = np.flatnonzero(seg.kind == CONTACT)
     a = np.flatnonzero(seg.kind == APPROACH)
     r = np.flatnonzero(seg.kind == RETRACT)
@@ -257,7 +258,9 @@ def _segment_time(si: int, seg: Trajectory, prev_end: np.ndarray | None, q_from:
     approach = 0.0
     pts: list[np.ndarray] = [] if prev_end is None else [prev_end]
     if prev_end is None and len(a) and q_from is not None and q_first is not None:
-        approach += _movej_s(q_from, q_first, params)
+        # The program's movej to the via posture first, then into the entry (urscript._via_lines).
+        legs = [q_from, q_via, q_first] if q_via is not None and np.isfinite(q_via).all() else [q_from, q_first]
+        approach += sum(_movej_s(x, y, params) for x, y in zip(legs[:-1], legs[1:]))
     pts += [p[k] for k in a]
     approach += _movel_chain_s(pts, [0.0] * (len(pts) - len(a)) + [float(v[k]) for k in a], params.accel_m_s2)
     start = p[a[-1]] if len(a) else (prev_end if prev_end is not None else p[c[0]])
@@ -308,7 +311,7 @@ def cycle_time(traj: Trajectory, joints_rad: np.ndarray | None = None, params: M
         # (robot.configuration) from where the previous one ended; else by movel from there.
         by_joint = (not rows and home is not None) or (bool(rows) and bool(np.isfinite(traj.entry_joint(si)).all()))
         rows.append(_segment_time(si, seg, None if by_joint else prev_end, q_prev if by_joint else None, q_first,
-                                  params))
+                                  params, traj.via_joint(si) if np.isfinite(traj.entry_joint(si)).all() else None))
         prev_end = traj.positions_m[idx[-1]]
         q_prev = None if q is None else q[idx[-1]]
     back = 0.0
