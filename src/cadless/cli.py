@@ -590,6 +590,10 @@ def _tool_axis_line(ta: dict[str, Any]) -> str:
     if g:
         line += (f"; tool angle to the true normal mean {math.degrees(g['mean']):.1f} / "
                  f"max {math.degrees(g['max']):.1f} deg")
+    v = ta.get("verdict") or {}
+    if v.get("pad_cleared"):
+        line += (f" ({v['pad_cleared']} waypoint(s) beyond a limit at a face's border, where the "
+                 f"{v['pad_radius_m'] * 1e3:g} mm pad still rests on the surface within the limits)")
     return line
 
 

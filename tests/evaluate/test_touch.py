@@ -107,3 +107,35 @@ def test_edge_areas_are_found_by_their_labels_in_the_config(tmp_path):
     cfg.write_text("job:\n  area: {mode: center}\n")
     assert edge_area_labels(cfg) == {"edges"}
     assert edge_area_labels(tmp_path / "missing.yaml") == {"edges"}
+
+
+def test_a_waypoint_past_a_step_edge_is_judged_by_the_pad(tmp_path):
+    """A pass on the upper face of a step (z = 40 mm for x < 0, 32 mm beyond) whose last waypoint
+    lies 0.8 mm past the edge (the reconstruction's error there): the probe line runs down to
+    the lower face, 8 mm on; the 20 mm pad still rests on the upper face. The probe's figures
+    stay, the verdict passes with the pad and fails without it."""
+    from cadless.evaluate.touch import pad_radius_m
+
+    v1, f1 = _box((-0.06, -0.03, 0.0), (0.0, 0.03, 0.04))
+    v2, f2 = _box((0.0, -0.03, 0.0), (0.06, 0.03, 0.032))
+    v, f = np.vstack([v1, v2]), np.vstack([f1, f2 + len(v1)])
+    x = np.r_[np.linspace(-0.05, -0.002, 49), 0.0008]
+    p = np.column_stack([x, np.zeros(50), np.full(50, 0.0404)])
+    down = np.tile([0.0, 0.0, -1.0], (50, 1))
+    res = touch_stop(p, down, v, f)
+    assert res.along_tool_error_m[-1] == pytest.approx(0.0084, abs=1e-6)    # the probe: 8 mm on
+    assert res.pad_along_tool_error_m[-1] == pytest.approx(0.0004, abs=1e-6)  # the pad: on the upper face
+    rep = touch_report(res)
+    assert rep["tool_axis_error_m"]["max"] == pytest.approx(0.0084, abs=1e-6)
+    assert rep["verdict"]["ok"] and rep["verdict"]["pad_cleared"] == 1, rep["verdict"]
+    probe_only = touch_report(touch_stop(p, down, v, f, TouchConfig(pad_radius_m=0.0)))["verdict"]
+    assert not probe_only["ok"] and "8.40 mm" in probe_only["problems"][0]
+    # A waypoint 7 mm above the face (beyond twice the limit) is not cleared: the pad is 7 mm off too.
+    p[-1, 0], p[-1, 2] = -0.001, 0.047
+    assert not touch_report(touch_stop(p, down, v, f))["verdict"]["ok"]
+    # The pad radius is the job's tool's.
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text("job:\n  tool: {radius_mm: 35}\n")
+    assert pad_radius_m(cfg, 0.02) == pytest.approx(0.035)
+    cfg.write_text("job:\n  area: {mode: center}\n")
+    assert pad_radius_m(cfg, 0.02) == 0.02

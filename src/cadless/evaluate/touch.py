@@ -15,10 +15,21 @@ surface normal at the touched point) are measured too, and they make the verdict
 tool angle within ``max_tool_angle_rad`` at 95 % of the waypoints and within twice these
 everywhere (a few outliers at a face's border do not fail a program; edge passes are not
 judged by the angle: they hold the tool on the bisector of two faces by design).
+
+The probe is a line; the tool is a flat pad (the job's ``tool.radius_mm``). Where the line
+misses the face the pass lies on, at the face's border (a waypoint within the
+reconstruction's error of a step's edge: the line runs down the riser to the lower face),
+the pad still rests on the face: it stops at the first surface anywhere under its disc.
+A waypoint beyond a verdict's limit is therefore judged again with the pad (rays from
+its centre, two rings at half and full radius; the error and the angle at the first
+contact), and it passes when the pad is within the limits (``pad_cleared``). The figures
+stay the probe's (the papers'). Not judged here: a riser within the pad's radius beside
+the pass, which the line passes by (the planner's collision check keeps the tool off it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -55,12 +66,16 @@ class TouchConfig:
         Verdict: the largest angle between tool z and the true surface normal (10 deg: a
         flat pad of 20 mm radius then lifts its rim 3.5 mm and presses on its edge, and
         17 % of the force pushes sideways).
+    pad_radius_m : float, metres
+        Radius of the tool's pad (the job's ``tool.radius_mm``), for judging again the
+        waypoints beyond a limit; 0: the probe only.
     """
 
     start_offset_m: float = 0.02
     max_travel_m: float = 0.06
     max_tool_axis_error_m: float = 0.003
     max_tool_angle_rad: float = math.radians(10.0)
+    pad_radius_m: float = 0.020
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +102,9 @@ class TouchResult:
     tool_angle_rad : (K,) float64, radians
         Angle between tool z and the true surface normal at the touched point (0: the tool
         square to the surface); NaN for a miss.
+    pad_along_tool_error_m, pad_tool_angle_rad : (K,) float64, optional
+        The same two for the tool's pad (:attr:`TouchConfig.pad_radius_m`): at its first
+        contact with the surface anywhere under its disc; None without a pad.
     """
 
     index: np.ndarray
@@ -97,6 +115,8 @@ class TouchResult:
     along_tool_error_m: np.ndarray
     path_s_m: np.ndarray
     tool_angle_rad: np.ndarray | None = None
+    pad_along_tool_error_m: np.ndarray | None = None
+    pad_tool_angle_rad: np.ndarray | None = None
 
 
 def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_base: np.ndarray,
@@ -142,20 +162,50 @@ def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_bas
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor((v - centre).astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32)))
     start = p - cfg.start_offset_m * z
-    rays = np.hstack([start - centre, z]).astype(np.float32)
-    cast = scene.cast_rays(o3d.core.Tensor(rays))
-    t_hit = cast["t_hit"].numpy().astype(np.float64)
-    hit = np.isfinite(t_hit) & (t_hit <= cfg.max_travel_m)
-    # The triangle's normal, either winding: the angle of the tool axis to the surface's line.
-    normal = cast["primitive_normals"].numpy().astype(np.float64)
-    cos = np.abs(np.einsum("ij,ij->i", normal, z)) / np.maximum(np.linalg.norm(normal, axis=1), 1e-12)
-    angle = np.where(hit, np.arccos(np.clip(cos, 0.0, 1.0)), np.nan)
+    t_hit, angle = _cast(scene, start - centre, z, cfg.max_travel_m)
+    hit = np.isfinite(t_hit)
     # The scene is float32 around the mesh centre: hit distances are good to ~1e-8 m.
     touched = np.where(hit[:, None], start + np.where(hit, t_hit, 0.0)[:, None] * z, np.nan)
     height_error = np.where(hit, p[:, 2] - touched[:, 2], np.nan)
     along = np.where(hit, t_hit - cfg.start_offset_m, np.nan)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))] if len(p) else np.zeros(0)
-    return TouchResult(np.arange(len(p)), p, touched, hit, height_error, along, s, angle)
+    pad_along = pad_angle = None
+    if cfg.pad_radius_m > 0 and len(p):
+        pad_t, pad_angle = _pad_cast(scene, start - centre, z, cfg)
+        pad_along = pad_t - cfg.start_offset_m
+    return TouchResult(np.arange(len(p)), p, touched, hit, height_error, along, s, angle, pad_along, pad_angle)
+
+
+def _cast(scene: Any, origins: np.ndarray, z: np.ndarray, max_travel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distance to the first hit along ``z`` from ``origins`` (NaN beyond ``max_travel_m``) and the
+    angle of ``z`` to the hit triangle's normal (either winding; NaN for a miss)."""
+    import open3d as o3d  # start-up: Open3D on first use
+
+    cast = scene.cast_rays(o3d.core.Tensor(np.hstack([origins, z]).astype(np.float32)))
+    t_hit = cast["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(t_hit) & (t_hit <= max_travel_m)
+    normal = cast["primitive_normals"].numpy().astype(np.float64)
+    cos = np.abs(np.einsum("ij,ij->i", normal, z)) / np.maximum(np.linalg.norm(normal, axis=1), 1e-12)
+    return np.where(hit, t_hit, np.nan), np.where(hit, np.arccos(np.clip(cos, 0.0, 1.0)), np.nan)
+
+
+def _pad_cast(scene: Any, origins: np.ndarray, z: np.ndarray, cfg: TouchConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The pad's first contact moving along ``z``: the nearest hit of rays from its centre and two
+    rings (8 at half, 16 at full radius) in the disc square to ``z``, and the angle there."""
+    helper = np.where(np.abs(z[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    ex = np.cross(z, helper)
+    ex /= np.linalg.norm(ex, axis=1, keepdims=True)
+    ey = np.cross(z, ex)
+    disc = [(0.0, 0.0)] + [(0.5 * math.cos(a), 0.5 * math.sin(a)) for a in np.arange(8) * math.pi / 4] + \
+        [(math.cos(a), math.sin(a)) for a in np.arange(16) * math.pi / 8]
+    r = cfg.pad_radius_m
+    o = np.concatenate([origins + r * (u * ex + v * ey) for u, v in disc])
+    t_hit, angle = _cast(scene, o, np.tile(z, (len(disc), 1)), cfg.max_travel_m)
+    t_hit = t_hit.reshape(len(disc), -1)
+    angle = angle.reshape(len(disc), -1)
+    first = np.argmin(np.where(np.isfinite(t_hit), t_hit, np.inf), axis=0)
+    cols = np.arange(t_hit.shape[1])
+    return t_hit[first, cols], angle[first, cols]
 
 
 def touch_report(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_angle: np.ndarray | None = None
@@ -243,20 +293,42 @@ def touch_verdicts(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_ang
         ``ok``, ``problems`` (one line each), the limits (metres, radians).
     """
     problems = []
-    line = _beyond(np.abs(res.along_tool_error_m[res.hit]), cfg.max_tool_axis_error_m, 1e3, "mm",
+    err, ang, cleared = _judged(res, cfg)
+    line = _beyond(err[res.hit], cfg.max_tool_axis_error_m, 1e3, "mm",
                    "the path is off the true surface along the tool axis")
     if line:
         problems.append(line)
-    if res.tool_angle_rad is not None:
+    if ang is not None:
         sel = res.hit if judge_angle is None else np.asarray(judge_angle, bool) & res.hit
-        line = _beyond(res.tool_angle_rad[sel], cfg.max_tool_angle_rad, 180 / math.pi, "deg",
+        line = _beyond(ang[sel], cfg.max_tool_angle_rad, 180 / math.pi, "deg",
                        "the tool axis is off the true surface normal")
         if line:
             problems.append(line)
     return {"ok": not problems, "problems": problems, "max_tool_axis_error_m": cfg.max_tool_axis_error_m,
             "max_tool_angle_rad": cfg.max_tool_angle_rad, "rule": "p95 within the limit and max within twice it",
             "angle_judged_waypoints": int(len(res.hit) if judge_angle is None else np.sum(judge_angle)),
-            "note": "edge passes are not judged by the angle (the tool sits on the bisector of two faces)"}
+            "pad_radius_m": cfg.pad_radius_m, "pad_cleared": cleared,
+            "note": "edge passes are not judged by the angle (the tool sits on the bisector of two faces); a "
+                    "waypoint beyond a limit whose pad rests on the surface within the limits passes"}
+
+
+def _judged(res: TouchResult, cfg: TouchConfig) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """The tool-axis error and angle the verdict judges: the probe's, and the pad's first contact
+    where the probe is beyond a limit and the pad is within both (module docstring); and how
+    many waypoints the pad cleared."""
+    err = np.abs(res.along_tool_error_m)
+    ang = res.tool_angle_rad
+    if res.pad_along_tool_error_m is None or res.pad_tool_angle_rad is None:
+        return err, ang, 0
+    with np.errstate(invalid="ignore"):
+        beyond = (err > cfg.max_tool_axis_error_m) | (ang > cfg.max_tool_angle_rad if ang is not None else False)
+        pad_ok = (np.abs(res.pad_along_tool_error_m) <= cfg.max_tool_axis_error_m) & \
+            (res.pad_tool_angle_rad <= cfg.max_tool_angle_rad)
+    take = res.hit & beyond & pad_ok
+    err = np.where(take, np.abs(res.pad_along_tool_error_m), err)
+    if ang is not None:
+        ang = np.where(take, res.pad_tool_angle_rad, ang)
+    return err, ang, int(take.sum())
 
 
 def touch_curves(res: TouchResult, max_points: int = 2000) -> dict[str, list[float]]:
@@ -292,6 +364,21 @@ def edge_area_labels(config_yaml: str | os.PathLike) -> frozenset[str]:
     return frozenset(labels or {"edges"})
 
 
+def pad_radius_m(config_yaml: str | os.PathLike, default_m: float) -> float:
+    """The pad radius of the run's tool: ``job.tool.radius_mm`` of its ``config.yaml`` (plain
+    YAML, as :func:`edge_area_labels`), else ``default_m`` (the default tool's)."""
+    try:
+        doc = load_yaml(config_yaml, "config.yaml")
+    except CadlessError:
+        return default_m
+    job = doc.get("job") if isinstance(doc, dict) else None
+    tool = job.get("tool") if isinstance(job, dict) else None
+    r = tool.get("radius_mm") if isinstance(tool, dict) else None
+    if isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and r > 0:
+        return float(r) / 1000.0
+    return default_m
+
+
 def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLike,
                           cfg: TouchConfig = TouchConfig()) -> tuple[dict[str, Any], dict[str, Any]]:
     """Touch-stop ``OUT/trajectory.json`` on the true surface.
@@ -317,6 +404,7 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     c = traj.contact
     if not c.any():
         raise EmptyRegionError(f"{Path(out_dir) / 'trajectory.json'}: no contact waypoint (force_n > 0)")
+    cfg = dataclasses.replace(cfg, pad_radius_m=pad_radius_m(Path(out_dir) / "config.yaml", cfg.pad_radius_m))
     res = touch_stop(traj.positions_m[c], traj.tool_z[c], cad.vertices, cad.triangles, cfg)
     edges = edge_area_labels(Path(out_dir) / "config.yaml")
     edge = np.array([traj.labels[int(s)].split("[")[0].split("/")[0] in edges for s in traj.segment[c]], bool)
@@ -327,5 +415,5 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     return rep, touch_curves(res)
 
 
-__all__ = ["TouchConfig", "TouchResult", "edge_area_labels", "evaluate_touch_output", "touch_curves", "touch_report",
-           "touch_stop", "touch_verdicts"]
+__all__ = ["TouchConfig", "TouchResult", "edge_area_labels", "evaluate_touch_output", "pad_radius_m", "touch_curves",
+           "touch_report", "touch_stop", "touch_verdicts"]
