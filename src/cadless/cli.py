@@ -594,6 +594,9 @@ def _tool_axis_line(ta: dict[str, Any]) -> str:
     if v.get("pad_cleared"):
         line += (f" ({v['pad_cleared']} waypoint(s) beyond a limit at a face's border, where the "
                  f"{v['pad_radius_m'] * 1e3:g} mm pad still rests on the surface within the limits)")
+    if v.get("pad_blocked"):
+        line += (f" ({v['pad_blocked']} waypoint(s) where the {v['pad_radius_m'] * 1e3:g} mm pad meets another "
+                 "surface before the waypoint: a riser or wall beside the pass)")
     return line
 
 

@@ -139,3 +139,23 @@ def test_a_waypoint_past_a_step_edge_is_judged_by_the_pad(tmp_path):
     assert pad_radius_m(cfg, 0.02) == pytest.approx(0.035)
     cfg.write_text("job:\n  area: {mode: center}\n")
     assert pad_radius_m(cfg, 0.02) == 0.02
+
+
+def test_a_riser_under_the_pad_beside_the_pass_is_judged_by_the_pad():
+    """A pass on the lower face of the same step, 10 mm beside the 8 mm riser: the probe line
+    touches the lower face (0.3 mm), the 20 mm pad meets the riser's top 8 mm earlier: blocked,
+    and the verdict fails. 25 mm away (beyond the pad) it passes."""
+    v1, f1 = _box((-0.06, -0.03, 0.0), (0.0, 0.03, 0.04))
+    v2, f2 = _box((0.0, -0.03, 0.0), (0.06, 0.03, 0.032))
+    v, f = np.vstack([v1, v2]), np.vstack([f1, f2 + len(v1)])
+    p = np.column_stack([np.full(30, 0.010), np.linspace(-0.02, 0.02, 30), np.full(30, 0.0323)])
+    down = np.tile([0.0, 0.0, -1.0], (30, 1))
+    res = touch_stop(p, down, v, f)
+    np.testing.assert_allclose(res.along_tool_error_m, 0.0003, atol=1e-6)
+    np.testing.assert_allclose(res.pad_along_tool_error_m, -0.0077, atol=1e-6)
+    np.testing.assert_allclose(res.pad_off_face_m, 0.008, atol=1e-6)
+    verdict = touch_report(res)["verdict"]
+    assert not verdict["ok"] and verdict["pad_blocked"] == 30 and "7.70 mm" in verdict["problems"][0], verdict
+    p[:, 0] = 0.025
+    verdict = touch_report(touch_stop(p, down, v, f))["verdict"]
+    assert verdict["ok"] and verdict["pad_blocked"] == 0, verdict

@@ -22,9 +22,13 @@ reconstruction's error of a step's edge: the line runs down the riser to the low
 the pad still rests on the face: it stops at the first surface anywhere under its disc.
 A waypoint beyond a verdict's limit is therefore judged again with the pad (rays from
 its centre, two rings at half and full radius; the error and the angle at the first
-contact), and it passes when the pad is within the limits (``pad_cleared``). The figures
-stay the probe's (the papers'). Not judged here: a riser within the pad's radius beside
-the pass, which the line passes by (the planner's collision check keeps the tool off it).
+contact), and it passes when the pad is within the limits (``pad_cleared``). The other
+way round, a pad whose first contact lies off the plane of the probe's face by more than
+the limit, more than the limit before the waypoint (a riser or a wall within the pad's
+radius of the pass, which the line passes by; a concave surface the flat pad cannot
+follow), is judged by the pad's error (``pad_blocked``). A pad tilted on the probe's face
+touches it with its rim, on that plane: the angle verdict judges that. The figures stay
+the probe's (the papers').
 """
 
 from __future__ import annotations
@@ -105,6 +109,9 @@ class TouchResult:
     pad_along_tool_error_m, pad_tool_angle_rad : (K,) float64, optional
         The same two for the tool's pad (:attr:`TouchConfig.pad_radius_m`): at its first
         contact with the surface anywhere under its disc; None without a pad.
+    pad_off_face_m : (K,) float64, metres, optional
+        Distance of the pad's first contact from the plane of the face the probe met (0 on
+        that face, a tilted pad's rim included; a riser under the disc lies off it).
     """
 
     index: np.ndarray
@@ -117,6 +124,7 @@ class TouchResult:
     tool_angle_rad: np.ndarray | None = None
     pad_along_tool_error_m: np.ndarray | None = None
     pad_tool_angle_rad: np.ndarray | None = None
+    pad_off_face_m: np.ndarray | None = None
 
 
 def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_base: np.ndarray,
@@ -162,36 +170,45 @@ def touch_stop(positions_base: np.ndarray, tool_z_base: np.ndarray, vertices_bas
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor((v - centre).astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32)))
     start = p - cfg.start_offset_m * z
-    t_hit, angle = _cast(scene, start - centre, z, cfg.max_travel_m)
+    t_hit, angle, normal = _cast(scene, start - centre, z, cfg.max_travel_m)
     hit = np.isfinite(t_hit)
     # The scene is float32 around the mesh centre: hit distances are good to ~1e-8 m.
     touched = np.where(hit[:, None], start + np.where(hit, t_hit, 0.0)[:, None] * z, np.nan)
     height_error = np.where(hit, p[:, 2] - touched[:, 2], np.nan)
     along = np.where(hit, t_hit - cfg.start_offset_m, np.nan)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))] if len(p) else np.zeros(0)
-    pad_along = pad_angle = None
+    pad_along = pad_angle = pad_off = None
     if cfg.pad_radius_m > 0 and len(p):
-        pad_t, pad_angle = _pad_cast(scene, start - centre, z, cfg)
+        pad_t, pad_angle, pad_point = _pad_cast(scene, start - centre, z, cfg)
         pad_along = pad_t - cfg.start_offset_m
-    return TouchResult(np.arange(len(p)), p, touched, hit, height_error, along, s, angle, pad_along, pad_angle)
+        # How far the pad's first contact lies off the plane of the face the probe met.
+        pad_off = np.abs(np.einsum("ij,ij->i", pad_point + centre - touched, normal))
+    return TouchResult(np.arange(len(p)), p, touched, hit, height_error, along, s, angle, pad_along, pad_angle,
+                       pad_off)
 
 
-def _cast(scene: Any, origins: np.ndarray, z: np.ndarray, max_travel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Distance to the first hit along ``z`` from ``origins`` (NaN beyond ``max_travel_m``) and the
-    angle of ``z`` to the hit triangle's normal (either winding; NaN for a miss)."""
+def _cast(scene: Any, origins: np.ndarray, z: np.ndarray, max_travel_m: float
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance to the first hit along ``z`` from ``origins`` (NaN beyond ``max_travel_m``), the
+    angle of ``z`` to the hit triangle's normal (either winding) and that unit normal (NaN for
+    a miss)."""
     import open3d as o3d  # start-up: Open3D on first use
 
     cast = scene.cast_rays(o3d.core.Tensor(np.hstack([origins, z]).astype(np.float32)))
     t_hit = cast["t_hit"].numpy().astype(np.float64)
     hit = np.isfinite(t_hit) & (t_hit <= max_travel_m)
     normal = cast["primitive_normals"].numpy().astype(np.float64)
-    cos = np.abs(np.einsum("ij,ij->i", normal, z)) / np.maximum(np.linalg.norm(normal, axis=1), 1e-12)
-    return np.where(hit, t_hit, np.nan), np.where(hit, np.arccos(np.clip(cos, 0.0, 1.0)), np.nan)
+    normal = normal / np.maximum(np.linalg.norm(normal, axis=1), 1e-12)[:, None]
+    cos = np.abs(np.einsum("ij,ij->i", normal, z))
+    return (np.where(hit, t_hit, np.nan), np.where(hit, np.arccos(np.clip(cos, 0.0, 1.0)), np.nan),
+            np.where(hit[:, None], normal, np.nan))
 
 
-def _pad_cast(scene: Any, origins: np.ndarray, z: np.ndarray, cfg: TouchConfig) -> tuple[np.ndarray, np.ndarray]:
+def _pad_cast(scene: Any, origins: np.ndarray, z: np.ndarray, cfg: TouchConfig
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pad's first contact moving along ``z``: the nearest hit of rays from its centre and two
-    rings (8 at half, 16 at full radius) in the disc square to ``z``, and the angle there."""
+    rings (8 at half, 16 at full radius) in the disc square to ``z``, the angle there and the
+    contact point (scene coordinates)."""
     helper = np.where(np.abs(z[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     ex = np.cross(z, helper)
     ex /= np.linalg.norm(ex, axis=1, keepdims=True)
@@ -200,12 +217,13 @@ def _pad_cast(scene: Any, origins: np.ndarray, z: np.ndarray, cfg: TouchConfig) 
         [(math.cos(a), math.sin(a)) for a in np.arange(16) * math.pi / 8]
     r = cfg.pad_radius_m
     o = np.concatenate([origins + r * (u * ex + v * ey) for u, v in disc])
-    t_hit, angle = _cast(scene, o, np.tile(z, (len(disc), 1)), cfg.max_travel_m)
+    t_hit, angle, _ = _cast(scene, o, np.tile(z, (len(disc), 1)), cfg.max_travel_m)
     t_hit = t_hit.reshape(len(disc), -1)
     angle = angle.reshape(len(disc), -1)
     first = np.argmin(np.where(np.isfinite(t_hit), t_hit, np.inf), axis=0)
     cols = np.arange(t_hit.shape[1])
-    return t_hit[first, cols], angle[first, cols]
+    point = o.reshape(len(disc), -1, 3)[first, cols] + t_hit[first, cols][:, None] * z
+    return t_hit[first, cols], angle[first, cols], point
 
 
 def touch_report(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_angle: np.ndarray | None = None
@@ -293,7 +311,7 @@ def touch_verdicts(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_ang
         ``ok``, ``problems`` (one line each), the limits (metres, radians).
     """
     problems = []
-    err, ang, cleared = _judged(res, cfg)
+    err, ang, cleared, blocked = _judged(res, cfg)
     line = _beyond(err[res.hit], cfg.max_tool_axis_error_m, 1e3, "mm",
                    "the path is off the true surface along the tool axis")
     if line:
@@ -307,28 +325,33 @@ def touch_verdicts(res: TouchResult, cfg: TouchConfig = TouchConfig(), judge_ang
     return {"ok": not problems, "problems": problems, "max_tool_axis_error_m": cfg.max_tool_axis_error_m,
             "max_tool_angle_rad": cfg.max_tool_angle_rad, "rule": "p95 within the limit and max within twice it",
             "angle_judged_waypoints": int(len(res.hit) if judge_angle is None else np.sum(judge_angle)),
-            "pad_radius_m": cfg.pad_radius_m, "pad_cleared": cleared,
+            "pad_radius_m": cfg.pad_radius_m, "pad_cleared": cleared, "pad_blocked": blocked,
             "note": "edge passes are not judged by the angle (the tool sits on the bisector of two faces); a "
-                    "waypoint beyond a limit whose pad rests on the surface within the limits passes"}
+                    "waypoint beyond a limit whose pad rests on the surface within the limits passes; one whose "
+                    "pad meets another surface beyond the limit before it is judged by the pad"}
 
 
-def _judged(res: TouchResult, cfg: TouchConfig) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """The tool-axis error and angle the verdict judges: the probe's, and the pad's first contact
-    where the probe is beyond a limit and the pad is within both (module docstring); and how
-    many waypoints the pad cleared."""
+def _judged(res: TouchResult, cfg: TouchConfig) -> tuple[np.ndarray, np.ndarray | None, int, int]:
+    """The tool-axis error and angle the verdict judges (module docstring): the probe's; the pad's
+    where the probe is beyond a limit and the pad within both (``cleared``: the pad rests on the
+    face at its border); the pad's error where the pad meets another surface than the probe's
+    face, more than the limit before the waypoint (``blocked``: a riser or wall under the disc,
+    which the line passes by). Returns (error, angle, cleared, blocked)."""
     err = np.abs(res.along_tool_error_m)
     ang = res.tool_angle_rad
-    if res.pad_along_tool_error_m is None or res.pad_tool_angle_rad is None:
-        return err, ang, 0
+    if res.pad_along_tool_error_m is None or res.pad_tool_angle_rad is None or res.pad_off_face_m is None:
+        return err, ang, 0, 0
+    limit = cfg.max_tool_axis_error_m
+    pad_err = np.abs(res.pad_along_tool_error_m)
     with np.errstate(invalid="ignore"):
-        beyond = (err > cfg.max_tool_axis_error_m) | (ang > cfg.max_tool_angle_rad if ang is not None else False)
-        pad_ok = (np.abs(res.pad_along_tool_error_m) <= cfg.max_tool_axis_error_m) & \
-            (res.pad_tool_angle_rad <= cfg.max_tool_angle_rad)
-    take = res.hit & beyond & pad_ok
-    err = np.where(take, np.abs(res.pad_along_tool_error_m), err)
+        beyond = (err > limit) | (ang > cfg.max_tool_angle_rad if ang is not None else False)
+        pad_ok = (pad_err <= limit) & (res.pad_tool_angle_rad <= cfg.max_tool_angle_rad)
+        cleared = res.hit & beyond & pad_ok
+        blocked = res.hit & ~beyond & (pad_err > limit) & (res.pad_off_face_m > limit)
+    err = np.where(cleared | blocked, pad_err, err)
     if ang is not None:
-        ang = np.where(take, res.pad_tool_angle_rad, ang)
-    return err, ang, int(take.sum())
+        ang = np.where(cleared, res.pad_tool_angle_rad, ang)
+    return err, ang, int(cleared.sum()), int(blocked.sum())
 
 
 def touch_curves(res: TouchResult, max_points: int = 2000) -> dict[str, list[float]]:
