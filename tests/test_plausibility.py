@@ -156,3 +156,32 @@ def test_robot_reach_bound_covers_the_whole_joint_space():
     q[:, 2] = rng.uniform(-0.3, 0.3, 4000)           # the arm stretched: the far end of the workspace
     far = max(float(np.linalg.norm(UR5E.forward(j)[:3, 3])) for j in q)
     assert 1.08 < far <= ROBOT_REACH_M["UR5e"] < 1.2
+
+
+def test_odometry_drift_is_refused_when_the_robot_poses_agree_with_the_views(sim):
+    """Image-only poses turned frame by frame about a vertical axis near the part (the drift a
+    plain table and a rotationally symmetric part allow) are refused when the robot's poses
+    agree with the views; within the limits they pass; where the robot's poses are the wrong
+    ones (every frame given frame 0's pose), the odometry is kept."""
+    from cadless.plausibility import check_odometry_drift
+
+    scan, cam2base, depths = sim
+    axis_at = np.array([scan.frames[0].flange2base[0, 3], scan.frames[0].flange2base[1, 3], 0.0])
+
+    def turned(deg_per_frame):
+        out = cam2base.copy()
+        for k in range(len(out)):
+            r = rotvec_to_matrix(np.radians([0.0, 0.0, deg_per_frame * k]))
+            out[k, :3, :3] = r @ out[k, :3, :3]
+            out[k, :3, 3] = r @ (out[k, :3, 3] - axis_at) + axis_at
+        return out
+
+    f = check_odometry_drift(turned(3.0), cam2base, scan.camera, depths, CFG, [0, 1, 2, 3, 4])
+    assert not f.ok and "frames [1, 2, 3, 4]" in f.message and f.figures["robot_poses_agree_with_views"], f
+    assert f.figures["rms_rotation_deg"] == pytest.approx(math.sqrt(np.mean((3.0 * np.arange(5)) ** 2)), abs=1e-3)
+    ok = check_odometry_drift(turned(0.2), cam2base, scan.camera, depths, CFG)
+    assert ok.ok and ok.figures["rms_rotation_deg"] < 2.0
+    stale = np.repeat(cam2base[:1], len(cam2base), axis=0)      # the robot's poses frozen at frame 0
+    kept = check_odometry_drift(cam2base, stale, scan.camera, depths, CFG)
+    assert kept.ok and kept.figures["robot_poses_agree_with_views"] is False
+    assert "odometry-drift" in CHECKS

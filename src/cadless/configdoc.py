@@ -61,6 +61,12 @@ SUPPLEMENT = {
                                                      "model of its own.",
     "plausibility.view_samples": "view-agreement check: depth samples per view.",
     "plausibility.view_max_views": "view-agreement check: at most this many views are compared.",
+    "plausibility.odometry_drift_min_m": "odometry-drift check: image-only poses of a robot scan more than "
+                                         "this (or the path fraction below) RMS from the robot's are refused "
+                                         "when the robot's agree with the views, metres.",
+    "plausibility.odometry_drift_path_fraction": "odometry-drift check: the translation limit as a share of "
+                                                 "the camera's path (the odometry's 1 % ATE target).",
+    "plausibility.odometry_drift_rotation_deg": "odometry-drift check: the RMS rotation limit, degrees.",
     "plausibility.max_table_tilt_deg": "table-tilt check: largest tilt of the fitted table from base z, degrees.",
     "plausibility.below_table_m": "below-table check: a contact waypoint further below the table plane is "
                                   "refused, metres.",

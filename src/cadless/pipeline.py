@@ -27,8 +27,8 @@ from cadless.liberrors import library_errors
 from cadless.metrics import METRICS_FORMAT, METRICS_VERSION, write_metrics
 from cadless.observe import NullObserver
 from cadless.outdir import atomic_output_dir, check_overwrite, clean_stale, link_tree
-from cadless.plausibility import (Plausibility, check_contacts_above_table, check_scan, check_static_poses,
-                                  check_table, check_view_agreement)
+from cadless.plausibility import (Plausibility, check_contacts_above_table, check_odometry_drift, check_scan,
+                                  check_static_poses, check_table, check_view_agreement)
 from cadless.progress import progress
 from cadless.scan.folder import FrameLoader, Scan, read_scan
 
@@ -345,6 +345,7 @@ def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
         if poses.camera is not None:  # the source corrected the intrinsics (e.g. depth scale)
             scan = dataclasses.replace(scan, camera=poses.camera)
     with ctx.timer.stage("plausibility"):
+        _check_odometry(ctx.plaus, poses, scan, depths, cfg)
         _check_views(ctx.plaus, poses.cam2base, scan, depths, poses.frames, cfg)
     # Decoding ran in the background from the loader's start (overlapping start-up imports
     # and, for odometry, the pose stage); report its own duration.
@@ -680,6 +681,15 @@ def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.n
         if "No block is touched" not in str(exc):
             raise
         log.warning("frame %d: no depth inside the working volume; it adds nothing", index)
+
+
+def _check_odometry(plaus: Plausibility, poses: Any, scan: Scan, depths: list[np.ndarray], cfg: RunConfig) -> None:
+    """Image-only poses of a robot scan against the robot's own (``odometry-drift``)."""
+    flanges = [scan.frames[f].flange2base for f in poses.frames]
+    if poses.used != "odometry" or scan.cam2flange is None or any(f is None for f in flanges):
+        return
+    robot = np.stack([f @ scan.cam2flange for f in flanges])
+    plaus.enforce(check_odometry_drift(poses.cam2base, robot, scan.camera, depths, cfg.plausibility, poses.frames))
 
 
 def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray],

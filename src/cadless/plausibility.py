@@ -40,6 +40,18 @@ Checks (:data:`CHECKS`):
     scene, and its texture term falls to 0.24 on good scans with the harsh preset's
     hand-eye error, too low a margin to refuse on; the point-to-plane measure here is
     drawn evenly over surface orientations and skips occluded points instead.
+``odometry-drift``
+    Image-only poses (``--poses odometry``) of a robot scan farther from the robot's poses
+    (flange pose x hand-eye, anchored at the same first frame) than both can be right:
+    more than ``max(10 mm, 1 % of the camera's path)`` or 2 deg RMS over the frames, while
+    the robot's poses agree with the views (``view-agreement`` on them). The robot's poses
+    are good to the hand-eye error twice over (a 1 mm / 0.2 deg hand-eye error moves a
+    view at 0.5 m by at most about 5 mm / 0.4 deg relative to the first frame); the 1 %
+    is the odometry's own accuracy target. Then the images do not pin down the motion (a
+    plain table and a rotationally symmetric part let the odometry turn the whole scene
+    about the part's axis: both pose sets agree with the views) and the odometry is
+    refused. Where the robot's poses disagree with the views (a stale pose stream), the
+    odometry is kept.
 ``table-tilt``
     The fitted table plane tilted more than 3 deg from the base frame's z axis (the robot
     stands on, or beside, a level table; a tilted "table" is a wrong pose or a wrong
@@ -64,8 +76,8 @@ from cadless.errors import ConfigError, InputError, StageError
 
 log = logging.getLogger(__name__)
 
-CHECKS = ("hand-eye", "robot-poses", "intrinsics", "static-poses", "view-agreement", "table-tilt",
-          "below-table")
+CHECKS = ("hand-eye", "robot-poses", "intrinsics", "static-poses", "view-agreement", "odometry-drift",
+          "table-tilt", "below-table")
 #: Largest distance of the robot models' flange from the base origin, metres, with a margin.
 #: The UR5e's "850 mm reach" is measured from the shoulder to the wrist; the flange itself
 #: gets 1.125 m from the base origin (the DH forward kinematics sampled over the joint
@@ -119,12 +131,16 @@ class PlausibilityConfig:
     view_noise_factor_unknown_sensor: float = 6.0
     view_samples: int = 3000
     view_max_views: int = 16
+    odometry_drift_min_m: float = 0.010
+    odometry_drift_path_fraction: float = 0.01
+    odometry_drift_rotation_deg: float = 2.0
     max_table_tilt_deg: float = 3.0
     below_table_m: float = 0.002
 
     def check(self) -> PlausibilityConfig:
         for f in ("max_hand_eye_translation_m", "view_min_disagreement_m", "view_noise_factor",
-                  "max_table_tilt_deg", "below_table_m", "same_pose_translation_m", "same_pose_rotation_deg"):
+                  "max_table_tilt_deg", "below_table_m", "same_pose_translation_m", "same_pose_rotation_deg",
+                  "odometry_drift_min_m", "odometry_drift_path_fraction", "odometry_drift_rotation_deg"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"plausibility.{f}: expected a positive number, got {v!r}")
@@ -559,6 +575,54 @@ def check_view_agreement(cam2base: np.ndarray, camera: Any, depths: Sequence[np.
                        f"{1e3 * float(np.median(medians)):.1f} mm): their camera poses are wrong (shifted, "
                        "duplicated or swapped robot poses, or a wrong hand-eye)", figures)
     return Finding("view-agreement", True, figures=figures)
+
+
+def check_odometry_drift(cam2base: np.ndarray, robot_cam2base: np.ndarray, camera: Any,
+                         depths: Sequence[np.ndarray], cfg: PlausibilityConfig,
+                         frames: Sequence[int] | None = None) -> Finding:
+    """``odometry-drift``: image-only poses no farther from the robot's than both can be right.
+
+    Parameters
+    ----------
+    cam2base, robot_cam2base : (N, 4, 4) float64
+        The odometry's camera poses and the robot's (flange pose x hand-eye) of the same frames.
+    camera : CameraIntrinsics
+    depths : sequence of N (H, W) uint16
+    cfg : PlausibilityConfig
+    frames : sequence of int, optional
+        Scan frame indices (for the message).
+
+    Returns
+    -------
+    Finding
+        Refused when a frame is beyond the limit (module docstring) and the robot's poses
+        agree with the views.
+    """
+    frames = list(range(len(cam2base))) if frames is None else list(frames)
+    dt = np.linalg.norm(cam2base[:, :3, 3] - robot_cam2base[:, :3, 3], axis=1)
+    rel = np.einsum("nji,njk->nik", robot_cam2base[:, :3, :3], cam2base[:, :3, :3])
+    dr = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)))
+    path = float(np.linalg.norm(np.diff(robot_cam2base[:, :3, 3], axis=0), axis=1).sum())
+    limit = max(cfg.odometry_drift_min_m, cfg.odometry_drift_path_fraction * path)
+    rms_t, rms_r = float(np.sqrt(np.mean(dt ** 2))), float(np.sqrt(np.mean(dr ** 2)))
+    figures: dict[str, Any] = {"rms_translation_m": round(rms_t, 6), "rms_rotation_deg": round(rms_r, 4),
+                               "max_translation_m": round(float(dt.max()), 6), "max_rotation_deg": round(float(dr.max()), 4),
+                               "limit_translation_m": round(limit, 6),
+                               "limit_rotation_deg": cfg.odometry_drift_rotation_deg, "path_m": round(path, 4)}
+    if rms_t <= limit and rms_r <= cfg.odometry_drift_rotation_deg:
+        return Finding("odometry-drift", True, figures=figures)
+    beyond = (dt > limit) | (dr > cfg.odometry_drift_rotation_deg)
+    robot = check_view_agreement(robot_cam2base, camera, depths, cfg, frames)
+    figures["robot_poses_agree_with_views"] = robot.ok
+    if not robot.ok:   # the robot's poses are the wrong ones (a stale stream): the odometry stands
+        return Finding("odometry-drift", True, figures=figures)
+    bad = [int(frames[k]) for k in np.flatnonzero(beyond)]
+    return Finding("odometry-drift", False, f"the odometry's poses are {1e3 * rms_t:.1f} mm / {rms_r:.1f} deg RMS "
+                   f"from the robot's (at most {1e3 * limit:.0f} mm / {cfg.odometry_drift_rotation_deg:g} deg; up to "
+                   f"{1e3 * float(dt.max()):.1f} mm / {float(dr.max()):.1f} deg, beyond it at frames {_list(bad)}), "
+                   "which agree with the views: the "
+                   "images do not pin down the motion (a plain or repetitive texture, a symmetric part); use "
+                   "--poses robot or hybrid", figures)
 
 
 def _list(idx: Sequence[int], limit: int = 8) -> str:
