@@ -313,7 +313,6 @@ def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: 
     except Exception:
         enforce_view_checks(ctx)  # wrong poses explain a failed stage: say that first, as before it
         raise
-    enforce_view_checks(ctx)
     return finish_run(ctx, out, overwrite, posed, decision, fusion.volume, model, live, into)
 
 
@@ -375,7 +374,7 @@ def import_stages() -> None:
 
 def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
     """Camera poses from ``cfg.poses`` and the frames they belong to; starts the view checks
-    (``ctx.view_checks``, enforced by :func:`enforce_view_checks` after the fusion).
+    (``ctx.view_checks``, enforced by :func:`enforce_view_checks` once the workpiece is extracted).
 
     Frames keep decoding in the background: each stage waits only for the frames it asks
     for (odometry walks them in order while the rest decode on the other core).
@@ -469,8 +468,9 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
         ext = extraction_stage(ctx, posed, decision, model)
         start_gap_stage(ctx, posed, decision, ext, model)  # alongside planning and export
         planning = planning_stage(ctx, posed.scan, ext, model)
-    except StageError:
-        if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
+    except Exception as exc:
+        enforce_view_checks(ctx)  # a batch run's: wrong poses explain a failed extraction, say that first
+        if view_checks is not None and isinstance(exc, StageError):  # a live run's, the same
             ctx.plaus.enforce(view_checks.result())
         raise
     if view_checks is not None:
@@ -513,6 +513,7 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
         scene = PointSet(model.vertices_m, model.normals, model.colors)
         extraction = extract_workpiece(scene, decision.area, cfg.extraction, ctx.rng, posed.cam2base[:, :3, 3],
                                        cfg.fusion.voxel_size_m)
+    enforce_view_checks(ctx)  # a batch run's view checks, before the workpiece is shown or judged
     if choice.mode == "auto":  # the job's working area: the extraction found out
         from cadless.segment.mode import ModeChoice
 
@@ -750,7 +751,8 @@ def _start_view_checks(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray
                        cfg: RunConfig) -> Any:
     """Static-pose and view-agreement checks on the camera poses the fusion will use, on another
     thread (Future of :func:`view_findings`): they run on the core the fusion leaves idle, and
-    :func:`enforce_view_checks` waits for them after the fusion, before anything else."""
+    :func:`enforce_view_checks` waits for them when the workpiece is extracted, before it is
+    shown or judged, and first when a stage fails (wrong poses are named as the cause)."""
     from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
 
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-views")
