@@ -60,7 +60,7 @@ def test_building_the_parsers_imports_no_registry_and_choices_still_check():
     import sys
 
     code = ("import sys; from cadless.cli import _parser; p = _parser(); "
-            "print(sorted(m for m in ('cadless.robot.exporters', 'cadless.scan.sensor', "
+            "print(sorted(m for m in ('cadless.robot.exporters', 'cadless.scan.sensor', 'cadless.poses.source', "
             "'cadless.scan.simulate') if m in sys.modules)); "
             "p.parse_args(['simulate', 'x', '--sensor', 'nope'])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

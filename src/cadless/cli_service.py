@@ -11,16 +11,21 @@ import sys
 import threading
 from typing import Any
 
+from cadless.cli_choices import LazyChoices
 from cadless.errors import InputError
 
 log = logging.getLogger(__name__)
 
 
+def _pose_sources() -> list[str]:
+    from cadless.poses.source import POSE_SOURCES  # deferred, as in cli.py: start-up time of every command
+
+    return sorted(POSE_SOURCES)
+
+
 def add_parsers(sub: Any, allow_arg: Any) -> None:
     """Add ``serve`` and ``batch`` to the CLI's sub-parsers (``allow_arg``: the CLI's
     ``--allow-implausible`` option adder)."""
-    from cadless.poses.source import POSE_SOURCES  # deferred, as in cli.py: start-up time of every command
-
     s = sub.add_parser("serve", help="a warm service for a robot cell: scans in over HTTP, run folders out",
                        description=(
         "Run the cell's service (docs/formats.md, Service API): a local HTTP/JSON API that takes a finished scan "
@@ -31,7 +36,7 @@ def add_parsers(sub: Any, allow_arg: Any) -> None:
     s.add_argument("--port", type=int, default=8765, help="TCP port (default: 8765)")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default: 127.0.0.1, this machine only; 0.0.0.0 opens it to the network)")
-    s.add_argument("--poses", choices=sorted(POSE_SOURCES), default=None,
+    s.add_argument("--poses", choices=LazyChoices(_pose_sources), default=None,
                    help="default pose source of the scans (default: auto, as `cadless run`; robot fuses live "
                         "scans frame by frame, the others run after the last frame)")
     s.add_argument("--job", metavar="JOB.yaml", help="default job of the scans (default: centre of the top face)")
@@ -56,7 +61,7 @@ def add_parsers(sub: Any, allow_arg: Any) -> None:
     b.add_argument("--ray", metavar="auto|local|ADDRESS",
                    help="run on Ray: auto (the running cluster), local (one started for this batch) or a "
                         "cluster ADDRESS (default: local processes, no Ray)")
-    b.add_argument("--poses", choices=sorted(POSE_SOURCES), default=None, help="pose source (default: auto)")
+    b.add_argument("--poses", choices=LazyChoices(_pose_sources), default=None, help="pose source (default: auto)")
     b.add_argument("--job", metavar="JOB.yaml", help="job of every scan (default: centre of the top face)")
     b.add_argument("--overwrite", action="store_true", help="replace existing run folders (default: off)")
     allow_arg(b)
