@@ -117,7 +117,17 @@ class RunContext:
         self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
         self.space_job: Any = None  # its space grid, carved alongside the fusion (start_carving)
         self.view_checks: Any = None  # the view checks, computed alongside the fusion (pose_stage)
+        self.side: Any = None  # the one background thread of both (side_thread)
         self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
+
+    def side_thread(self) -> Any:
+        """The run's one background thread for the work beside the fusion (the view checks, then
+        the space grid): one, so that the fusion keeps a core of its own on 2 cores."""
+        if self.side is None:
+            from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
+
+            self.side = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-side")
+        return self.side
 
     def finish_gaps(self) -> Any:
         """Wait for the gap analysis started by :func:`start_gap_stage` (None when there is none)."""
@@ -305,7 +315,9 @@ def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: 
 
         # The gap analysis's space grid needs only the frames, poses and volume: carved on the
         # core Open3D's fusion leaves idle (it runs in one thread, cadless.o3d_lazy).
-        ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg)
+        ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg,
+                                      ctx.side_thread())
+        ctx.side.shutdown(wait=False)  # nothing more for it: its thread ends with its last job
         with ctx.timer.stage("fusion"), _fusion_errors():
             fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
             fusion.add_all(posed.colors, posed.depths, posed.cam2base)
@@ -396,7 +408,7 @@ def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
             scan = dataclasses.replace(scan, camera=poses.camera)
     with ctx.timer.stage("plausibility"):
         _check_odometry(ctx.plaus, poses, scan, depths, cfg)
-    ctx.view_checks = _start_view_checks(poses.cam2base, scan, depths, poses.frames, cfg)
+    ctx.view_checks = ctx.side_thread().submit(view_findings, poses.cam2base, scan, depths, poses.frames, cfg)
     # Decoding ran in the background from the loader's start (overlapping start-up imports
     # and, for odometry, the pose stage); report its own duration.
     ctx.timer.timings_s["load"] = max(ctx.timer.timings_s.get("load", 0.0), loader.elapsed_s or 0.0)
@@ -747,24 +759,12 @@ def _check_odometry(plaus: Plausibility, poses: Any, scan: Scan, depths: list[np
     plaus.enforce(check_odometry_drift(poses.cam2base, robot, scan.camera, depths, cfg.plausibility, poses.frames))
 
 
-def _start_view_checks(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,
-                       cfg: RunConfig) -> Any:
-    """Static-pose and view-agreement checks on the camera poses the fusion will use, on another
-    thread (Future of :func:`view_findings`): they run on the core the fusion leaves idle, and
-    :func:`enforce_view_checks` waits for them when the workpiece is extracted, before it is
-    shown or judged, and first when a stage fails (wrong poses are named as the cause)."""
-    from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
-
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-views")
-    job = pool.submit(view_findings, cam2base, scan, depths, frames, cfg)
-    pool.shutdown(wait=False)
-    return job
-
-
 def view_findings(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,
                   cfg: RunConfig) -> list[Any]:
-    """The static-pose and view-agreement findings (not enforced: a live run computes them
-    alongside the extraction)."""
+    """The static-pose and view-agreement findings (not enforced: a batch run computes them
+    alongside the fusion, on :meth:`RunContext.side_thread`, and :func:`enforce_view_checks`
+    waits for them once the workpiece is extracted, before it is shown or judged, and first
+    when a stage fails; a live run alongside the extraction)."""
     camera = scan.camera
     return [check_static_poses(cam2base, camera, depths, cfg.plausibility, frames),
             check_view_agreement(cam2base, camera, depths, cfg.plausibility, frames)]
