@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -59,3 +61,32 @@ def test_check_trajectory():
         check_trajectory(_traj(speed=0.2), lim)
     with pytest.raises(SafetyLimitError, match=r"outside the workspace box"):
         check_trajectory(_traj(z=-0.2), lim)
+
+
+def _side_pass(retract_last):
+    """A pass on a left face (tool z +x, tilted 5 deg up into the face), approach 20 mm out, then
+    a retract 20 mm out and ``retract_last`` (base frame) after it."""
+    tz = np.array([np.cos(np.radians(5.0)), 0.0, np.sin(np.radians(5.0))])
+    x0 = np.array([-0.09, -0.51, 0.06])
+    p = np.array([x0 - 0.02 * tz, x0, x0 + [0, 0.004, 0], x0 + [0, 0.004, 0] - 0.02 * tz, retract_last])
+    kind = np.array([APPROACH, CONTACT, CONTACT, RETRACT, RETRACT], np.int8)
+    y = np.array([0.0, 1.0, 0.0])
+    rot = np.tile(np.column_stack([np.cross(y, tz), y, tz]), (5, 1, 1))
+    seg = ToolPath(p, np.tile(-tz, (5, 1)), np.array([0.1, 0.005, 0.02, 0.05, 0.05]),
+                   np.array([0, 10.0, 10.0, 0, 0]), kind, rot)
+    return Trajectory.from_passes([seg], np.eye(4))
+
+
+def test_the_clearance_rule_judges_the_poses_next_to_the_contact():
+    """A lift 180 mm straight up after the retract pose of a side face whose tool z tilts 5 deg up
+    is travel (the collision check's), not a retract pose 3.4 mm "inside" the face's plane
+    (cadless simulate --randomize 307, left face: the program was refused); a retract pose
+    itself 3 mm out still is refused."""
+    lim = plan_job_from().limits
+    x_ret = np.array([-0.09, -0.506, 0.06]) - 0.02 * np.array([np.cos(np.radians(5.0)), 0, np.sin(np.radians(5.0))])
+    check_trajectory(_side_pass(x_ret + [0.0, 0.0, 0.18]), lim)
+    bad = _side_pass(x_ret + [0.0, 0.0, 0.18])
+    pos = bad.positions_m.copy()
+    pos[3] = pos[2] - 0.003 * np.array([np.cos(np.radians(5.0)), 0, np.sin(np.radians(5.0))])
+    with pytest.raises(SafetyLimitError, match=r"approach/retract waypoints \[3\] \(1 in all\) closer than 5 mm"):
+        check_trajectory(dataclasses.replace(bad, positions_m=pos), lim)

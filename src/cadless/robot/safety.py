@@ -220,9 +220,9 @@ def check_trajectory(traj: Trajectory, limits: SafetyLimits) -> None:
 
     Checks every waypoint: finite values; contact force and speed, touch-stop speed,
     free-motion speed (approach and retract waypoints) within the limits; no force off
-    contact; inside the workspace box; and per segment, approach and retract poses at
-    least ``min_clearance_m`` from their contact waypoint, on the outer side of the
-    surface (against tool z).
+    contact; inside the workspace box; and per segment, the approach and retract poses next
+    to the contact at least ``min_clearance_m`` from their contact waypoint, on the outer
+    side of the surface (against tool z).
 
     Raises
     ------
@@ -275,20 +275,30 @@ def _motion_problems(traj: Trajectory, limits: SafetyLimits) -> list[str]:
 
 
 def _short_clearances(traj: Trajectory, min_clearance_m: float) -> np.ndarray:
-    """Global indices of approach/retract waypoints less than the clearance above their contact."""
+    """Global indices of approach/retract poses less than the clearance above their contact.
+
+    The approach pose is the last approach waypoint before the first contact (where the
+    touch-down starts), the retract pose the first retract waypoint after the last contact;
+    the waypoints before and after them (entries, lifts over the scene) are travel, which
+    the collision check holds clear of the scene: a lift straight up from a side face whose
+    tool z tilts up by 5 deg is not "against tool z" by the clearance, and is no hazard. A
+    segment with approach or retract waypoints but no contact has them all listed.
+    """
     out = []
     for idx in traj.segment_indices():
         c = idx[traj.contact[idx]]
         for kind, ref in ((APPROACH, c[:1]), (RETRACT, c[-1:])):
-            for i in idx[traj.kind[idx] == kind]:
-                if not len(ref):
-                    out.append(i)
-                    continue
+            own = idx[traj.kind[idx] == kind]
+            if not len(ref):
+                out += own.tolist()
+                continue
+            pose = own[own < ref[0]][-1:] if kind == APPROACH else own[own > ref[0]][:1]
+            for i in pose:
                 d = traj.positions_m[i] - traj.positions_m[ref[0]]
                 # the pose lies against tool z (outside the part) by at least the clearance
                 if -(d @ traj.tool_z[ref[0]]) < min_clearance_m * (1 - 1e-6):
                     out.append(i)
-    return np.array(out, dtype=int)
+    return np.array(sorted(out), dtype=int)
 
 
 def _idx(idx: np.ndarray, limit: int = 8) -> str:
