@@ -17,8 +17,8 @@ class LazyChoices(Sequence[str]):
 
     argparse's ``add_argument`` formats the option's usage once to check its metavar, and that
     lists the choices; inside :func:`building` they read as empty then (that text is thrown
-    away), so building every parser imports no registry: 0.2 s off every command's start-up
-    on the 2-core VM, before ``cadless run`` starts decoding its frames.
+    away), so building every parser imports no registry: 0.1-0.2 s off every command's
+    start-up on the 2-core VM, before ``cadless run`` starts decoding its frames.
     """
 
     _building = False
