@@ -116,18 +116,7 @@ class RunContext:
         self.gaps: Any = None  # issue 15: what the scan missed (cadless.gaps), once the workpiece is extracted
         self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
         self.space_job: Any = None  # its space grid, carved alongside the fusion (start_carving)
-        self.view_checks: Any = None  # the view checks, computed alongside the fusion (pose_stage)
-        self.side: Any = None  # the one background thread of both (side_thread)
         self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
-
-    def side_thread(self) -> Any:
-        """The run's one background thread for the work beside the fusion (the view checks, then
-        the space grid): one, so that the fusion keeps a core of its own on 2 cores."""
-        if self.side is None:
-            from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
-
-            self.side = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-side")
-        return self.side
 
     def finish_gaps(self) -> Any:
         """Wait for the gap analysis started by :func:`start_gap_stage` (None when there is none)."""
@@ -206,31 +195,11 @@ class FrameFusion:
         self.volume = TSDFVolume(camera, decision.fusion, decision.area)
         self.added = 0
 
-    def add(self, index: int, color: np.ndarray, depth: np.ndarray, cam2base: np.ndarray,
-            prepared: Any = None) -> None:
-        """Fuse one frame ((H, W, 3) uint8, (H, W) uint16 scan units, (4, 4) cam2base);
-        ``prepared``: the volume's ``prepare`` of it, when already made."""
+    def add(self, index: int, color: np.ndarray, depth: np.ndarray, cam2base: np.ndarray) -> None:
+        """Fuse one frame ((H, W, 3) uint8, (H, W) uint16 scan units, (4, 4) cam2base)."""
         self.observer.frame(index, color, depth, cam2base, self.camera)
-        _integrate(self.volume, depth, color, cam2base, index, prepared)
+        _integrate(self.volume, depth, color, cam2base, index)
         self.added += 1
-
-    def add_all(self, colors: list[np.ndarray], depths: list[np.ndarray], cam2base: np.ndarray) -> None:
-        """Fuse every frame in order, each one's crop and edge masks (``prepare``) made on another
-        thread while the one before is fused (Open3D integrates without the GIL); two frames
-        ahead at most, so the copies held stay a few frames' worth."""
-        from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
-
-        n = len(depths)
-
-        def prepare(i: int) -> Any:
-            return self.volume.prepare(depths[i], colors[i], cam2base[i])
-
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-prepare") as pool:
-            ahead = [pool.submit(prepare, i) for i in range(min(2, n))]
-            for i in progress(range(n), "fuse", n):
-                if i + 2 < n:
-                    ahead.append(pool.submit(prepare, i + 2))
-                self.add(i, colors[i], depths[i], cam2base[i], ahead.pop(0).result())
 
     def extract(self) -> Any:
         """The fused model (:class:`~cadless.surface.Mesh`, base frame)."""
@@ -309,31 +278,18 @@ def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: 
     early_volume = _start_early_volume(ctx, loader)
     import_stages()
     posed = pose_stage(ctx, loader)
-    try:
-        decision = decide_volume(ctx, posed, early_volume)
-        from cadless.gaps.stage import start_carving  # deferred: start-up time of every command
+    decision = decide_volume(ctx, posed, early_volume)
+    from cadless.gaps.stage import start_carving  # deferred: start-up time of every command
 
-        # The gap analysis's space grid needs only the frames, poses and volume: carved on the
-        # core Open3D's fusion leaves idle (it runs in one thread, cadless.o3d_lazy).
-        ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg,
-                                      ctx.side_thread())
-        ctx.side.shutdown(wait=False)  # nothing more for it: its thread ends with its last job
-        with ctx.timer.stage("fusion"), _fusion_errors():
-            fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
-            fusion.add_all(posed.colors, posed.depths, posed.cam2base)
-            model = fusion.extract()
-    except Exception:
-        enforce_view_checks(ctx)  # wrong poses explain a failed stage: say that first, as before it
-        raise
+    # The gap analysis's space grid needs only the frames, poses and volume: carved on the
+    # core Open3D's fusion leaves idle (it runs in one thread, cadless.o3d_lazy).
+    ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg)
+    with ctx.timer.stage("fusion"), _fusion_errors():
+        fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
+        for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
+            fusion.add(i, posed.colors[i], posed.depths[i], posed.cam2base[i])
+        model = fusion.extract()
     return finish_run(ctx, out, overwrite, posed, decision, fusion.volume, model, live, into)
-
-
-def enforce_view_checks(ctx: RunContext) -> None:
-    """Wait for the view checks :func:`pose_stage` started and enforce them (once)."""
-    if ctx.view_checks is not None:
-        job, ctx.view_checks = ctx.view_checks, None
-        with ctx.timer.stage("plausibility"):
-            ctx.plaus.enforce(job.result())
 
 
 def load_stage(ctx: RunContext, scan_path: str | os.PathLike | Scan, loader: Any) -> Any:
@@ -385,8 +341,7 @@ def import_stages() -> None:
 
 
 def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
-    """Camera poses from ``cfg.poses`` and the frames they belong to; starts the view checks
-    (``ctx.view_checks``, enforced by :func:`enforce_view_checks` once the workpiece is extracted).
+    """Camera poses from ``cfg.poses``, the frames they belong to, and the view checks.
 
     Frames keep decoding in the background: each stage waits only for the frames it asks
     for (odometry walks them in order while the rest decode on the other core).
@@ -408,7 +363,7 @@ def pose_stage(ctx: RunContext, loader: Any) -> PosedFrames:
             scan = dataclasses.replace(scan, camera=poses.camera)
     with ctx.timer.stage("plausibility"):
         _check_odometry(ctx.plaus, poses, scan, depths, cfg)
-    ctx.view_checks = ctx.side_thread().submit(view_findings, poses.cam2base, scan, depths, poses.frames, cfg)
+        _check_views(ctx.plaus, poses.cam2base, scan, depths, poses.frames, cfg)
     # Decoding ran in the background from the loader's start (overlapping start-up imports
     # and, for odometry, the pose stage); report its own duration.
     ctx.timer.timings_s["load"] = max(ctx.timer.timings_s.get("load", 0.0), loader.elapsed_s or 0.0)
@@ -480,9 +435,8 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
         ext = extraction_stage(ctx, posed, decision, model)
         start_gap_stage(ctx, posed, decision, ext, model)  # alongside planning and export
         planning = planning_stage(ctx, posed.scan, ext, model)
-    except Exception as exc:
-        enforce_view_checks(ctx)  # a batch run's: wrong poses explain a failed extraction, say that first
-        if view_checks is not None and isinstance(exc, StageError):  # a live run's, the same
+    except StageError:
+        if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
             ctx.plaus.enforce(view_checks.result())
         raise
     if view_checks is not None:
@@ -525,7 +479,6 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
         scene = PointSet(model.vertices_m, model.normals, model.colors)
         extraction = extract_workpiece(scene, decision.area, cfg.extraction, ctx.rng, posed.cam2base[:, :3, 3],
                                        cfg.fusion.voxel_size_m)
-    enforce_view_checks(ctx)  # a batch run's view checks, before the workpiece is shown or judged
     if choice.mode == "auto":  # the job's working area: the extraction found out
         from cadless.segment.mode import ModeChoice
 
@@ -735,15 +688,14 @@ def _early_ok(future: Any) -> bool:
     return True
 
 
-def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray, index: int,
-               prepared: Any = None) -> None:
+def _integrate(volume: Any, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray, index: int) -> None:
     """Fuse one frame; a frame whose depth touches no block of the volume adds nothing.
 
     Open3D raises ``RuntimeError("... No block is touched in TSDF volume ...")`` for such a
     frame (all its depth outside the range or the working volume); that is no bug.
     """
     try:
-        volume.integrate(depth, color, cam2base, prepared)
+        volume.integrate(depth, color, cam2base)
     except RuntimeError as exc:
         if "No block is touched" not in str(exc):
             raise
@@ -759,12 +711,18 @@ def _check_odometry(plaus: Plausibility, poses: Any, scan: Scan, depths: list[np
     plaus.enforce(check_odometry_drift(poses.cam2base, robot, scan.camera, depths, cfg.plausibility, poses.frames))
 
 
+def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray],
+                 frames: Any, cfg: RunConfig) -> None:
+    """Static-pose and view-agreement checks on the camera poses the fusion will use (on the main
+    thread, before the fusion: many small numpy steps, which a background thread could not run
+    beside Open3D's calls, which hold the GIL)."""
+    plaus.enforce(view_findings(cam2base, scan, depths, frames, cfg))
+
+
 def view_findings(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,
                   cfg: RunConfig) -> list[Any]:
-    """The static-pose and view-agreement findings (not enforced: a batch run computes them
-    alongside the fusion, on :meth:`RunContext.side_thread`, and :func:`enforce_view_checks`
-    waits for them once the workpiece is extracted, before it is shown or judged, and first
-    when a stage fails; a live run alongside the extraction)."""
+    """The static-pose and view-agreement findings (not enforced: a live run computes them
+    alongside the extraction)."""
     camera = scan.camera
     return [check_static_poses(cam2base, camera, depths, cfg.plausibility, frames),
             check_view_agreement(cam2base, camera, depths, cfg.plausibility, frames)]

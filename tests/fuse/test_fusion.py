@@ -39,29 +39,6 @@ def test_plane_is_reconstructed_within_a_tenth_of_a_mm(plane_scan):
     assert vol.block_count <= (0.2 / 0.016 + 2) ** 2 * 6
 
 
-def test_frames_prepared_ahead_fuse_to_the_same_model(plane_scan):
-    """``cadless run`` crops each frame on another thread while the one before is fused
-    (FrameFusion.add_all): the same mesh, bit for bit, as preparing each inside integrate."""
-    from types import SimpleNamespace
-
-    from cadless.observe import NullObserver
-    from cadless.pipeline import FrameFusion
-
-    scan, colors, depths, cams = _frames(plane_scan[0])
-    cfg = FusionConfig(voxel_size_m=0.002)
-    box = AxisBox([-0.1, -0.55, -0.03], [0.1, -0.35, 0.03])
-    vol = TSDFVolume(scan.camera, cfg, box)
-    for c, d, t in zip(colors, depths, cams):
-        vol.integrate(d, c, t)
-    one = vol.extract_mesh()
-    fusion = FrameFusion(scan.camera, SimpleNamespace(fusion=cfg, area=box), NullObserver())
-    fusion.add_all(colors, depths, cams)
-    ahead = fusion.extract()
-    assert fusion.added == len(depths) and len(one.vertices_m) > 1000
-    assert np.array_equal(one.vertices_m, ahead.vertices_m) and np.array_equal(one.triangles, ahead.triangles)
-    assert np.array_equal(one.colors, ahead.colors)
-
-
 def test_volume_limits_blocks(plane_scan):
     scan, colors, depths, cams = _frames(plane_scan[0])
     small = AxisBox([-0.02, -0.47, -0.03], [0.02, -0.43, 0.03])

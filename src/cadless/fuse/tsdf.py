@@ -8,8 +8,6 @@ volume; it is not used.)
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
@@ -94,7 +92,7 @@ class TSDFVolume:
             v *= 1.25
         return v
 
-    def integrate(self, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray, prepared: Any = None) -> int:
+    def integrate(self, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray) -> int:
         """Fuse one frame; returns the number of blocks it touched inside the volume.
 
         Parameters
@@ -102,9 +100,6 @@ class TSDFVolume:
         depth : (H, W) uint16, scan units (metres = value / camera.depth_scale), 0 = no data
         color : (H, W, 3) uint8, RGB, pixel-aligned to ``depth``
         cam2base : (4, 4) float64, camera optical frame -> base frame
-        prepared : optional
-            :meth:`prepare` of these three, when already made (on another thread, while
-            the previous frame is fused).
 
         Raises
         ------
@@ -113,7 +108,7 @@ class TSDFVolume:
         """
         cfg = self.cfg
         scale = float(self.camera.depth_scale)
-        depth, color, K = self.prepare(depth, color, cam2base) if prepared is None else prepared
+        depth, color, K = self._crop_to_volume(depth, color, cam2base)
         if depth.size == 0 or not depth.any():
             self.frames += 1
             return 0
@@ -156,12 +151,10 @@ class TSDFVolume:
         return StageError(f"fusion: {what} failed (frame {self.frames}): {clean_library_message(exc)}; check the "
                           f"frame's depth and pose, or set fusion.depth_max_m / fusion.voxel_size_m")
 
-    def prepare(self, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, o3c.Tensor]:
+    def _crop_to_volume(self, depth: np.ndarray, color: np.ndarray, cam2base: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, o3c.Tensor]:
         """Cut the images to the rectangle the working volume projects to, drop depth outside
-        the volume's depth range and at flying-pixel edges; intrinsics shifted to match.
-
-        Reads only the configuration and the volume's bounds (any thread, any order)."""
+        the volume's depth range and at flying-pixel edges; intrinsics shifted to match."""
         cam = self.camera
         cfg = self.cfg
         x0, y0, x1, y1 = 0, 0, cam.width, cam.height

@@ -206,7 +206,7 @@ def empty_grid(box: AxisBox, voxel_m: float) -> SpaceGrid:
 
 
 def carve_space(depths: Sequence[np.ndarray], cam2base: np.ndarray, camera: object, depth_scale: float,
-                box: AxisBox, cfg: SpaceConfig = SpaceConfig(), workers: int | None = None) -> SpaceGrid:
+                box: AxisBox, cfg: SpaceConfig = SpaceConfig()) -> SpaceGrid:
     """Classify the voxels of ``box`` as free, surface or unknown from depth images.
 
     Parameters
@@ -221,8 +221,6 @@ def carve_space(depths: Sequence[np.ndarray], cam2base: np.ndarray, camera: obje
     box : AxisBox
         The working volume, base frame.
     cfg : SpaceConfig
-    workers : int, optional
-        Threads classifying the views (default: two, or one on one CPU).
 
     Returns
     -------
@@ -230,8 +228,8 @@ def carve_space(depths: Sequence[np.ndarray], cam2base: np.ndarray, camera: obje
 
     Notes
     -----
-    The views are classified two at a time by default (OpenCV and numpy release the GIL);
-    the counts do not depend on the order.
+    The views are classified two at a time (OpenCV and numpy release the GIL); the counts
+    do not depend on the order.
     """
     cfg = cfg.check()
     grid = empty_grid(box, grid_voxel_m(box, cfg))
@@ -243,7 +241,7 @@ def carve_space(depths: Sequence[np.ndarray], cam2base: np.ndarray, camera: obje
     def one(k: int) -> tuple[np.ndarray, np.ndarray]:
         return _classify_view(grid, np.asarray(depths[k]), poses[k], camera, float(depth_scale), cfg)
 
-    workers = max(1, min(2 if workers is None else workers, os.cpu_count() or 1, len(poses)))
+    workers = max(1, min(2, os.cpu_count() or 1, len(poses)))
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="cadless-carve") as pool:
         for f, h in pool.map(one, range(len(poses))):
             free += f

@@ -62,17 +62,10 @@ def gap_config(cfg: Any) -> Any:
     return gc
 
 
-def start_carving(depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any, volume: Any, cfg: Any,
-                  executor: Any = None) -> Any:
-    """Carve the space grid of :func:`gap_stage` in one background thread, as soon as the frames,
-    their poses and the working volume are known (a batch run: while the TSDF is fused and the
+def start_carving(depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any, volume: Any, cfg: Any) -> Any:
+    """Carve the space grid of :func:`gap_stage` on another thread, as soon as the frames, their
+    poses and the working volume are known (a batch run: while the TSDF is fused and the
     workpiece extracted, which leave the second core idle: Open3D runs in one thread).
-
-    Parameters
-    ----------
-    executor : concurrent.futures.Executor, optional
-        Where to run it (``cadless run``: its one background thread, after the view checks);
-        by default a thread of its own.
 
     Returns
     -------
@@ -82,10 +75,9 @@ def start_carving(depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any,
     if not cfg.gaps.enabled:
         return None
     gc = gap_config(cfg).check()
-    pool = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-space")
-    job = pool.submit(carve_space, depths, cam2base, scan.camera, scan.camera.depth_scale, volume, gc.space, 1)
-    if executor is None:
-        pool.shutdown(wait=False)
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-space")
+    job = pool.submit(carve_space, depths, cam2base, scan.camera, scan.camera.depth_scale, volume, gc.space)
+    pool.shutdown(wait=False)
     return job
 
 
