@@ -115,7 +115,6 @@ class RunContext:
         self.volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
         self.gaps: Any = None  # issue 15: what the scan missed (cadless.gaps), once the workpiece is extracted
         self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
-        self.space_job: Any = None  # its space grid, carved alongside the fusion (start_carving)
         self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
 
     def finish_gaps(self) -> Any:
@@ -279,11 +278,6 @@ def run_stages(ctx: RunContext, loader: Any, out: str | os.PathLike, overwrite: 
     import_stages()
     posed = pose_stage(ctx, loader)
     decision = decide_volume(ctx, posed, early_volume)
-    from cadless.gaps.stage import start_carving  # deferred: start-up time of every command
-
-    # The gap analysis's space grid needs only the frames, poses and volume: carved on the
-    # core Open3D's fusion leaves idle (it runs in one thread, cadless.o3d_lazy).
-    ctx.space_job = start_carving(posed.depths, posed.cam2base, posed.scan, decision.area, ctx.cfg)
     with ctx.timer.stage("fusion"), _fusion_errors():
         fusion = FrameFusion(posed.scan.camera, decision, ctx.observer)
         for i in progress(range(len(posed.depths)), "fuse", len(posed.depths)):
@@ -548,8 +542,7 @@ def start_gap_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisio
     """Start the gap analysis (issue 15) on another thread; :meth:`RunContext.finish_gaps` waits
     for it. It needs only the workpiece, the model and the frames, so it runs while the
     path is planned and the other files are written (numpy and OpenCV release the GIL);
-    its ``timings_s`` entry is its own duration (the space grid was carved during the fusion,
-    :func:`cadless.gaps.stage.start_carving`)."""
+    its ``timings_s`` entry is its own duration."""
     from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
 
     from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
@@ -558,8 +551,7 @@ def start_gap_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisio
         t = time.perf_counter()
         try:
             return gap_stage(ext.result.workpiece, model, posed.depths, posed.cam2base, posed.scan, decision.area,
-                             ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ctx.gap_warnings,
-                             grid=ctx.space_job)
+                             ext.result.table, ctx.plan_job, ctx.cfg, posed.poses.frames, ctx.gap_warnings)
         finally:
             ctx.timer.timings_s["gaps"] = time.perf_counter() - t
 
@@ -714,8 +706,8 @@ def _check_odometry(plaus: Plausibility, poses: Any, scan: Scan, depths: list[np
 def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray],
                  frames: Any, cfg: RunConfig) -> None:
     """Static-pose and view-agreement checks on the camera poses the fusion will use (on the main
-    thread, before the fusion: many small numpy steps, which a background thread could not run
-    beside Open3D's calls, which hold the GIL)."""
+    thread, before the fusion: a background thread beside Open3D's calls, which hold the GIL,
+    finished them 1.3 s late)."""
     plaus.enforce(view_findings(cam2base, scan, depths, frames, cfg))
 
 

@@ -201,9 +201,9 @@ def test_cadless_plan_warns_of_holes_in_the_new_jobs_area(rounds, tmp_path, monk
 
 
 def test_the_runs_overlapped_gap_analysis_equals_the_sequential_one(rounds):
-    """`cadless run` carves the grid during the fusion and finds the frontier beside the views
-    (gaps.stage.start_carving, analyse_gaps): the same analysis as carving, observing and
-    assembling one after the other, random draws for the patches' points included."""
+    """analyse_gaps finds the frontier on another thread while the workpiece's views are found:
+    the same analysis as observing and assembling one after the other, random draws for the
+    patches' points included (the unseen patches draw before the weak ones)."""
     from cadless import o3d_adapter
     from cadless.config import load_run_config
     from cadless.gaps.analyse import analyse_gaps, assemble_gaps, point_areas_m2, surface_tolerance_m
@@ -211,7 +211,6 @@ def test_the_runs_overlapped_gap_analysis_equals_the_sequential_one(rounds):
     from cadless.gaps.observed import observe_surface
     from cadless.gaps.patches import MAX_PATCH_POINTS
     from cadless.gaps.space import carve_space
-    from cadless.gaps.stage import gap_config, start_carving
     from cadless.geometry import AxisBox
     from cadless.pipeline import _table_from_metrics
     from cadless.poses.io import read_poses
@@ -222,23 +221,18 @@ def test_the_runs_overlapped_gap_analysis_equals_the_sequential_one(rounds):
     cfg = load_run_config(run1 / "config.yaml")
     # 2 mm voxels: the back face's hole holds more elements than a patch keeps, so the unseen
     # patches draw from the generator too, before the weak ones do
-    cfg = dataclasses.replace(cfg, gaps=dataclasses.replace(
-        cfg.gaps, space=dataclasses.replace(cfg.gaps.space, voxel_size_m=0.002)))
-    gc = gap_config(cfg).check()
+    gc = dataclasses.replace(cfg.gaps, space=dataclasses.replace(
+        cfg.gaps.space, voxel_size_m=0.002, noise_m_per_m2=float(cfg.fusion.noise_m_per_m2))).check()
     frames, cam2base = read_poses(run1 / "poses.json")
     depths = [FrameLoader(scan).result()[1][i] for i in frames]
     workpiece, model = o3d_adapter.read_points(run1 / "workpiece.ply"), o3d_adapter.read_mesh(run1 / "model.ply")
     volume = AxisBox(m1["working_area"]["min_m"], m1["working_area"]["max_m"])
     table, job, cam = _table_from_metrics(m1, run1), job_area(workpiece, cfg.job.plan_job()), scan.camera
-    early = start_carving(depths, cam2base, scan, volume, cfg)
-    overlapped = analyse_gaps(workpiece, model, depths, cam2base, cam, table, volume, gc, job, rng=cfg.seed,
-                              grid=early.result())
+    overlapped = analyse_gaps(workpiece, model, depths, cam2base, cam, table, volume, gc, job, rng=cfg.seed)
     grid = carve_space(depths, cam2base, cam, cam.depth_scale, volume, gc.space)
     views = observe_surface(workpiece.points_m, workpiece.normals, point_areas_m2(workpiece, model), depths,
                             cam2base, cam, cam.depth_scale, surface_tolerance_m(grid, gc), gc.max_incidence_deg)
     sequential = assemble_gaps(grid, workpiece, views, table, gc, job, rng=cfg.seed)
-    assert np.array_equal(early.result().free_views, grid.free_views)
-    assert np.array_equal(early.result().hit_views, grid.hit_views)
     assert overlapped.to_json() == sequential.to_json()
     drawn = [p for p in sequential.patches if len(p.points_m) == MAX_PATCH_POINTS]
     assert {p.kind for p in drawn} >= {"unseen", "single_view"}  # both draw: their order matters

@@ -118,8 +118,7 @@ def point_areas_m2(workpiece: PointSet, model: Mesh | None) -> np.ndarray:
 
 def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.ndarray], cam2base: np.ndarray,
                  camera: Any, table: Any, volume: AxisBox, cfg: GapConfig = GapConfig(),
-                 job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None,
-                 grid: SpaceGrid | None = None) -> GapAnalysis:
+                 job: JobArea | None = None, groups: Sequence[int] | None = None, rng: Any = None) -> GapAnalysis:
     """What the scan missed (see the module docstring).
 
     Parameters
@@ -142,13 +141,9 @@ def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.nd
         Frames per scan, in order (a merged run); ``coverage_by_group`` is added.
     rng : numpy.random.Generator or int or None
         Chooses the points kept per patch.
-    grid : SpaceGrid, optional
-        :func:`~cadless.gaps.space.carve_space` of these depths, poses, ``volume`` and
-        ``cfg.space``, when already carved (``cadless run`` carves it during the fusion).
     """
     cfg = cfg.check()
-    if grid is None:
-        grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
+    grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
     gen, job = np.random.default_rng(rng), job or no_job_area()
     # The frontier needs the grid, not the views: found on another thread while the views are
     # (numpy and Open3D release the GIL). It draws from ``gen`` before the surface patches, as

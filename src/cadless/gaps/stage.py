@@ -14,7 +14,6 @@ import dataclasses
 import logging
 import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +23,6 @@ from cadless import o3d_adapter
 from cadless.errors import InputError
 from cadless.gaps.analyse import analyse_gaps, assemble_gaps
 from cadless.gaps.job_area import job_area
-from cadless.gaps.space import SpaceGrid, carve_space
 from cadless.gaps.store import read_gap_state
 from cadless.jsonio import read_json
 from cadless.scan.merge import frame_groups
@@ -52,38 +50,9 @@ def scan_context(scan: Any, cam2base: np.ndarray) -> dict[str, Any]:
             "last_cam2base": np.asarray(cam2base[-1]).tolist()}
 
 
-def gap_config(cfg: Any) -> Any:
-    """The run's :class:`~cadless.gaps.config.GapConfig`, with the run's own depth noise (derived
-    from the scan into ``cfg.fusion``) in its space grid."""
-    gc = cfg.gaps
-    noise = cfg.fusion.noise_m_per_m2
-    if noise is not None:  # the run's own depth noise (derived from the scan)
-        gc = dataclasses.replace(gc, space=dataclasses.replace(gc.space, noise_m_per_m2=float(noise)))
-    return gc
-
-
-def start_carving(depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any, volume: Any, cfg: Any) -> Any:
-    """Carve the space grid of :func:`gap_stage` on another thread, as soon as the frames, their
-    poses and the working volume are known (a batch run: while the TSDF is fused and the
-    workpiece extracted, which leave the second core idle: Open3D runs in one thread).
-
-    Returns
-    -------
-    concurrent.futures.Future of SpaceGrid, or None
-        None when ``gaps.enabled`` is off. Pass it to :func:`gap_stage` as ``grid``.
-    """
-    if not cfg.gaps.enabled:
-        return None
-    gc = gap_config(cfg).check()
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-space")
-    job = pool.submit(carve_space, depths, cam2base, scan.camera, scan.camera.depth_scale, volume, gc.space)
-    pool.shutdown(wait=False)
-    return job
-
-
 def gap_stage(workpiece: Any, model: Any, depths: Sequence[np.ndarray], cam2base: np.ndarray, scan: Any,
               volume: Any, table: Any, plan_job: Any, cfg: Any, frames_used: Sequence[int],
-              warnings: list[str] | None = None, grid: Any = None) -> Any:
+              warnings: list[str] | None = None) -> Any:
     """The gap analysis of a run (None when ``gaps.enabled`` is off).
 
     Parameters
@@ -101,18 +70,16 @@ def gap_stage(workpiece: Any, model: Any, depths: Sequence[np.ndarray], cam2base
         Scan frame index of each fused frame.
     warnings : list of str, optional
         Gets :func:`gap_warnings` of the result.
-    grid : SpaceGrid or Future of it, optional
-        The space grid of these frames, poses and volume, already carved or being carved
-        (:func:`start_carving`); by default it is carved here.
     """
-    if not cfg.gaps.enabled:
+    gc = cfg.gaps
+    if not gc.enabled:
         return None
-    gc = gap_config(cfg)
+    noise = cfg.fusion.noise_m_per_m2
+    if noise is not None:  # the run's own depth noise (derived from the scan)
+        gc = dataclasses.replace(gc, space=dataclasses.replace(gc.space, noise_m_per_m2=float(noise)))
     job = job_area(workpiece, plan_job)
-    if grid is not None and not isinstance(grid, SpaceGrid):
-        grid = grid.result()
     analysis = analyse_gaps(workpiece, model, depths, cam2base, scan.camera, table, volume, gc, job,
-                            fused_groups(frame_groups(scan), frames_used), rng=cfg.seed, grid=grid)
+                            fused_groups(frame_groups(scan), frames_used), rng=cfg.seed)
     if warnings is not None:
         warnings.extend(gap_warnings(analysis))
     return analysis
