@@ -706,8 +706,8 @@ def _check_odometry(plaus: Plausibility, poses: Any, scan: Scan, depths: list[np
 def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray],
                  frames: Any, cfg: RunConfig) -> None:
     """Static-pose and view-agreement checks on the camera poses the fusion will use (on the main
-    thread, before the fusion: a background thread beside Open3D's calls, which hold the GIL,
-    finished them 1.3 s late)."""
+    thread, before the fusion: on a background thread beside Open3D's calls, which appear to
+    hold the GIL, they finished 1.3 s late)."""
     plaus.enforce(view_findings(cam2base, scan, depths, frames, cfg))
 
 
