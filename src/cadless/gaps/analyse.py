@@ -146,7 +146,7 @@ def analyse_gaps(workpiece: PointSet, model: Mesh | None, depths: Sequence[np.nd
     grid = carve_space(depths, cam2base, camera, camera.depth_scale, volume, cfg.space)
     gen, job = np.random.default_rng(rng), job or no_job_area()
     # The frontier needs the grid, not the views: found on another thread while the views are
-    # (numpy and Open3D release the GIL). It draws from ``gen`` before the surface patches, as
+    # (their large numpy steps release the GIL). It draws from ``gen`` before the surface patches, as
     # in :func:`assemble_gaps`, so the result is the same.
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-frontier") as pool:
         unseen = pool.submit(unseen_patches, grid, workpiece, table, cfg, job, gen)
