@@ -177,3 +177,58 @@ def test_checking_a_250_waypoint_program_is_fast():
     cpu = time.process_time() - t0
     assert rep.report.to_json()["min_free_clearance_m"] >= 0.010
     assert cpu < 1.5, f"{cpu:.2f} s of CPU for {n} waypoints"   # target 0.5 s; CPU time (the machine is shared)
+
+
+def _riser_points(x=(-0.20, 0.20), y=(-0.46, -0.40), height=0.015, step=0.002):
+    """A strip of the workpiece ``height`` above the slab's top (a step in the part), its
+    wall at ``y[0]``, with the wall's face."""
+    gx, gy = np.meshgrid(np.arange(x[0], x[1] + 1e-9, step), np.arange(y[0], y[1] + 1e-9, step))
+    top = np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, TOP_Z + height)]
+    xs, zs = np.meshgrid(np.arange(x[0], x[1] + 1e-9, step), np.arange(TOP_Z, TOP_Z + height, step))
+    wall = np.c_[xs.ravel(), np.full(xs.size, y[0]), zs.ravel()]
+    return np.vstack([top, wall])
+
+
+def _riser_cell(**riser):
+    return cell_model(np.vstack([_slab_points(), _riser_points(**riser)]), TCP2FLANGE,
+                      table_plane=np.array([0, 0, 1.0, 0.0]), cam2flange=CAM2FLANGE)
+
+
+def test_in_a_contact_pass_only_the_pad_layer_may_touch_the_part():
+    cell = cell_model(_slab_points(), TCP2FLANGE)          # no table: the workpiece alone
+    on = _joints_at((0.0, -0.47, TOP_Z))                   # the pad on the top face
+    c, body, obj = cell.clearance(on[None], np.array([True]))
+    # The closest is the tool's body behind the pad layer (5 mm, plus the height map's
+    # resolution), over the flat top: at least the contact clearance, at most the layer.
+    assert BODIES[body[0]] == "tool" and OBJECTS[obj[0]] == "workpiece"
+    assert 0.002 <= c[0] - cell.model_error_m <= 0.005 + 1.5 * cell.maps[0].cell_m
+    # Pressed 10 mm into the part, the body is in it: a contact pass does not excuse that.
+    deep = _joints_at((0.0, -0.47, TOP_Z - 0.010))
+    assert cell.clearance(deep[None], np.array([True]))[0][0] - cell.model_error_m < 0.0
+
+
+def test_a_riser_beside_a_pass_is_refused_naming_segment_and_tool():
+    # Pass a runs 10 mm from the wall of a 15 mm step in the part (within the tool's 20 mm
+    # radius): the tool's body would run into the step; the whole tool was exempt before.
+    with pytest.raises(CollisionError) as e:
+        check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell())
+    msg = str(e.value)
+    assert "segment 0 (a)" in msg and "tool" in msg and "workpiece" in msg and "\n" not in msg
+    assert e.value.body == "tool"
+    # The same step 35 mm from the pass is clear (the tool's radius, the contact clearance,
+    # the sphere model's and the height map's resolution: 20 + 2 + 2.1 + 6.4 mm).
+    rep = check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell(y=(-0.435, -0.40)))
+    assert ((rep.waypoints.kind == CONTACT) & (rep.waypoints.segment == 0)).sum() == 21
+
+
+def test_a_pass_running_past_the_end_of_a_riser_is_trimmed_where_the_tool_meets_it():
+    # The step ends at x = -0.10; pass a runs from -0.17 to -0.01 along it, 10 mm from its
+    # wall: the tool's disc reaches the step for x < -0.10 + sqrt(20^2 - 10^2) mm = -0.0827.
+    traj = _two_passes(x_a=(-0.17, -0.01))
+    rep = check_and_repair(waypoints_of(traj), TCP2FLANGE, _riser_cell(x=(-0.20, -0.10)))
+    w = rep.waypoints
+    kept = w.positions_m[(w.kind == CONTACT) & (np.char.startswith(np.array(w.labels)[w.segment], "a"))]
+    assert len(kept) and kept[:, 0].min() > -0.0827          # nothing kept where the body meets the step
+    assert kept[:, 0].max() > -0.015 and len(kept) >= 10        # the part of the pass clear of it is kept
+    assert any("dropped" in n for n in rep.notes)
+    assert rep.report.to_json()["min_contact_clearance_m"] >= 0.002

@@ -15,7 +15,7 @@ import pytest
 from cadless.errors import ConfigError
 from cadless.geometry import make_transform, rotvec_to_matrix
 from cadless.robot.cellmodel import cell_model
-from cadless.robot.collision import CellScene, repair_trajectory
+from cadless.robot.collision import CellScene, CollisionError, repair_trajectory
 from cadless.robot.cycletime import MotionParams, cycle_time
 from cadless.robot.dryrun import DryRunConfig, dryrun_trajectory, plan_dryrun
 from cadless.robot.exporters import DRYRUN_FILE, EXPORTERS, ExportContext, export
@@ -147,12 +147,16 @@ def test_dryrun_has_no_force_mode_reduced_speeds_and_the_same_home():
 
 
 def test_dryrun_is_refused_when_the_offset_pass_meets_the_part():
-    """A pass on the top beside a 40 mm riser of the same part, 15 mm from it: in the force
-    program the tool may lie against the part; in the dry run nothing may (the 20 mm radius
-    tool meets the riser half way along the pass)."""
+    """A pass on the top beside a 40 mm riser of the same part, 15 mm from it: the 20 mm radius
+    tool meets the riser half way along the pass. The force program's own check refuses it
+    (only the pad may touch the part, tests/robot/test_collision.py); a program checked
+    without the riser (planned on a scan that did not see it) is refused by the dry run's."""
     riser = ((-0.01, 0.01), (-0.455, -0.43), TOP_Z + 0.04)
     top = _passes(top_x=(-0.06, 0.06))
-    traj = _checked(top.subset(np.flatnonzero(top.segment == 0), ("center",)), riser=riser)
+    center = top.subset(np.flatnonzero(top.segment == 0), ("center",))
+    with pytest.raises(CollisionError, match="tool"):
+        _checked(center, riser=riser)
+    traj = _checked(center)
     cell = _cell(riser=riser)
     dry = plan_dryrun(traj, cell, _program_params())
     assert dry.trajectory is None and dry.problem is not None

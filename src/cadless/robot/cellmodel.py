@@ -26,7 +26,7 @@ planning): the clearance of whole-robot configurations, metres.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,6 +59,30 @@ UR5E_CAPSULES = (
 )
 
 
+#: Thickness of the pad's contact layer (metres): what the tool's compliance and the scan
+#: leave between the planned TCP on the surface and the true one. Under force control the
+#: tool's compliant axis is pressed in by the setpoint over its spring (10 N default on the
+#: 3000 N/m of :class:`cadless.robot.execution.mjcf.MujocoConfig`: 3.3 mm, so the housing
+#: sits that much nearer the surface than planned), and the reconstructed surface under the
+#: pad is off the true one by the fused depth noise (3 sigma of the D415 at 0.5 m, 0.4 mm a
+#: view: about 1.2 mm): 4.5 mm, rounded up to 5 mm. A step or a concave corner that reaches
+#: farther up the tool than this (and the contact clearance) is a collision of the tool.
+PAD_LAYER_M = 0.005
+#: Half a cell's diagonal (in cells): how much nearer than the cells' squares the layered
+#: distance of a height map may place a surface (:func:`layered_distance`).
+HALF_DIAGONAL = 0.7072
+#: How much nearer than its points (in cells) a height map may place a surface: a point
+#: anywhere in its cell's square (half a diagonal from the centre) and the layered distance
+#: taking another half diagonal off the distance to the centres. The pad's contact layer is
+#: this much thicker in the check (2.8-8.5 mm for the 2-6 mm cells), so that a pass on a
+#: steep face or an edge is not refused for cells the tool's body lies clear of.
+PAD_MAP_CELLS = 2 * HALF_DIAGONAL
+#: Spheres of the tool's first body layer behind the pad (metres): half the coarse ones, so
+#: that the body's bottom rim, a few millimetres over the surface by design, is modelled
+#: to within (sqrt 2 - 1) of it (2.1 mm) rather than 4.1 mm.
+PAD_BODY_SPHERE_M = 0.005
+
+
 @dataclass(frozen=True)
 class ToolGeometry:
     """The tool as a cylinder along tool z behind the TCP (job ``tool:`` section).
@@ -71,17 +95,26 @@ class ToolGeometry:
         Length from the TCP back towards the flange; the rest up to the flange is a
         shaft of ``shaft_radius_m``.
     shaft_radius_m : float, metres
+    pad_m : float, metres
+        Thickness of the pad's contact layer: the slice of the cylinder from the TCP back
+        along tool z that may touch the workpiece during a contact pass
+        (:data:`PAD_LAYER_M`); the rest of the tool is held clear of the workpiece there
+        like every other body.
     """
 
     radius_m: float = 0.020
     length_m: float = 0.100
     shaft_radius_m: float = 0.015
+    pad_m: float = PAD_LAYER_M
 
     def check(self) -> ToolGeometry:
-        for name in ("radius_m", "length_m", "shaft_radius_m"):
+        for name in ("radius_m", "length_m", "shaft_radius_m", "pad_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 < v < 1.0):
                 raise InputError(f"tool {name}: expected 0 < value < 1 m, got {v}")
+        if self.pad_m >= self.length_m:
+            raise InputError(f"tool pad_m: the pad's contact layer ({self.pad_m} m) must be thinner than the "
+                             f"tool ({self.length_m} m)")
         return self
 
 
@@ -98,7 +131,13 @@ class Spheres:
     body : (S,) int
         Index into :data:`BODIES`.
     tip : (S,) bool
-        Spheres of the tool (they may touch the workpiece during a contact pass).
+        Spheres of the pad's contact layer (they may touch the workpiece during a contact
+        pass; :attr:`ToolGeometry.pad_m`).
+    pad_body : (S,) bool or None
+        Spheres of the tool behind the pad layer that are measured against the workpiece
+        during a contact pass with their own error, ``pad_body_error_m``, instead of the
+        model's largest one (they sit a pad layer over the surface by design).
+    pad_body_error_m : float, metres
     """
 
     frame: np.ndarray
@@ -106,6 +145,8 @@ class Spheres:
     radii_m: np.ndarray
     body: np.ndarray
     tip: np.ndarray
+    pad_body: np.ndarray | None = None
+    pad_body_error_m: float = 0.0
 
 
 def capsule_spheres(p0: np.ndarray, p1: np.ndarray, radius_m: float, error_m: float) -> tuple[np.ndarray, float]:
@@ -122,22 +163,39 @@ def capsule_spheres(p0: np.ndarray, p1: np.ndarray, radius_m: float, error_m: fl
     return p0 + t * (p1 - p0), radius_m
 
 
-def cylinder_spheres(radius_m: float, length_m: float, sphere_m: float) -> np.ndarray:
-    """(K, 4) centres and radii filling a cylinder along -z from z = 0 (the TCP) to -length.
+def cylinder_spheres(radius_m: float, length_m: float, sphere_m: float, start_m: float = 0.0) -> np.ndarray:
+    """(K, 4) centres and radii filling a cylinder along -z from z = -start (0: the TCP) to -length.
 
     Rings of spheres of radius ``sphere_m`` on the circle of radius ``radius - sphere_m``
     and one sphere on the axis, spaced ``sphere_m`` apart along the axis; the union lies
     within about ``0.41 sphere_m`` of the cylinder at its rims, ``0.14 sphere_m`` elsewhere.
     """
-    rho = min(sphere_m, radius_m, length_m / 2)
+    span = length_m - start_m
+    rho = min(sphere_m, radius_m, span / 2)
     ring = radius_m - rho
     n_ring = max(1, int(math.ceil(2 * math.pi * ring / rho))) if ring > 1e-6 else 0
-    zs = -np.linspace(rho, length_m - rho, max(2, int(math.ceil((length_m - 2 * rho) / rho)) + 1))
+    zs = -start_m - np.linspace(rho, span - rho, max(2, int(math.ceil((span - 2 * rho) / rho)) + 1))
     ang = np.arange(n_ring) * 2 * math.pi / max(n_ring, 1)
     rows = []
     for z in zs:
         rows.append((0.0, 0.0, z, rho))
         rows += [(ring * math.cos(a), ring * math.sin(a), z, rho) for a in ang]
+    return np.array(rows)
+
+
+def disc_spheres(radius_m: float, sphere_m: float, z_m: float) -> np.ndarray:
+    """(K, 4) centres and radii of one layer of spheres of radius ``sphere_m`` at height
+    ``z_m`` filling a disc of ``radius_m`` about the z axis: rings ``2 sphere_m`` apart
+    from ``radius - sphere_m`` inwards, and one sphere on the axis (the layer's union
+    reaches the disc's rim and lies within ``(sqrt 2 - 1) sphere_m`` of a cylinder of
+    height ``2 sphere_m`` at its rims)."""
+    rho = min(sphere_m, radius_m)
+    rows = [(0.0, 0.0, z_m, rho)]
+    ring = radius_m - rho
+    while ring > 1e-6:
+        n = max(3, int(math.ceil(2 * math.pi * ring / rho)))
+        rows += [(ring * math.cos(a), ring * math.sin(a), z_m, rho) for a in np.arange(n) * 2 * math.pi / n]
+        ring -= 2 * rho
     return np.array(rows)
 
 
@@ -166,11 +224,19 @@ def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), c
     for frame, body, p0, p1, r in UR5E_CAPSULES:
         c, rad = capsule_spheres(np.array(p0), np.array(p1), r, error_m)
         rows += [(frame, *x, rad, BODIES.index(body), False) for x in c]
-    # The tool: a cylinder behind the TCP, then a shaft to the flange (flange frame).
-    sphere = min(0.010, tool.radius_m)
-    cyl = cylinder_spheres(tool.radius_m, tool.length_m, sphere)
-    pts = cyl[:, :3] @ t[:3, :3].T + t[:3, 3]
-    rows += [(6, *p, r, TOOL_BODY, True) for p, r in zip(pts, cyl[:, 3])]
+    # The tool: a cylinder behind the TCP, then a shaft to the flange (flange frame). Only
+    # the pad's contact layer (the first pad_m) may touch the workpiece in a contact pass:
+    # one layer of spheres reaching from the TCP past it (tip; checked against the rest of
+    # the scene), then the body from pad_m back, its first layer of finer spheres.
+    sphere = min(0.010, tool.radius_m, tool.length_m / 2)
+    fine = min(PAD_BODY_SPHERE_M, sphere, (tool.length_m - tool.pad_m) / 2)
+    parts = [(disc_spheres(tool.radius_m, sphere, -sphere), True),
+             (disc_spheres(tool.radius_m, fine, -tool.pad_m - fine), False)]
+    if tool.length_m - tool.pad_m - fine > 2 * sphere:
+        parts.append((cylinder_spheres(tool.radius_m, tool.length_m, sphere, tool.pad_m + fine), False))
+    for cyl, tip in parts:
+        pts = cyl[:, :3] @ t[:3, :3].T + t[:3, 3]
+        rows += [(6, *p, r, TOOL_BODY, tip) for p, r in zip(pts, cyl[:, 3])]
     back = t[:3, 3] - tool.length_m * t[:3, 2]
     if np.linalg.norm(back) > tool.shaft_radius_m:
         c, rad = capsule_spheres(np.zeros(3), back, tool.shaft_radius_m, error_m)
@@ -179,8 +245,11 @@ def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), c
         c_fl, cam_r = camera_housing_spheres(cam2flange)
         rows += [(6, *p, cam_r, BODIES.index("camera"), False) for p in c_fl]
     a = np.array([r[:5] for r in rows])
-    sph = Spheres(a[:, 0].astype(int), a[:, 1:4], a[:, 4], np.array([r[5] for r in rows]),
-                  np.array([r[6] for r in rows], dtype=bool))
+    body = np.array([r[5] for r in rows])
+    tip = np.array([r[6] for r in rows], dtype=bool)
+    # The tool body's bottom rim, behind the pad: (sqrt 2 - 1) of its fine spheres.
+    sph = Spheres(a[:, 0].astype(int), a[:, 1:4], a[:, 4], body, tip, (body == TOOL_BODY) & ~tip,
+                  max(error_m, (math.sqrt(2) - 1) * fine))
     # Rims of the tool cylinder: sqrt(2) rho - rho; the camera's corners: its half height.
     return sph, max(error_m, (math.sqrt(2) - 1) * sphere, 0.5 * CAMERA_HALF_SIZE_M[2])
 
@@ -289,8 +358,12 @@ class CellModel:
         ----------
         joints_rad : (N, 6) float, radians
         tool_may_touch_part : (N,) bool, optional
-            Configurations in a contact pass: the tool's spheres are not measured against
-            the workpiece there (only the tool may touch the part; links and camera may not).
+            Configurations in a contact pass: the spheres of the pad's contact layer
+            (``Spheres.tip``) are not measured against the workpiece there (only the pad
+            may touch the part); the rest of the tool is, with its own modelling error
+            (``Spheres.pad_body_error_m``) in place of ``model_error_m`` (the value is
+            shifted by their difference, so that the caller's subtraction of
+            ``model_error_m`` leaves that error); links and camera as always.
 
         Returns
         -------
@@ -309,13 +382,20 @@ class CellModel:
         flat = c.reshape(-1, 3)
         reach = self.cutoff_m + float(r.max())
         touch = np.zeros((n, s), bool)
+        body_near = np.zeros((n, s), bool)
         if tool_may_touch_part is not None:
-            touch = np.asarray(tool_may_touch_part, bool)[:, None] & self.spheres.tip[None, :]
+            contact = np.asarray(tool_may_touch_part, bool)[:, None]
+            touch = contact & self.spheres.tip[None, :]
+            if self.spheres.pad_body is not None:
+                body_near = contact & self.spheres.pad_body[None, :]
         for k in (PART, OTHER):
             rows = np.flatnonzero(~touch.ravel()) if k == PART else np.arange(n * s)
             d = np.full(n * s, reach)
             d[rows] = _heightmap_distance(self.maps[k], self.layers[k], flat[rows], reach)
             per_obj[k] = d.reshape(n, s) - r
+        # The tool's body behind the pad layer, against the workpiece in a contact pass: its
+        # own modelling error rather than the model's largest (the caller subtracts that).
+        per_obj[PART][body_near] += self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
         if self.table_plane is not None:
             per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
             per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
@@ -354,7 +434,7 @@ def layered_distance(hm: HeightMap, cutoff_m: float) -> np.ndarray:
             out[k] = cutoff_m
             continue
         d = cv2.distanceTransform((~solid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * hm.cell_m
-        out[k] = np.minimum(np.maximum(d - 0.7072 * hm.cell_m, 0.0), cutoff_m)
+        out[k] = np.minimum(np.maximum(d - HALF_DIAGONAL * hm.cell_m, 0.0), cutoff_m)
     return out
 
 
@@ -464,7 +544,11 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
             dist, _ = KDTree(wp).query(sp, distance_upper_bound=0.005)
             other_pts = sp[~np.isfinite(dist)]
     other = heightmap_from_points(other_pts, cell, lo, shape, -np.inf)
-    spheres, err = robot_spheres(tcp2flange, tool, cam2flange)
+    # The pad's contact layer as the check sees it: thicker by what the height map may put
+    # in front of the surface (PAD_MAP_CELLS), or a pass on a side face or an edge would
+    # meet the part's cells with the body of a tool lying clear of its points.
+    pad = tool.check().pad_m + PAD_MAP_CELLS * cell
+    spheres, err = robot_spheres(tcp2flange, replace(tool, pad_m=min(pad, 0.5 * tool.length_m)), cam2flange)
     boxes = np.zeros((0, 2, 3)) if keepout_boxes_m is None else np.asarray(keepout_boxes_m, float).reshape(-1, 2, 3)
     reach = cutoff_m + float(spheres.radii_m.max())
     layers = (layered_distance(part, reach), layered_distance(other, reach))

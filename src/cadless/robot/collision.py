@@ -4,8 +4,9 @@ A program's moves, as the URScript executes them (:mod:`cadless.robot.urscript`)
 
 * ``contact``: between two contact waypoints (``movep`` under force control), and the
   touch-stop down to the first and the retract from the last one (along tool z). The
-  tool may touch the workpiece here; links, camera, and the tool against the table or
-  anything else may not (clearance at least ``contact_clearance_m``).
+  pad's contact layer (:attr:`cadless.robot.cellmodel.ToolGeometry.pad_m`) may touch the
+  workpiece here; the rest of the tool, the links and the camera may not, nor the pad the
+  table or anything else (clearance at least ``contact_clearance_m``).
 * ``free``: approach, retract and travel (``movel``, Cartesian: positions linear,
   orientation slerped) and the moves from and to the safe home (``movej``: joints
   linear). Nothing may come closer than ``min_clearance_m`` to the scene.
@@ -472,6 +473,8 @@ class Waypoints:
 def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
     n = len(w.positions_m)
     body, obj = BODIES[int(report.body[move])], OBJECTS[int(report.obj[move])]
+    if report.contact_move[move] and body == "tool" and obj == "workpiece":
+        body = "tool (behind the pad's contact layer)"   # only the pad may touch the part
     if move == 0:
         where = "the move from home to the first pass"
     elif move >= n:
