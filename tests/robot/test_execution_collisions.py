@@ -245,3 +245,24 @@ def test_a_keep_out_box_is_collision_geometry():
     q = UR5E.inverse(tcp2base @ np.linalg.inv(traj.tcp2flange), np.array(HOME_JOINTS_RAD))[0]
     found = mon.contacts(q, tool_may_touch_part=True)
     assert ("tool", "keep-out box 0") in found and ("tool", "table") not in found
+
+
+def test_in_a_contact_phase_only_the_pad_layer_may_touch_the_workpiece():
+    """The pad on the plate in a contact phase is no collision; the tool pressed 15 mm into it
+    (deeper than the pad's contact layer: the tool's body in the part) is one, tool against
+    workpiece, by about the depth past the layer."""
+    from cadless.robot.cellmodel import contact_layer_m
+
+    traj, _ = _two_passes()
+    scene = _scene(traj.tcp2flange, block=False)
+    mon = CollisionMonitor(scene, traj.tcp2flange)
+    layer = contact_layer_m(scene.tool, scene.part.cell_m)
+    assert 0.005 < layer < 0.015
+    for into, hit in ((0.0, False), (0.002, False), (0.015, True)):
+        tcp2base = np.eye(4)
+        tcp2base[:3, :3], tcp2base[:3, 3] = np.diag([1.0, -1.0, -1.0]), [-0.05, -0.47, PLATE_Z - into]
+        q = UR5E.inverse(tcp2base @ np.linalg.inv(traj.tcp2flange), np.array(HOME_JOINTS_RAD))[0]
+        found = mon.contacts(q, tool_may_touch_part=True)
+        assert (("tool", "workpiece") in found) == hit, (into, found)
+        if hit:
+            assert found[("tool", "workpiece")][0] == pytest.approx(into - layer, abs=1e-3)

@@ -199,6 +199,13 @@ def disc_spheres(radius_m: float, sphere_m: float, z_m: float) -> np.ndarray:
     return np.array(rows)
 
 
+def contact_layer_m(tool: ToolGeometry, cell_m: float) -> float:
+    """Thickness (metres) of the pad's contact layer as a check against a height map of
+    ``cell_m`` cells sees it: ``tool.pad_m`` plus :data:`PAD_MAP_CELLS` cells (at most half
+    the tool's length)."""
+    return min(tool.check().pad_m + PAD_MAP_CELLS * float(cell_m), 0.5 * tool.length_m)
+
+
 def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), cam2flange: np.ndarray | None = None,
                   error_m: float = 0.002) -> tuple[Spheres, float]:
     """The sphere model of the UR5e with its tool and camera, and the model's error bound.
@@ -547,8 +554,7 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
     # The pad's contact layer as the check sees it: thicker by what the height map may put
     # in front of the surface (PAD_MAP_CELLS), or a pass on a side face or an edge would
     # meet the part's cells with the body of a tool lying clear of its points.
-    pad = tool.check().pad_m + PAD_MAP_CELLS * cell
-    spheres, err = robot_spheres(tcp2flange, replace(tool, pad_m=min(pad, 0.5 * tool.length_m)), cam2flange)
+    spheres, err = robot_spheres(tcp2flange, replace(tool, pad_m=contact_layer_m(tool, cell)), cam2flange)
     boxes = np.zeros((0, 2, 3)) if keepout_boxes_m is None else np.asarray(keepout_boxes_m, float).reshape(-1, 2, 3)
     reach = cutoff_m + float(spheres.radii_m.max())
     layers = (layered_distance(part, reach), layered_distance(other, reach))

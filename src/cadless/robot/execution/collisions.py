@@ -10,8 +10,9 @@ arm's reach), and at every change of phase, so that an obstacle thinner than
 margins are 0).
 
 What is allowed: during a contact phase (from leaving the last approach waypoint down to
-the surface, through the pass, to the first retract waypoint) the tool cylinder may touch
-the workpiece. Everything else is a collision: a link, the shaft or the camera against
+the surface, through the pass, to the first retract waypoint) the pad's contact layer (the
+first :func:`cadless.robot.cellmodel.contact_layer_m` of the tool cylinder) may touch the
+workpiece; the rest of the tool may not. Everything else is a collision: a link, the shaft or the camera against
 anything, the tool against the table or the rest of the scene, and the tool against the
 workpiece during free motion (approach, travel, retract, home). The physics model's
 tip touching the true workpiece during free motion is reported too (``tool tip`` against
@@ -148,7 +149,7 @@ class CollisionMonitor:
         self.data = mujoco.MjData(self.model)
         self.scene = scene
         self.step_rad = step_m / lever_m
-        self._tool = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "tool|cylinder")
+        self._tool = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "tool|pad")   # may touch the part
         names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(self.model.ngeom)]
         self._robot = np.array(["|" in n for n in names])
         self._label = [n.split("|")[0] for n in names]

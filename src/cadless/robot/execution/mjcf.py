@@ -13,7 +13,7 @@ penetrate the scene. Contact filtering is by bit masks (MuJoCo collides two geom
 ``contype1 & conaffinity2`` or ``contype2 & conaffinity1``): the robot's geoms have
 ``conaffinity 0`` (no robot-robot pairs), the scene's ``contype 0`` (no scene-scene pairs);
 the workpiece answers to :data:`PART_BIT`, everything else to :data:`SCENE_BIT`, so that
-clearing the tool's :data:`PART_BIT` lets it touch the workpiece during a contact pass.
+clearing the pad's :data:`PART_BIT` lets the pad's contact layer (geom ``tool|pad``) touch the workpiece during a contact pass.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 
 from cadless.errors import InputError
 from cadless.geometry import matrix_to_rotvec, rotvec_to_matrix
-from cadless.robot.cellmodel import UR5E_CAPSULES
+from cadless.robot.cellmodel import UR5E_CAPSULES, contact_layer_m
 from cadless.robot.mount import CAMERA_HALF_SIZE_M
 from cadless.robot.execution.heightfield import HeightField
 from cadless.robot.frames import HOME_JOINTS_RAD
@@ -285,11 +285,11 @@ def _links_of_collision_model(robot: DHRobot) -> Callable[[int, str], list[str]]
 TOOL_PRISM_SIDES = 24
 
 
-def tool_prism(radius_m: float, length_m: float, sides: int = TOOL_PRISM_SIDES) -> np.ndarray:
+def tool_prism(radius_m: float, length_m: float, sides: int = TOOL_PRISM_SIDES, start_m: float = 0.0) -> np.ndarray:
     """(2 * sides, 3) vertices (TCP frame, metres) of a prism around the tool cylinder:
     the polygon circumscribes the circle (no point of the cylinder lies outside it; the
     prism sticks out by at most ``radius (1 / cos(pi / sides) - 1)``, 0.17 mm at 20 mm),
-    from the TCP (z = 0) back to ``z = -length``.
+    from ``z = -start`` (0: the TCP) back to ``z = -length``.
 
     A mesh, not MuJoCo's cylinder: its plane contact reported 25 mm for a pad 10 mm into
     the table when the tool axis is exactly normal to it (MuJoCo 4.0.1).
@@ -297,16 +297,18 @@ def tool_prism(radius_m: float, length_m: float, sides: int = TOOL_PRISM_SIDES) 
     ang = (np.arange(sides) + 0.5) * 2 * math.pi / sides
     r = radius_m / math.cos(math.pi / sides)
     ring = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
-    return np.vstack([np.column_stack([ring, np.zeros(sides)]), np.column_stack([ring, np.full(sides, -length_m)])])
+    return np.vstack([np.column_stack([ring, np.full(sides, -start_m)]),
+                      np.column_stack([ring, np.full(sides, -length_m)])])
 
 
 def _tool_and_camera(indent: str, tcp2flange: np.ndarray, scene: ExecutionScene) -> list[str]:
     """The flange's content in the collision model: tool prism behind the TCP, shaft, camera box."""
     tool = scene.tool
     t_rot, t_pos = tcp2flange[:3, :3], tcp2flange[:3, 3]
+    place = f'pos="{vec(t_pos)}" quat="{quat(t_rot)}"'
     out = [f'{indent}<inertial pos="0 0 0" mass="0.1" diaginertia="1e-4 1e-4 1e-4"/>',
-           indent + _robot_geom("cylinder", "tool", f'type="mesh" mesh="tool" pos="{vec(t_pos)}" '
-                                f'quat="{quat(t_rot)}"')]
+           indent + _robot_geom("pad", "tool", f'type="mesh" mesh="tool_pad" {place}'),
+           indent + _robot_geom("cylinder", "tool", f'type="mesh" mesh="tool" {place}')]
     back = t_pos - tool.length_m * t_rot[:, 2]
     if np.linalg.norm(back) > tool.shaft_radius_m:
         out.append(indent + _robot_geom("shaft", "tool_shaft",
@@ -355,7 +357,11 @@ def collision_mjcf(scene: ExecutionScene, tcp2flange: np.ndarray, robot: DHRobot
     ``keep-out box <k>``. Heights are loaded by :func:`load_scene_heights`.
     """
     assets, geoms = _scene_geoms(scene)
-    assets.append(f'<mesh name="tool" vertex="{vec(tool_prism(scene.tool.radius_m, scene.tool.length_m).ravel())}"/>')
+    # The pad's contact layer (it may touch the workpiece in a contact pass) and the tool's body.
+    r, length = scene.tool.radius_m, scene.tool.length_m
+    pad = contact_layer_m(scene.tool, scene.part.cell_m if scene.part is not None else 0.0)
+    assets.append(f'<mesh name="tool_pad" vertex="{vec(tool_prism(r, pad).ravel())}"/>')
+    assets.append(f'<mesh name="tool" vertex="{vec(tool_prism(r, length, start_m=pad).ravel())}"/>')
     lines = ['<mujoco model="cadless_ur5e_collision">', '  <compiler angle="radian"/>',
              '  <option><flag gravity="disable"/></option>']
     lines += ['  <asset>'] + [f'    {a}' for a in assets] + ['  </asset>']
