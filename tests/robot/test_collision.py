@@ -232,3 +232,26 @@ def test_a_pass_running_past_the_end_of_a_riser_is_trimmed_where_the_tool_meets_
     assert kept[:, 0].max() > -0.015 and len(kept) >= 10        # the part of the pass clear of it is kept
     assert any("dropped" in n for n in rep.notes)
     assert rep.report.to_json()["min_contact_clearance_m"] >= 0.002
+
+
+def test_a_side_face_lower_than_the_wrist_is_refused_saying_no_turn_clears_it():
+    # A pass across the slab's front face (y = -0.40 m, 40 mm tall) at 20 mm above the table,
+    # the tool horizontal into it: wrist 3 is coaxial with the tool, 45 mm in radius, so it
+    # is 25 mm in the table whatever the turn about the tool axis (nothing to repair).
+    into = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])   # tool z = base -y
+    xs = np.arange(-0.03, 0.03 + 1e-9, 0.002)
+    rows = [((xs[0], -0.38, 0.02), APPROACH, 0.0)] + [((x, -0.40, 0.02), CONTACT, 10.0) for x in xs] \
+        + [((xs[-1], -0.38, 0.02), RETRACT, 0.0)]
+    n = len(rows)
+    traj = Trajectory(np.array([r[0] for r in rows]), np.repeat(into[None], n, 0), np.full(n, 0.02),
+                      [r[2] for r in rows], [r[1] for r in rows], np.zeros(n, int), TCP2FLANGE, 0.5, np.zeros(3),
+                      ("face front",))
+    with pytest.raises(CollisionError) as e:
+        check_and_repair(waypoints_of(traj), TCP2FLANGE, _cell())
+    msg = str(e.value)
+    assert "segment 0 (face front)" in msg and "refused" in msg and "\n" not in msg
+    assert "no turn of the tool about its axis" in msg and "the TCP is 20 mm above the table" in msg
+    # At best the wrist stays about 20 - 45 mm (less the model's error) from the table.
+    import re
+    best = float(re.search(r"stays within (-?[\d.]+) mm of the table", msg).group(1))
+    assert -35.0 < best < -20.0 and re.search(r"the wrist_[23] stays", msg)

@@ -948,10 +948,48 @@ def _kept_length_m(positions_m: np.ndarray, contact: np.ndarray, keep: np.ndarra
     return best
 
 
+#: Turns of the tool about its own axis tried when explaining a refused pass
+#: (:func:`no_turn_clears`): every 15 deg, as :mod:`cadless.robot.configuration`.
+EXPLAIN_TURNS_DEG = tuple(range(0, 360, 15))
+
+
+def no_turn_clears(cell: CellModel, position_m: np.ndarray, rotation: np.ndarray, tcp2flange: np.ndarray,
+                   cfg: CollisionConfig) -> str:
+    """One clause saying why a contact pose cannot be cleared by turning the tool, or ``""``.
+
+    Every turn of :data:`EXPLAIN_TURNS_DEG` about tool z and every inverse-kinematics
+    branch of the pose is measured (a round pad works the same at any turn; the wrist and
+    the camera move). When none keeps the robot ``cfg.contact_clearance_m`` clear, the
+    clause names the body that stays closest in the best of them, how far, at which turn,
+    and the TCP's height above the table (a side face lower than the wrist's housing is
+    round the tool axis: wrist 3 is coaxial with it, whatever the turn).
+    """
+    best = (-math.inf, 0.0, 0, 0)
+    for deg in EXPLAIN_TURNS_DEG:
+        r = rotation @ rz(math.radians(deg))
+        f2b = flange2base_from_tcp(tcp2base_matrices(position_m[None], r[None]), tcp2flange)[0]
+        sols = cell.robot.inverse(f2b, np.asarray(HOME_JOINTS_RAD, float))
+        if not len(sols):
+            continue
+        c, b, o = cell.clearance(np.asarray(sols), np.ones(len(sols), bool))
+        k = int(np.argmax(c))
+        if c[k] - cell.model_error_m > best[0]:
+            best = (float(c[k]) - cell.model_error_m, float(deg), int(b[k]), int(o[k]))
+    if best[0] >= cfg.contact_clearance_m or not math.isfinite(best[0]):
+        return ""
+    height = ""
+    if cell.table_plane is not None:
+        height = f"; the TCP is {1e3 * float(position_m @ cell.table_plane[:3] + cell.table_plane[3]):.0f} mm above the table"
+    return (f"no turn of the tool about its axis (every 15 deg, each arm configuration) clears it: at best "
+            f"({best[1]:.0f} deg) the {BODIES[best[2]]} stays within {1e3 * best[0]:.1f} mm of the "
+            f"{OBJECTS[best[3]]}{height}")
+
+
 def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
-                   in_contact: list[int], notes: list[str]) -> Waypoints:
+                   in_contact: list[int], notes: list[str], explain=None) -> Waypoints:
     """``base`` without the contact waypoints of the failing contact moves (their passes
-    split); a pass left with nothing is left out if its area keeps another, else refused."""
+    split); a pass left with nothing is left out if its area keeps another, else refused
+    (``explain(move)``: a clause on why, :func:`no_turn_clears`)."""
     keep = np.ones(len(base.positions_m), bool)
     for i in in_contact:
         k = i if built.kind[i] == CONTACT else i - 1    # the contact end of the move
@@ -962,8 +1000,9 @@ def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, repor
             first = next(i for i in in_contact if built.segment[i] == seg)
             why = _describe(built, report, first)
             if not _area_keeps_a_pass(base, keep, int(seg)):
-                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)",
-                                     _body_at(report, first))
+                more = explain(first) if explain is not None else ""
+                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)"
+                                     + (f"; {more}" if more else ""), _body_at(report, first))
             notes.append(f"{why}: the pass is left out (the area's other passes are clear)")
     out, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
     notes += more
@@ -1060,7 +1099,8 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
             levels = {}
             continue
         if in_contact:   # the pieces keep their pass's turn (their labels extend its label)
-            base = _trim_contacts(base, built, base_of, report, in_contact, notes)
+            base = _trim_contacts(base, built, base_of, report, in_contact, notes,
+                                  lambda i: _explain(cell, built, report, i, tcp2flange, cfg))
             levels = {}
             continue
         flips = sorted({_segment_after(int(i), base, base_of, gap_of) for i in bad if report.flip[i]} - entered)
@@ -1079,6 +1119,17 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     worst = int(bad[np.argmin(report.clearance_m[bad])])
     raise CollisionError(f"collision check: {_describe(built, report, worst)}, still after {max_rounds} rounds of "
                          "repair (turning the tool, trimming passes, lifting travel)", _body_at(report, worst))
+
+
+def _explain(cell: CellModel, w: Waypoints, report: MoveReport, move: int, tcp2flange: np.ndarray,
+             cfg: CollisionConfig) -> str:
+    """:func:`no_turn_clears` at the contact waypoint of a failing contact move ``move``
+    (a robot body, not the tool on the part: a turn does not move the round tool)."""
+    if BODIES[int(report.body[move])] == "tool" and OBJECTS[int(report.obj[move])] == "workpiece":
+        return ""
+    k = move if w.kind[min(move, len(w.kind) - 1)] == CONTACT else move - 1
+    k = min(max(k, 0), len(w.positions_m) - 1)
+    return no_turn_clears(cell, w.positions_m[k], w.rotations[k], tcp2flange, cfg)
 
 
 @dataclass(frozen=True, eq=False)
