@@ -641,7 +641,8 @@ def _job_limits(out: Path) -> tuple[float | None, Any, Any]:
     except (InputError, OSError):
         return None, None, None
     boxes = np.array([[b.min_m, b.max_m] for b in job.keep_out]).reshape(-1, 2, 3) if job.keep_out else None
-    return float(plan.limits.max_force_n), ToolGeometry(plan.tool.radius_m, plan.tool.length_m), boxes
+    tool = ToolGeometry(plan.tool.radius_m, plan.tool.length_m, pad_m=plan.tool.pad_m)
+    return float(plan.limits.max_force_n), tool, boxes
 
 
 def _accuracy_line(acc: dict[str, Any]) -> str:

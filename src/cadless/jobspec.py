@@ -233,6 +233,9 @@ class ToolSpec:
         Radius of the tool's cylinder along tool z behind the TCP (collision check).
     length_m : float, metres
         Its length from the TCP towards the flange.
+    pad_m : float, metres
+        Thickness of the pad's contact layer at the TCP: the only part of the tool that may
+        touch the workpiece during a contact pass (collision check).
     """
 
     tcp2flange: np.ndarray = field(default_factory=lambda: make_transform(None, (0.0, 0.0, 0.100)))
@@ -240,6 +243,7 @@ class ToolSpec:
     cog_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.050]))
     radius_m: float = 0.020
     length_m: float = 0.100
+    pad_m: float = 0.005
 
 
 @dataclass(frozen=True)

@@ -845,7 +845,7 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         check_trajectory(traj, plan_job.limits)
         traj, config_notes = resolve_configurations(traj)  # no arm flip inside a pass (issue 14)
         check_reachable_path(traj, as_executed=True)  # as the controller follows it (issue 14)
-        tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
+        tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m, pad_m=plan_job.tool.pad_m)
         traj, motion = repair_trajectory(traj, workpiece.points_m, scene, tool)  # issue 14: collision-checked motion
         check_trajectory(traj, plan_job.limits)
         check_reachable_path(traj, as_executed=True)
@@ -916,7 +916,7 @@ def with_dryrun(planning: Planning, workpiece: Any, scene: Any, plan_job: Any, c
     if not cfg.dryrun:
         return dataclasses.replace(planning, info={**planning.info, "dryrun": None})
     t0 = time.perf_counter()
-    tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m)
+    tool = ToolGeometry(plan_job.tool.radius_m, plan_job.tool.length_m, pad_m=plan_job.tool.pad_m)
     dry = dryrun_in_scene(planning.trajectory, workpiece.points_m, scene, tool,
                           program_params(URScriptConfig(), plan_job.limits), plan_job.limits, cfg,
                           program_joints_rad=planning.joints_rad)

@@ -100,3 +100,15 @@ def test_bad_keep_out_names_the_field(cell, field):
     from cadless.errors import ConfigError
     with pytest.raises(ConfigError, match=field):
         job_from_dict({"cell": cell})
+
+
+def test_the_pad_layer_is_read_from_the_tool_section():
+    from cadless.errors import ConfigError
+    from cadless.toolpath.job import parse_tool
+
+    assert parse_tool({}).pad_m == pytest.approx(0.005)
+    assert parse_tool({"pad_mm": 8}).pad_m == pytest.approx(0.008)
+    with pytest.raises(ConfigError, match="tool.pad_mm"):
+        parse_tool({"pad_mm": 100})            # as thick as the default tool is long
+    with pytest.raises(ConfigError, match="tool.pad_mm"):
+        parse_tool({"pad_mm": 0})

@@ -1178,7 +1178,7 @@ def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: C
         Table, fused scene, camera and keep-out boxes; without it the scene is the
         workpiece alone (no table).
     tool : ToolGeometry
-        The tool's cylinder (job ``tool: radius_mm, length_mm``).
+        The tool's cylinder and pad layer (job ``tool: radius_mm, length_mm, pad_mm``).
     cfg : CollisionConfig
 
     Returns

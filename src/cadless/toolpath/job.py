@@ -46,7 +46,7 @@ __all__ = ["AreaJob", "AreaSpec", "PathSpec", "PlanJob", "ProcessSpec", "ToolSpe
 PATH_KEYS = ("pattern", "stepover_mm", "point_spacing_mm", "angle_deg", "margin_mm", "max_waypoints",
              "approach_mm", "layout", "order", "lead_mm", "min_segment_mm", "join_mm")
 PROCESS_KEYS = ("speed_mm_s", "force_n", "approach_speed_mm_s", "retract_speed_mm_s", "travel_speed_mm_s")
-TOOL_KEYS = ("tcp_mm", "tcp_rotvec_deg", "payload_kg", "cog_mm", "radius_mm", "length_mm")
+TOOL_KEYS = ("tcp_mm", "tcp_rotvec_deg", "payload_kg", "cog_mm", "radius_mm", "length_mm", "pad_mm")
 
 #: Smallest stepover, mm: the zigzag planner rasterises the area in 0.5 mm cells
 #: (``planners.GRID_M``); closer lines would fall into the same raster column.
@@ -148,7 +148,9 @@ def parse_tool(d: JobValue, where: str = "tool") -> ToolSpec:
     ``payload_kg`` (default 0.5, at most the UR5e's 5 kg), ``cog_mm`` (default [0, 0, 50],
     at most 500 mm from the flange), ``radius_mm`` and ``length_mm`` (the tool's cylinder
     along tool z behind the TCP for the collision check; default 20 and 100 mm, the length at
-    most the TCP's distance from the flange).
+    most the TCP's distance from the flange), ``pad_mm`` (the pad's contact layer, the only
+    part of the tool that may touch the part in a contact pass; default 5 mm, less than
+    the length).
     """
     d = read_mapping(d, where)
     check_keys(d, TOOL_KEYS, where)
@@ -174,8 +176,11 @@ def parse_tool(d: JobValue, where: str = "tool") -> ToolSpec:
     if tool_length > length + 1e-6:
         raise ConfigError(f"{where}.length_mm: a tool {tool_length:g} mm long reaches behind the flange (the TCP "
                           f"is {length:g} mm from it)")
+    pad = read_number(d, "pad_mm", where, 5.0, hi=tool_length)
+    if pad >= tool_length:
+        raise ConfigError(f"{where}.pad_mm: a pad {pad:g} mm thick must be thinner than the tool ({tool_length:g} mm)")
     return ToolSpec(make_transform(rotvec_to_matrix(rv * DEG), tcp * MM), payload, cog * MM, radius * MM,
-                    tool_length * MM)
+                    tool_length * MM, pad * MM)
 
 
 def check_waypoint_budget(extent_u_m: float, extent_v_m: float, spec: PathSpec, where: str,

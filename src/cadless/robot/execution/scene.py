@@ -101,7 +101,8 @@ class ExecutionScene:
         """A summary for ``metrics.json`` (cells, sizes, what is present)."""
         out: dict = {"table": self.table_plane is not None, "keepout_boxes": len(self.keepout_boxes_m),
                      "camera": self.cam2flange is not None,
-                     "tool": {"radius_m": self.tool.radius_m, "length_m": self.tool.length_m}}
+                     "tool": {"radius_m": self.tool.radius_m, "length_m": self.tool.length_m,
+                              "pad_m": self.tool.pad_m}}
         for name, g in (("workpiece", self.part), ("other", self.other)):
             out[name] = None if g is None else {"cell_m": round(g.cell_m, 5), "cells": list(g.heights.shape),
                                                 "top_m": round(float(g.heights.max()), 5)}
