@@ -215,9 +215,9 @@ def test_a_riser_beside_a_pass_is_refused_naming_segment_and_tool():
     msg = str(e.value)
     assert "segment 0 (a)" in msg and "tool" in msg and "workpiece" in msg and "\n" not in msg
     assert e.value.body == "tool"
-    # The same step 35 mm from the pass is clear (the tool's radius, the contact clearance,
-    # the sphere model's and the height map's resolution: 20 + 2 + 2.1 + 6.4 mm).
-    rep = check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell(y=(-0.435, -0.40)))
+    # The same step 26 mm from the pass is clear (the tool's radius, the contact clearance and
+    # the sphere model's error at the body's rim: 20 + 2 + 2.1 mm).
+    rep = check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell(y=(-0.444, -0.40)))
     assert ((rep.waypoints.kind == CONTACT) & (rep.waypoints.segment == 0)).sum() == 21
 
 

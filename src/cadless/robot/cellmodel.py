@@ -26,7 +26,7 @@ planning): the clearance of whole-robot configurations, metres.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,12 +71,17 @@ PAD_LAYER_M = 0.005
 #: Half a cell's diagonal (in cells): how much nearer than the cells' squares the layered
 #: distance of a height map may place a surface (:func:`layered_distance`).
 HALF_DIAGONAL = 0.7072
-#: How much nearer than its points (in cells) a height map may place a surface: a point
-#: anywhere in its cell's square (half a diagonal from the centre) and the layered distance
-#: taking another half diagonal off the distance to the centres. The pad's contact layer is
-#: this much thicker in the check (2.8-8.5 mm for the 2-6 mm cells), so that a pass on a
-#: steep face or an edge is not refused for cells the tool's body lies clear of.
+#: How much nearer than its points (in cells) MuJoCo's height field of the same map may
+#: place a steep face: linear from the edge cell's centre (the point anywhere in that
+#: cell) down to the next one's. The pad's contact layer of the simulated execution's
+#: collision model is this much thicker (:func:`contact_layer_m`; the planner's check
+#: measures the tool's body to the workpiece's points instead, :meth:`CellModel.clearance`).
 PAD_MAP_CELLS = 2 * HALF_DIAGONAL
+#: Map clearances (metres) of the tool's body in a contact pass below which its distance is
+#: measured to the workpiece's points (:meth:`CellModel.clearance`): above the contact
+#: clearance and the model's error (2 + 5 mm) with the map's error (two cells) to spare;
+#: above it the map's own (smaller, so safe) value is kept.
+POINTS_BELOW_M = 0.020
 #: Spheres of the tool's first body layer behind the pad (metres): half the coarse ones, so
 #: that the body's bottom rim, a few millimetres over the surface by design, is modelled
 #: to within (sqrt 2 - 1) of it (2.1 mm) rather than 4.1 mm.
@@ -200,9 +205,9 @@ def disc_spheres(radius_m: float, sphere_m: float, z_m: float) -> np.ndarray:
 
 
 def contact_layer_m(tool: ToolGeometry, cell_m: float) -> float:
-    """Thickness (metres) of the pad's contact layer as a check against a height map of
-    ``cell_m`` cells sees it: ``tool.pad_m`` plus :data:`PAD_MAP_CELLS` cells (at most half
-    the tool's length)."""
+    """Thickness (metres) of the pad's contact layer as a check against MuJoCo's height field
+    of ``cell_m`` cells sees it: ``tool.pad_m`` plus :data:`PAD_MAP_CELLS` cells (at most
+    half the tool's length)."""
     return min(tool.check().pad_m + PAD_MAP_CELLS * float(cell_m), 0.5 * tool.length_m)
 
 
@@ -325,6 +330,9 @@ class CellModel:
         Clearances are computed exactly up to this distance; farther is reported as it.
     layers : tuple of (L, rows, cols) float32
         :func:`layered_distance` of each map.
+    part_tree : cadless.spatial.KDTree or None
+        The workpiece's points: where the map puts the tool's body behind the pad near the
+        part during a contact pass, its distance is measured to them (:meth:`clearance`).
     """
 
     spheres: Spheres
@@ -335,6 +343,7 @@ class CellModel:
     robot: DHRobot = UR5E
     cutoff_m: float = 0.05
     layers: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0, 0)), np.zeros((0, 0, 0)))
+    part_tree: object | None = None
 
     @property
     def top_m(self) -> float:
@@ -400,9 +409,8 @@ class CellModel:
             d = np.full(n * s, reach)
             d[rows] = _heightmap_distance(self.maps[k], self.layers[k], flat[rows], reach)
             per_obj[k] = d.reshape(n, s) - r
-        # The tool's body behind the pad layer, against the workpiece in a contact pass: its
-        # own modelling error rather than the model's largest (the caller subtracts that).
-        per_obj[PART][body_near] += self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
+        if body_near.any():
+            per_obj[PART][body_near] = self._pad_body_part(flat, body_near.ravel(), per_obj[PART].ravel())
         if self.table_plane is not None:
             per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
             per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
@@ -414,6 +422,29 @@ class CellModel:
         obj, sph = np.divmod(flat_idx, s)
         clear = per_obj[obj, np.arange(n), sph]
         return clear, self.spheres.body[sph], obj
+
+    def _pad_body_part(self, centres: np.ndarray, body_near: np.ndarray, part_m: np.ndarray) -> np.ndarray:
+        """Clearance (metres) of the tool's body spheres behind the pad to the workpiece in a
+        contact pass (``body_near`` of the flat sphere samples; ``part_m`` their clearance
+        on the map), on the scale the caller's subtraction of ``model_error_m`` expects.
+
+        The body lies a pad layer from the surface by design, so the map's cells (which put
+        a steep face up to about two cells nearer than its points: the query's cell, the
+        layered distance's half diagonal, the point within its cell) would refuse a tool
+        lying clear of it. Where the map puts a sphere near the part but its centre outside
+        the map's solid (a superset of the part's: then outside the part too), its distance
+        is measured to the workpiece's points instead. The spheres' own modelling error
+        (``Spheres.pad_body_error_m``) replaces the model's largest.
+        """
+        out = part_m[body_near]
+        r = np.broadcast_to(self.spheres.radii_m, (len(part_m) // len(self.spheres.radii_m),
+                                                   len(self.spheres.radii_m))).ravel()[body_near]
+        if self.part_tree is not None:
+            near = np.flatnonzero((out < POINTS_BELOW_M) & (out + r >= 0.0))
+            if len(near):
+                d, _ = self.part_tree.query(centres[body_near][near])
+                out[near] = np.maximum(out[near], np.minimum(d - r[near], self.cutoff_m))
+        return out + self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
 
     def robot_clearance(self, joints_rad: np.ndarray) -> np.ndarray:
         """(N,) metres: clearance of whole-robot configurations (tool included) to the scene,
@@ -551,14 +582,13 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
             dist, _ = KDTree(wp).query(sp, distance_upper_bound=0.005)
             other_pts = sp[~np.isfinite(dist)]
     other = heightmap_from_points(other_pts, cell, lo, shape, -np.inf)
-    # The pad's contact layer as the check sees it: thicker by what the height map may put
-    # in front of the surface (PAD_MAP_CELLS), or a pass on a side face or an edge would
-    # meet the part's cells with the body of a tool lying clear of its points.
-    spheres, err = robot_spheres(tcp2flange, replace(tool, pad_m=contact_layer_m(tool, cell)), cam2flange)
+    spheres, err = robot_spheres(tcp2flange, tool, cam2flange)
     boxes = np.zeros((0, 2, 3)) if keepout_boxes_m is None else np.asarray(keepout_boxes_m, float).reshape(-1, 2, 3)
     reach = cutoff_m + float(spheres.radii_m.max())
     layers = (layered_distance(part, reach), layered_distance(other, reach))
-    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers)
+    from cadless.spatial import KDTree  # local: Open3D's kNN, built on the first query
+
+    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers, KDTree(wp))
 
 
 def _height_above(plane: np.ndarray, points: np.ndarray) -> np.ndarray:
