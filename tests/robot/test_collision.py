@@ -215,8 +215,8 @@ def test_a_riser_beside_a_pass_is_refused_naming_segment_and_tool():
     msg = str(e.value)
     assert "segment 0 (a)" in msg and "tool" in msg and "workpiece" in msg and "\n" not in msg
     assert e.value.body == "tool"
-    # The same step 26 mm from the pass is clear (the tool's radius, the contact clearance and
-    # the sphere model's error at the body's rim: 20 + 2 + 2.1 mm).
+    # The same step 26 mm from the pass is clear (beyond the tool's radius and the contact
+    # clearance, 20 + 2 mm; the body is measured to the part's points there).
     rep = check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell(y=(-0.444, -0.40)))
     assert ((rep.waypoints.kind == CONTACT) & (rep.waypoints.segment == 0)).sum() == 21
 

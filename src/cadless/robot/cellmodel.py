@@ -333,6 +333,9 @@ class CellModel:
     part_tree : cadless.spatial.KDTree or None
         The workpiece's points: where the map puts the tool's body behind the pad near the
         part during a contact pass, its distance is measured to them (:meth:`clearance`).
+    tool : ToolGeometry or None
+    tcp2flange : (4, 4) float64 or None
+        The tool's cylinder and where it sits (for that exact distance).
     """
 
     spheres: Spheres
@@ -344,6 +347,8 @@ class CellModel:
     cutoff_m: float = 0.05
     layers: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0, 0)), np.zeros((0, 0, 0)))
     part_tree: object | None = None
+    tool: ToolGeometry | None = None
+    tcp2flange: np.ndarray | None = None
 
     @property
     def top_m(self) -> float:
@@ -410,7 +415,8 @@ class CellModel:
             d[rows] = _heightmap_distance(self.maps[k], self.layers[k], flat[rows], reach)
             per_obj[k] = d.reshape(n, s) - r
         if body_near.any():
-            per_obj[PART][body_near] = self._pad_body_part(flat, body_near.ravel(), per_obj[PART].ravel())
+            per_obj[PART][body_near] = self._pad_body_part(np.atleast_2d(joints_rad), flat, body_near.ravel(),
+                                                           per_obj[PART].ravel())
         if self.table_plane is not None:
             per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
             per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
@@ -423,28 +429,43 @@ class CellModel:
         clear = per_obj[obj, np.arange(n), sph]
         return clear, self.spheres.body[sph], obj
 
-    def _pad_body_part(self, centres: np.ndarray, body_near: np.ndarray, part_m: np.ndarray) -> np.ndarray:
+    def _pad_body_part(self, joints_rad: np.ndarray, centres: np.ndarray, body_near: np.ndarray,
+                       part_m: np.ndarray) -> np.ndarray:
         """Clearance (metres) of the tool's body spheres behind the pad to the workpiece in a
-        contact pass (``body_near`` of the flat sphere samples; ``part_m`` their clearance
-        on the map), on the scale the caller's subtraction of ``model_error_m`` expects.
+        contact pass (``body_near`` of the flat sphere samples of ``joints_rad``; ``part_m``
+        their clearance on the map), on the scale the caller's subtraction of
+        ``model_error_m`` expects.
 
         The body lies a pad layer from the surface by design, so the map's cells (which put
         a steep face up to about two cells nearer than its points: the query's cell, the
-        layered distance's half diagonal, the point within its cell) would refuse a tool
-        lying clear of it. Where the map puts a sphere near the part but its centre outside
-        the map's solid (a superset of the part's: then outside the part too), its distance
-        is measured to the workpiece's points instead. The spheres' own modelling error
-        (``Spheres.pad_body_error_m``) replaces the model's largest.
+        layered distance's half diagonal, the point within its cell) and the spheres' error
+        at the body's rim would refuse a tool lying clear of the part. Where the map puts a
+        sphere near the part (below :data:`POINTS_BELOW_M`) but its centre outside the map's
+        solid (a superset of the part's: then outside the part too), the value is the exact
+        distance of the body's cylinder to the workpiece's points nearest that sphere;
+        elsewhere the map's, with the spheres' own error (``Spheres.pad_body_error_m``) in
+        place of the model's largest.
         """
-        out = part_m[body_near]
-        r = np.broadcast_to(self.spheres.radii_m, (len(part_m) // len(self.spheres.radii_m),
-                                                   len(self.spheres.radii_m))).ravel()[body_near]
-        if self.part_tree is not None:
-            near = np.flatnonzero((out < POINTS_BELOW_M) & (out + r >= 0.0))
-            if len(near):
-                d, _ = self.part_tree.query(centres[body_near][near])
-                out[near] = np.maximum(out[near], np.minimum(d - r[near], self.cutoff_m))
-        return out + self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
+        s = len(self.spheres.radii_m)
+        idx = np.flatnonzero(body_near)
+        r = self.spheres.radii_m[idx % s]
+        out = part_m[idx] + self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
+        if self.part_tree is None or self.tool is None or self.tcp2flange is None:
+            return out
+        sel = np.flatnonzero((part_m[idx] < POINTS_BELOW_M) & (part_m[idx] + r >= 0.0))
+        if len(sel):
+            _, nn = self.part_tree.query(centres[idx[sel]], k=4)
+            pts = self.part_tree.points[np.minimum(nn, len(self.part_tree.points) - 1)]      # (m, 4, 3)
+            conf, inv = np.unique(idx[sel] // s, return_inverse=True)
+            tcp = (self.robot.forward(joints_rad[conf]) @ self.tcp2flange)[inv.ravel()]      # (m, 4, 4)
+            local = np.einsum("mkj,mji->mki", pts - tcp[:, None, :3, 3], tcp[:, :3, :3])    # tool frame
+            radial = np.hypot(local[..., 0], local[..., 1])
+            z, t = local[..., 2], self.tool
+            dr, dz = radial - t.radius_m, np.maximum(z + t.pad_m, -t.length_m - z)   # body: z in [-L, -pad]
+            exact = np.where((dr > 0) | (dz > 0), np.hypot(np.maximum(dr, 0), np.maximum(dz, 0)),
+                             np.maximum(dr, dz))                                        # < 0: inside the body
+            out[sel] = np.minimum(exact.min(axis=1), self.cutoff_m) + self.model_error_m
+        return out
 
     def robot_clearance(self, joints_rad: np.ndarray) -> np.ndarray:
         """(N,) metres: clearance of whole-robot configurations (tool included) to the scene,
@@ -588,7 +609,8 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
     layers = (layered_distance(part, reach), layered_distance(other, reach))
     from cadless.spatial import KDTree  # local: Open3D's kNN, built on the first query
 
-    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers, KDTree(wp))
+    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers, KDTree(wp), tool.check(),
+                     check_transform(tcp2flange, "tcp2flange"))
 
 
 def _height_above(plane: np.ndarray, points: np.ndarray) -> np.ndarray:
