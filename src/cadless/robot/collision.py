@@ -860,9 +860,12 @@ def _best_way(w: Waypoints, idx: np.ndarray, q_all: np.ndarray, ok_all: np.ndarr
     scored.sort(key=lambda t: (t[0], t[1]))
     log.debug("segment %d: as it is %s, best %s", int(w.segment[idx[0]]), current,
               scored[0][0] if scored else None)
+    n_scored = int((kind[sub] == CONTACT).sum())
     for score, _, angle, entry, r, near, frm, _, _ in scored:
         if not joint_move and current is not None and score >= current:
             return None
+        if not joint_move and score[0] >= n_scored:
+            return None   # nothing of the pass clear this way: leave it to the trimming, as it is
         _, ok, jump = chain_pass(cell.robot, pos, r, kind, tcp2flange, near, frm, *steps)
         if pass_jump(ok, jump) is None:
             return angle, entry, r
