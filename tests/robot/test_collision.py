@@ -255,3 +255,27 @@ def test_a_side_face_lower_than_the_wrist_is_refused_saying_no_turn_clears_it():
     import re
     best = float(re.search(r"stays within (-?[\d.]+) mm of the table", msg).group(1))
     assert -35.0 < best < -20.0 and re.search(r"the wrist_[23] stays", msg)
+
+
+def test_a_tall_face_keeps_the_rows_the_wrist_clears_and_drops_the_low_ones():
+    # One zigzag pass over the front face of a 160 mm tall block, rows with the TCP at 130, 70,
+    # 35 and 20 mm above the table, the tool horizontal into the face: wrist 3 (45 mm about the
+    # tool axis, at any turn) needs the TCP 45 + 2 + 5 mm up, so the two low rows go.
+    cell = cell_model(_slab_points(z=0.16, step=0.004), TCP2FLANGE, table_plane=np.array([0, 0, 1.0, 0.0]),
+                      cam2flange=CAM2FLANGE)
+    into = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])   # tool z = base -y
+    xs = np.arange(-0.06, 0.06 + 1e-9, 0.004)
+    rows = []
+    for k, z in enumerate((0.13, 0.07, 0.035, 0.02)):
+        rows += [((x, -0.40, z), CONTACT, 10.0) for x in (xs if k % 2 == 0 else xs[::-1])]
+    (x0, _, z0), (x1, _, z1) = rows[0][0], rows[-1][0]
+    rows = [((x0, -0.38, z0), APPROACH, 0.0)] + rows + [((x1, -0.38, z1), RETRACT, 0.0)]
+    n = len(rows)
+    traj = Trajectory(np.array([r[0] for r in rows]), np.repeat(into[None], n, 0), np.full(n, 0.02),
+                      [r[2] for r in rows], [r[1] for r in rows], np.zeros(n, int), TCP2FLANGE, 0.5, np.zeros(3),
+                      ("face front",))
+    rep = check_and_repair(waypoints_of(traj), TCP2FLANGE, cell)
+    w = rep.waypoints
+    kept = np.round(w.positions_m[w.kind == CONTACT, 2], 3)
+    assert set(kept) == {0.13, 0.07} and len(kept) == 2 * len(xs)
+    assert rep.report.to_json()["min_contact_clearance_m"] >= 0.002
