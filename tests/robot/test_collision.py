@@ -177,3 +177,105 @@ def test_checking_a_250_waypoint_program_is_fast():
     cpu = time.process_time() - t0
     assert rep.report.to_json()["min_free_clearance_m"] >= 0.010
     assert cpu < 1.5, f"{cpu:.2f} s of CPU for {n} waypoints"   # target 0.5 s; CPU time (the machine is shared)
+
+
+def _riser_points(x=(-0.20, 0.20), y=(-0.46, -0.40), height=0.015, step=0.002):
+    """A strip of the workpiece ``height`` above the slab's top (a step in the part), its
+    wall at ``y[0]``, with the wall's face."""
+    gx, gy = np.meshgrid(np.arange(x[0], x[1] + 1e-9, step), np.arange(y[0], y[1] + 1e-9, step))
+    top = np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, TOP_Z + height)]
+    xs, zs = np.meshgrid(np.arange(x[0], x[1] + 1e-9, step), np.arange(TOP_Z, TOP_Z + height, step))
+    wall = np.c_[xs.ravel(), np.full(xs.size, y[0]), zs.ravel()]
+    return np.vstack([top, wall])
+
+
+def _riser_cell(**riser):
+    return cell_model(np.vstack([_slab_points(), _riser_points(**riser)]), TCP2FLANGE,
+                      table_plane=np.array([0, 0, 1.0, 0.0]), cam2flange=CAM2FLANGE)
+
+
+def test_in_a_contact_pass_only_the_pad_layer_may_touch_the_part():
+    cell = cell_model(_slab_points(), TCP2FLANGE)          # no table: the workpiece alone
+    on = _joints_at((0.0, -0.47, TOP_Z))                   # the pad on the top face
+    c, body, obj = cell.clearance(on[None], np.array([True]))
+    # The closest is the tool's body behind the pad layer (5 mm, plus the height map's
+    # resolution), over the flat top: at least the contact clearance, at most the layer.
+    assert BODIES[body[0]] == "tool" and OBJECTS[obj[0]] == "workpiece"
+    assert 0.002 <= c[0] - cell.model_error_m <= 0.005 + 1.5 * cell.maps[0].cell_m
+    # Pressed 10 mm into the part, the body is in it: a contact pass does not excuse that.
+    deep = _joints_at((0.0, -0.47, TOP_Z - 0.010))
+    assert cell.clearance(deep[None], np.array([True]))[0][0] - cell.model_error_m < 0.0
+
+
+def test_a_riser_beside_a_pass_is_refused_naming_segment_and_tool():
+    # Pass a runs 10 mm from the wall of a 15 mm step in the part (within the tool's 20 mm
+    # radius): the tool's body would run into the step; the whole tool was exempt before.
+    with pytest.raises(CollisionError) as e:
+        check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell())
+    msg = str(e.value)
+    assert "segment 0 (a)" in msg and "tool" in msg and "workpiece" in msg and "\n" not in msg
+    assert e.value.body == "tool"
+    # The same step 26 mm from the pass is clear (beyond the tool's radius and the contact
+    # clearance, 20 + 2 mm; the body is measured to the part's points there).
+    rep = check_and_repair(waypoints_of(_two_passes()), TCP2FLANGE, _riser_cell(y=(-0.444, -0.40)))
+    assert ((rep.waypoints.kind == CONTACT) & (rep.waypoints.segment == 0)).sum() == 21
+
+
+def test_a_pass_running_past_the_end_of_a_riser_is_trimmed_where_the_tool_meets_it():
+    # The step ends at x = -0.10; pass a runs from -0.17 to -0.01 along it, 10 mm from its
+    # wall: the tool's disc reaches the step for x < -0.10 + sqrt(20^2 - 10^2) mm = -0.0827.
+    traj = _two_passes(x_a=(-0.17, -0.01))
+    rep = check_and_repair(waypoints_of(traj), TCP2FLANGE, _riser_cell(x=(-0.20, -0.10)))
+    w = rep.waypoints
+    kept = w.positions_m[(w.kind == CONTACT) & (np.char.startswith(np.array(w.labels)[w.segment], "a"))]
+    assert len(kept) and kept[:, 0].min() > -0.0827          # nothing kept where the body meets the step
+    assert kept[:, 0].max() > -0.015 and len(kept) >= 10        # the part of the pass clear of it is kept
+    assert any("dropped" in n for n in rep.notes)
+    assert rep.report.to_json()["min_contact_clearance_m"] >= 0.002
+
+
+def test_a_side_face_lower_than_the_wrist_is_refused_saying_no_turn_clears_it():
+    # A pass across the slab's front face (y = -0.40 m, 40 mm tall) at 20 mm above the table,
+    # the tool horizontal into it: wrist 3 is coaxial with the tool, 45 mm in radius, so it
+    # is 25 mm in the table whatever the turn about the tool axis (nothing to repair).
+    into = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])   # tool z = base -y
+    xs = np.arange(-0.03, 0.03 + 1e-9, 0.002)
+    rows = [((xs[0], -0.38, 0.02), APPROACH, 0.0)] + [((x, -0.40, 0.02), CONTACT, 10.0) for x in xs] \
+        + [((xs[-1], -0.38, 0.02), RETRACT, 0.0)]
+    n = len(rows)
+    traj = Trajectory(np.array([r[0] for r in rows]), np.repeat(into[None], n, 0), np.full(n, 0.02),
+                      [r[2] for r in rows], [r[1] for r in rows], np.zeros(n, int), TCP2FLANGE, 0.5, np.zeros(3),
+                      ("face front",))
+    with pytest.raises(CollisionError) as e:
+        check_and_repair(waypoints_of(traj), TCP2FLANGE, _cell())
+    msg = str(e.value)
+    assert "segment 0 (face front)" in msg and "refused" in msg and "\n" not in msg
+    assert "no turn of the tool about its axis" in msg and "the TCP is 20 mm above the table" in msg
+    # At best the wrist stays about 20 - 45 mm (less the model's error) from the table.
+    import re
+    best = float(re.search(r"stays within (-?[\d.]+) mm of the table", msg).group(1))
+    assert -35.0 < best < -20.0 and re.search(r"the wrist_[23] stays", msg)
+
+
+def test_a_tall_face_keeps_the_rows_the_wrist_clears_and_drops_the_low_ones():
+    # One zigzag pass over the front face of a 160 mm tall block, rows with the TCP at 130, 70,
+    # 35 and 20 mm above the table, the tool horizontal into the face: wrist 3 (45 mm about the
+    # tool axis, at any turn) needs the TCP 45 + 2 + 5 mm up, so the two low rows go.
+    cell = cell_model(_slab_points(z=0.16, step=0.004), TCP2FLANGE, table_plane=np.array([0, 0, 1.0, 0.0]),
+                      cam2flange=CAM2FLANGE)
+    into = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])   # tool z = base -y
+    xs = np.arange(-0.06, 0.06 + 1e-9, 0.004)
+    rows = []
+    for k, z in enumerate((0.13, 0.07, 0.035, 0.02)):
+        rows += [((x, -0.40, z), CONTACT, 10.0) for x in (xs if k % 2 == 0 else xs[::-1])]
+    (x0, _, z0), (x1, _, z1) = rows[0][0], rows[-1][0]
+    rows = [((x0, -0.38, z0), APPROACH, 0.0)] + rows + [((x1, -0.38, z1), RETRACT, 0.0)]
+    n = len(rows)
+    traj = Trajectory(np.array([r[0] for r in rows]), np.repeat(into[None], n, 0), np.full(n, 0.02),
+                      [r[2] for r in rows], [r[1] for r in rows], np.zeros(n, int), TCP2FLANGE, 0.5, np.zeros(3),
+                      ("face front",))
+    rep = check_and_repair(waypoints_of(traj), TCP2FLANGE, cell)
+    w = rep.waypoints
+    kept = np.round(w.positions_m[w.kind == CONTACT, 2], 3)
+    assert set(kept) == {0.13, 0.07} and len(kept) == 2 * len(xs)
+    assert rep.report.to_json()["min_contact_clearance_m"] >= 0.002

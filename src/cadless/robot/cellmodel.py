@@ -59,6 +59,35 @@ UR5E_CAPSULES = (
 )
 
 
+#: Thickness of the pad's contact layer (metres): what the tool's compliance and the scan
+#: leave between the planned TCP on the surface and the true one. Under force control the
+#: tool's compliant axis is pressed in by the setpoint over its spring (10 N default on the
+#: 3000 N/m of :class:`cadless.robot.execution.mjcf.MujocoConfig`: 3.3 mm, so the housing
+#: sits that much nearer the surface than planned), and the reconstructed surface under the
+#: pad is off the true one by the fused depth noise (3 sigma of the D415 at 0.5 m, 0.4 mm a
+#: view: about 1.2 mm): 4.5 mm, rounded up to 5 mm. A step or a concave corner that reaches
+#: farther up the tool than this (and the contact clearance) is a collision of the tool.
+PAD_LAYER_M = 0.005
+#: Half a cell's diagonal (in cells): how much nearer than the cells' squares the layered
+#: distance of a height map may place a surface (:func:`layered_distance`).
+HALF_DIAGONAL = 0.7072
+#: How much nearer than its points (in cells) MuJoCo's height field of the same map may
+#: place a steep face: linear from the edge cell's centre (the point anywhere in that
+#: cell) down to the next one's. The pad's contact layer of the simulated execution's
+#: collision model is this much thicker (:func:`contact_layer_m`; the planner's check
+#: measures the tool's body to the workpiece's points instead, :meth:`CellModel.clearance`).
+PAD_MAP_CELLS = 2 * HALF_DIAGONAL
+#: Map clearances (metres) of the tool's body in a contact pass below which its distance is
+#: measured to the workpiece's points (:meth:`CellModel.clearance`): above the contact
+#: clearance and the model's error (2 + 5 mm) with the map's error (two cells) to spare;
+#: above it the map's own (smaller, so safe) value is kept.
+POINTS_BELOW_M = 0.020
+#: Spheres of the tool's first body layer behind the pad (metres): half the coarse ones, so
+#: that the body's bottom rim, a few millimetres over the surface by design, is modelled
+#: to within (sqrt 2 - 1) of it (2.1 mm) rather than 4.1 mm.
+PAD_BODY_SPHERE_M = 0.005
+
+
 @dataclass(frozen=True)
 class ToolGeometry:
     """The tool as a cylinder along tool z behind the TCP (job ``tool:`` section).
@@ -71,17 +100,26 @@ class ToolGeometry:
         Length from the TCP back towards the flange; the rest up to the flange is a
         shaft of ``shaft_radius_m``.
     shaft_radius_m : float, metres
+    pad_m : float, metres
+        Thickness of the pad's contact layer: the slice of the cylinder from the TCP back
+        along tool z that may touch the workpiece during a contact pass
+        (:data:`PAD_LAYER_M`); the rest of the tool is held clear of the workpiece there
+        like every other body.
     """
 
     radius_m: float = 0.020
     length_m: float = 0.100
     shaft_radius_m: float = 0.015
+    pad_m: float = PAD_LAYER_M
 
     def check(self) -> ToolGeometry:
-        for name in ("radius_m", "length_m", "shaft_radius_m"):
+        for name in ("radius_m", "length_m", "shaft_radius_m", "pad_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 < v < 1.0):
                 raise InputError(f"tool {name}: expected 0 < value < 1 m, got {v}")
+        if self.pad_m >= self.length_m:
+            raise InputError(f"tool pad_m: the pad's contact layer ({self.pad_m} m) must be thinner than the "
+                             f"tool ({self.length_m} m)")
         return self
 
 
@@ -98,7 +136,13 @@ class Spheres:
     body : (S,) int
         Index into :data:`BODIES`.
     tip : (S,) bool
-        Spheres of the tool (they may touch the workpiece during a contact pass).
+        Spheres of the pad's contact layer (they may touch the workpiece during a contact
+        pass; :attr:`ToolGeometry.pad_m`).
+    pad_body : (S,) bool or None
+        Spheres of the tool behind the pad layer that are measured against the workpiece
+        during a contact pass with their own error, ``pad_body_error_m``, instead of the
+        model's largest one (they sit a pad layer over the surface by design).
+    pad_body_error_m : float, metres
     """
 
     frame: np.ndarray
@@ -106,6 +150,8 @@ class Spheres:
     radii_m: np.ndarray
     body: np.ndarray
     tip: np.ndarray
+    pad_body: np.ndarray | None = None
+    pad_body_error_m: float = 0.0
 
 
 def capsule_spheres(p0: np.ndarray, p1: np.ndarray, radius_m: float, error_m: float) -> tuple[np.ndarray, float]:
@@ -122,23 +168,47 @@ def capsule_spheres(p0: np.ndarray, p1: np.ndarray, radius_m: float, error_m: fl
     return p0 + t * (p1 - p0), radius_m
 
 
-def cylinder_spheres(radius_m: float, length_m: float, sphere_m: float) -> np.ndarray:
-    """(K, 4) centres and radii filling a cylinder along -z from z = 0 (the TCP) to -length.
+def cylinder_spheres(radius_m: float, length_m: float, sphere_m: float, start_m: float = 0.0) -> np.ndarray:
+    """(K, 4) centres and radii filling a cylinder along -z from z = -start (0: the TCP) to -length.
 
     Rings of spheres of radius ``sphere_m`` on the circle of radius ``radius - sphere_m``
     and one sphere on the axis, spaced ``sphere_m`` apart along the axis; the union lies
     within about ``0.41 sphere_m`` of the cylinder at its rims, ``0.14 sphere_m`` elsewhere.
     """
-    rho = min(sphere_m, radius_m, length_m / 2)
+    span = length_m - start_m
+    rho = min(sphere_m, radius_m, span / 2)
     ring = radius_m - rho
     n_ring = max(1, int(math.ceil(2 * math.pi * ring / rho))) if ring > 1e-6 else 0
-    zs = -np.linspace(rho, length_m - rho, max(2, int(math.ceil((length_m - 2 * rho) / rho)) + 1))
+    zs = -start_m - np.linspace(rho, span - rho, max(2, int(math.ceil((span - 2 * rho) / rho)) + 1))
     ang = np.arange(n_ring) * 2 * math.pi / max(n_ring, 1)
     rows = []
     for z in zs:
         rows.append((0.0, 0.0, z, rho))
         rows += [(ring * math.cos(a), ring * math.sin(a), z, rho) for a in ang]
     return np.array(rows)
+
+
+def disc_spheres(radius_m: float, sphere_m: float, z_m: float) -> np.ndarray:
+    """(K, 4) centres and radii of one layer of spheres of radius ``sphere_m`` at height
+    ``z_m`` filling a disc of ``radius_m`` about the z axis: rings ``2 sphere_m`` apart
+    from ``radius - sphere_m`` inwards, and one sphere on the axis (the layer's union
+    reaches the disc's rim and lies within ``(sqrt 2 - 1) sphere_m`` of a cylinder of
+    height ``2 sphere_m`` at its rims)."""
+    rho = min(sphere_m, radius_m)
+    rows = [(0.0, 0.0, z_m, rho)]
+    ring = radius_m - rho
+    while ring > 1e-6:
+        n = max(3, int(math.ceil(2 * math.pi * ring / rho)))
+        rows += [(ring * math.cos(a), ring * math.sin(a), z_m, rho) for a in np.arange(n) * 2 * math.pi / n]
+        ring -= 2 * rho
+    return np.array(rows)
+
+
+def contact_layer_m(tool: ToolGeometry, cell_m: float) -> float:
+    """Thickness (metres) of the pad's contact layer as a check against MuJoCo's height field
+    of ``cell_m`` cells sees it: ``tool.pad_m`` plus :data:`PAD_MAP_CELLS` cells (at most
+    half the tool's length)."""
+    return min(tool.check().pad_m + PAD_MAP_CELLS * float(cell_m), 0.5 * tool.length_m)
 
 
 def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), cam2flange: np.ndarray | None = None,
@@ -166,11 +236,19 @@ def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), c
     for frame, body, p0, p1, r in UR5E_CAPSULES:
         c, rad = capsule_spheres(np.array(p0), np.array(p1), r, error_m)
         rows += [(frame, *x, rad, BODIES.index(body), False) for x in c]
-    # The tool: a cylinder behind the TCP, then a shaft to the flange (flange frame).
-    sphere = min(0.010, tool.radius_m)
-    cyl = cylinder_spheres(tool.radius_m, tool.length_m, sphere)
-    pts = cyl[:, :3] @ t[:3, :3].T + t[:3, 3]
-    rows += [(6, *p, r, TOOL_BODY, True) for p, r in zip(pts, cyl[:, 3])]
+    # The tool: a cylinder behind the TCP, then a shaft to the flange (flange frame). Only
+    # the pad's contact layer (the first pad_m) may touch the workpiece in a contact pass:
+    # one layer of spheres reaching from the TCP past it (tip; checked against the rest of
+    # the scene), then the body from pad_m back, its first layer of finer spheres.
+    sphere = min(0.010, tool.radius_m, tool.length_m / 2)
+    fine = min(PAD_BODY_SPHERE_M, sphere, (tool.length_m - tool.pad_m) / 2)
+    parts = [(disc_spheres(tool.radius_m, sphere, -sphere), True),
+             (disc_spheres(tool.radius_m, fine, -tool.pad_m - fine), False)]
+    if tool.length_m - tool.pad_m - fine > 2 * sphere:
+        parts.append((cylinder_spheres(tool.radius_m, tool.length_m, sphere, tool.pad_m + fine), False))
+    for cyl, tip in parts:
+        pts = cyl[:, :3] @ t[:3, :3].T + t[:3, 3]
+        rows += [(6, *p, r, TOOL_BODY, tip) for p, r in zip(pts, cyl[:, 3])]
     back = t[:3, 3] - tool.length_m * t[:3, 2]
     if np.linalg.norm(back) > tool.shaft_radius_m:
         c, rad = capsule_spheres(np.zeros(3), back, tool.shaft_radius_m, error_m)
@@ -179,8 +257,11 @@ def robot_spheres(tcp2flange: np.ndarray, tool: ToolGeometry = ToolGeometry(), c
         c_fl, cam_r = camera_housing_spheres(cam2flange)
         rows += [(6, *p, cam_r, BODIES.index("camera"), False) for p in c_fl]
     a = np.array([r[:5] for r in rows])
-    sph = Spheres(a[:, 0].astype(int), a[:, 1:4], a[:, 4], np.array([r[5] for r in rows]),
-                  np.array([r[6] for r in rows], dtype=bool))
+    body = np.array([r[5] for r in rows])
+    tip = np.array([r[6] for r in rows], dtype=bool)
+    # The tool body's bottom rim, behind the pad: (sqrt 2 - 1) of its fine spheres.
+    sph = Spheres(a[:, 0].astype(int), a[:, 1:4], a[:, 4], body, tip, (body == TOOL_BODY) & ~tip,
+                  max(error_m, (math.sqrt(2) - 1) * fine))
     # Rims of the tool cylinder: sqrt(2) rho - rho; the camera's corners: its half height.
     return sph, max(error_m, (math.sqrt(2) - 1) * sphere, 0.5 * CAMERA_HALF_SIZE_M[2])
 
@@ -249,6 +330,12 @@ class CellModel:
         Clearances are computed exactly up to this distance; farther is reported as it.
     layers : tuple of (L, rows, cols) float32
         :func:`layered_distance` of each map.
+    part_tree : cadless.spatial.KDTree or None
+        The workpiece's points: where the map puts the tool's body behind the pad near the
+        part during a contact pass, its distance is measured to them (:meth:`clearance`).
+    tool : ToolGeometry or None
+    tcp2flange : (4, 4) float64 or None
+        The tool's cylinder and where it sits (for that exact distance).
     """
 
     spheres: Spheres
@@ -259,6 +346,9 @@ class CellModel:
     robot: DHRobot = UR5E
     cutoff_m: float = 0.05
     layers: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0, 0)), np.zeros((0, 0, 0)))
+    part_tree: object | None = None
+    tool: ToolGeometry | None = None
+    tcp2flange: np.ndarray | None = None
 
     @property
     def top_m(self) -> float:
@@ -289,8 +379,12 @@ class CellModel:
         ----------
         joints_rad : (N, 6) float, radians
         tool_may_touch_part : (N,) bool, optional
-            Configurations in a contact pass: the tool's spheres are not measured against
-            the workpiece there (only the tool may touch the part; links and camera may not).
+            Configurations in a contact pass: the spheres of the pad's contact layer
+            (``Spheres.tip``) are not measured against the workpiece there (only the pad
+            may touch the part); the rest of the tool is, with its own modelling error
+            (``Spheres.pad_body_error_m``) in place of ``model_error_m`` (the value is
+            shifted by their difference, so that the caller's subtraction of
+            ``model_error_m`` leaves that error); links and camera as always.
 
         Returns
         -------
@@ -309,13 +403,20 @@ class CellModel:
         flat = c.reshape(-1, 3)
         reach = self.cutoff_m + float(r.max())
         touch = np.zeros((n, s), bool)
+        body_near = np.zeros((n, s), bool)
         if tool_may_touch_part is not None:
-            touch = np.asarray(tool_may_touch_part, bool)[:, None] & self.spheres.tip[None, :]
+            contact = np.asarray(tool_may_touch_part, bool)[:, None]
+            touch = contact & self.spheres.tip[None, :]
+            if self.spheres.pad_body is not None:
+                body_near = contact & self.spheres.pad_body[None, :]
         for k in (PART, OTHER):
             rows = np.flatnonzero(~touch.ravel()) if k == PART else np.arange(n * s)
             d = np.full(n * s, reach)
             d[rows] = _heightmap_distance(self.maps[k], self.layers[k], flat[rows], reach)
             per_obj[k] = d.reshape(n, s) - r
+        if body_near.any():
+            per_obj[PART][body_near] = self._pad_body_part(np.atleast_2d(joints_rad), flat, body_near.ravel(),
+                                                           per_obj[PART].ravel())
         if self.table_plane is not None:
             per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
             per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
@@ -327,6 +428,44 @@ class CellModel:
         obj, sph = np.divmod(flat_idx, s)
         clear = per_obj[obj, np.arange(n), sph]
         return clear, self.spheres.body[sph], obj
+
+    def _pad_body_part(self, joints_rad: np.ndarray, centres: np.ndarray, body_near: np.ndarray,
+                       part_m: np.ndarray) -> np.ndarray:
+        """Clearance (metres) of the tool's body spheres behind the pad to the workpiece in a
+        contact pass (``body_near`` of the flat sphere samples of ``joints_rad``; ``part_m``
+        their clearance on the map), on the scale the caller's subtraction of
+        ``model_error_m`` expects.
+
+        The body lies a pad layer from the surface by design, so the map's cells (which put
+        a steep face up to about two cells nearer than its points: the query's cell, the
+        layered distance's half diagonal, the point within its cell) and the spheres' error
+        at the body's rim would refuse a tool lying clear of the part. Where the map puts a
+        sphere near the part (below :data:`POINTS_BELOW_M`) but its centre outside the map's
+        solid (a superset of the part's: then outside the part too), the value is the exact
+        distance of the body's cylinder to the workpiece's points nearest that sphere;
+        elsewhere the map's, with the spheres' own error (``Spheres.pad_body_error_m``) in
+        place of the model's largest.
+        """
+        s = len(self.spheres.radii_m)
+        idx = np.flatnonzero(body_near)
+        r = self.spheres.radii_m[idx % s]
+        out = part_m[idx] + self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
+        if self.part_tree is None or self.tool is None or self.tcp2flange is None:
+            return out
+        sel = np.flatnonzero((part_m[idx] < POINTS_BELOW_M) & (part_m[idx] + r >= 0.0))
+        if len(sel):
+            _, nn = self.part_tree.query(centres[idx[sel]], k=4)
+            pts = self.part_tree.points[np.minimum(nn, len(self.part_tree.points) - 1)]      # (m, 4, 3)
+            conf, inv = np.unique(idx[sel] // s, return_inverse=True)
+            tcp = (self.robot.forward(joints_rad[conf]) @ self.tcp2flange)[inv.ravel()]      # (m, 4, 4)
+            local = np.einsum("mkj,mji->mki", pts - tcp[:, None, :3, 3], tcp[:, :3, :3])    # tool frame
+            radial = np.hypot(local[..., 0], local[..., 1])
+            z, t = local[..., 2], self.tool
+            dr, dz = radial - t.radius_m, np.maximum(z + t.pad_m, -t.length_m - z)   # body: z in [-L, -pad]
+            exact = np.where((dr > 0) | (dz > 0), np.hypot(np.maximum(dr, 0), np.maximum(dz, 0)),
+                             np.maximum(dr, dz))                                        # < 0: inside the body
+            out[sel] = np.minimum(exact.min(axis=1), self.cutoff_m) + self.model_error_m
+        return out
 
     def robot_clearance(self, joints_rad: np.ndarray) -> np.ndarray:
         """(N,) metres: clearance of whole-robot configurations (tool included) to the scene,
@@ -354,7 +493,7 @@ def layered_distance(hm: HeightMap, cutoff_m: float) -> np.ndarray:
             out[k] = cutoff_m
             continue
         d = cv2.distanceTransform((~solid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * hm.cell_m
-        out[k] = np.minimum(np.maximum(d - 0.7072 * hm.cell_m, 0.0), cutoff_m)
+        out[k] = np.minimum(np.maximum(d - HALF_DIAGONAL * hm.cell_m, 0.0), cutoff_m)
     return out
 
 
@@ -468,7 +607,10 @@ def cell_model(workpiece_points_m: np.ndarray, tcp2flange: np.ndarray, *, scene_
     boxes = np.zeros((0, 2, 3)) if keepout_boxes_m is None else np.asarray(keepout_boxes_m, float).reshape(-1, 2, 3)
     reach = cutoff_m + float(spheres.radii_m.max())
     layers = (layered_distance(part, reach), layered_distance(other, reach))
-    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers)
+    from cadless.spatial import KDTree  # local: Open3D's kNN, built on the first query
+
+    return CellModel(spheres, err, (part, other), plane, boxes, robot, cutoff_m, layers, KDTree(wp), tool.check(),
+                     check_transform(tcp2flange, "tcp2flange"))
 
 
 def _height_above(plane: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -4,8 +4,9 @@ A program's moves, as the URScript executes them (:mod:`cadless.robot.urscript`)
 
 * ``contact``: between two contact waypoints (``movep`` under force control), and the
   touch-stop down to the first and the retract from the last one (along tool z). The
-  tool may touch the workpiece here; links, camera, and the tool against the table or
-  anything else may not (clearance at least ``contact_clearance_m``).
+  pad's contact layer (:attr:`cadless.robot.cellmodel.ToolGeometry.pad_m`) may touch the
+  workpiece here; the rest of the tool, the links and the camera may not, nor the pad the
+  table or anything else (clearance at least ``contact_clearance_m``).
 * ``free``: approach, retract and travel (``movel``, Cartesian: positions linear,
   orientation slerped) and the moves from and to the safe home (``movej``: joints
   linear). Nothing may come closer than ``min_clearance_m`` to the scene.
@@ -472,6 +473,8 @@ class Waypoints:
 def _describe(w: Waypoints, report: MoveReport, move: int) -> str:
     n = len(w.positions_m)
     body, obj = BODIES[int(report.body[move])], OBJECTS[int(report.obj[move])]
+    if report.contact_move[move] and body == "tool" and obj == "workpiece":
+        body = "tool (behind the pad's contact layer)"   # only the pad may touch the part
     if move == 0:
         where = "the move from home to the first pass"
     elif move >= n:
@@ -857,9 +860,12 @@ def _best_way(w: Waypoints, idx: np.ndarray, q_all: np.ndarray, ok_all: np.ndarr
     scored.sort(key=lambda t: (t[0], t[1]))
     log.debug("segment %d: as it is %s, best %s", int(w.segment[idx[0]]), current,
               scored[0][0] if scored else None)
+    n_scored = int((kind[sub] == CONTACT).sum())
     for score, _, angle, entry, r, near, frm, _, _ in scored:
         if not joint_move and current is not None and score >= current:
             return None
+        if not joint_move and score[0] >= n_scored:
+            return None   # nothing of the pass clear this way: leave it to the trimming, as it is
         _, ok, jump = chain_pass(cell.robot, pos, r, kind, tcp2flange, near, frm, *steps)
         if pass_jump(ok, jump) is None:
             return angle, entry, r
@@ -945,10 +951,48 @@ def _kept_length_m(positions_m: np.ndarray, contact: np.ndarray, keep: np.ndarra
     return best
 
 
+#: Turns of the tool about its own axis tried when explaining a refused pass
+#: (:func:`no_turn_clears`): every 15 deg, as :mod:`cadless.robot.configuration`.
+EXPLAIN_TURNS_DEG = tuple(range(0, 360, 15))
+
+
+def no_turn_clears(cell: CellModel, position_m: np.ndarray, rotation: np.ndarray, tcp2flange: np.ndarray,
+                   cfg: CollisionConfig) -> str:
+    """One clause saying why a contact pose cannot be cleared by turning the tool, or ``""``.
+
+    Every turn of :data:`EXPLAIN_TURNS_DEG` about tool z and every inverse-kinematics
+    branch of the pose is measured (a round pad works the same at any turn; the wrist and
+    the camera move). When none keeps the robot ``cfg.contact_clearance_m`` clear, the
+    clause names the body that stays closest in the best of them, how far, at which turn,
+    and the TCP's height above the table (a side face lower than the wrist's housing is
+    round the tool axis: wrist 3 is coaxial with it, whatever the turn).
+    """
+    best = (-math.inf, 0.0, 0, 0)
+    for deg in EXPLAIN_TURNS_DEG:
+        r = rotation @ rz(math.radians(deg))
+        f2b = flange2base_from_tcp(tcp2base_matrices(position_m[None], r[None]), tcp2flange)[0]
+        sols = cell.robot.inverse(f2b, np.asarray(HOME_JOINTS_RAD, float))
+        if not len(sols):
+            continue
+        c, b, o = cell.clearance(np.asarray(sols), np.ones(len(sols), bool))
+        k = int(np.argmax(c))
+        if c[k] - cell.model_error_m > best[0]:
+            best = (float(c[k]) - cell.model_error_m, float(deg), int(b[k]), int(o[k]))
+    if best[0] >= cfg.contact_clearance_m or not math.isfinite(best[0]):
+        return ""
+    height = ""
+    if cell.table_plane is not None:
+        height = f"; the TCP is {1e3 * float(position_m @ cell.table_plane[:3] + cell.table_plane[3]):.0f} mm above the table"
+    return (f"no turn of the tool about its axis (every 15 deg, each arm configuration) clears it: at best "
+            f"({best[1]:.0f} deg) the {BODIES[best[2]]} stays within {1e3 * best[0]:.1f} mm of the "
+            f"{OBJECTS[best[3]]}{height}")
+
+
 def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, report: MoveReport,
-                   in_contact: list[int], notes: list[str]) -> Waypoints:
+                   in_contact: list[int], notes: list[str], explain=None) -> Waypoints:
     """``base`` without the contact waypoints of the failing contact moves (their passes
-    split); a pass left with nothing is left out if its area keeps another, else refused."""
+    split); a pass left with nothing is left out if its area keeps another, else refused
+    (``explain(move)``: a clause on why, :func:`no_turn_clears`)."""
     keep = np.ones(len(base.positions_m), bool)
     for i in in_contact:
         k = i if built.kind[i] == CONTACT else i - 1    # the contact end of the move
@@ -959,8 +1003,9 @@ def _trim_contacts(base: Waypoints, built: Waypoints, base_of: np.ndarray, repor
             first = next(i for i in in_contact if built.segment[i] == seg)
             why = _describe(built, report, first)
             if not _area_keeps_a_pass(base, keep, int(seg)):
-                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)",
-                                     _body_at(report, first))
+                more = explain(first) if explain is not None else ""
+                raise CollisionError(f"collision check: {why}; no part of this pass is clear of the scene (refused)"
+                                     + (f"; {more}" if more else ""), _body_at(report, first))
             notes.append(f"{why}: the pass is left out (the area's other passes are clear)")
     out, more = _rebuild_passes(base, keep | (base.kind != CONTACT))
     notes += more
@@ -1057,7 +1102,8 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
             levels = {}
             continue
         if in_contact:   # the pieces keep their pass's turn (their labels extend its label)
-            base = _trim_contacts(base, built, base_of, report, in_contact, notes)
+            base = _trim_contacts(base, built, base_of, report, in_contact, notes,
+                                  lambda i: _explain(cell, built, report, i, tcp2flange, cfg))
             levels = {}
             continue
         flips = sorted({_segment_after(int(i), base, base_of, gap_of) for i in bad if report.flip[i]} - entered)
@@ -1076,6 +1122,17 @@ def check_and_repair(w: Waypoints, tcp2flange: np.ndarray, cell: CellModel,
     worst = int(bad[np.argmin(report.clearance_m[bad])])
     raise CollisionError(f"collision check: {_describe(built, report, worst)}, still after {max_rounds} rounds of "
                          "repair (turning the tool, trimming passes, lifting travel)", _body_at(report, worst))
+
+
+def _explain(cell: CellModel, w: Waypoints, report: MoveReport, move: int, tcp2flange: np.ndarray,
+             cfg: CollisionConfig) -> str:
+    """:func:`no_turn_clears` at the contact waypoint of a failing contact move ``move``
+    (a robot body, not the tool on the part: a turn does not move the round tool)."""
+    if BODIES[int(report.body[move])] == "tool" and OBJECTS[int(report.obj[move])] == "workpiece":
+        return ""
+    k = move if w.kind[min(move, len(w.kind) - 1)] == CONTACT else move - 1
+    k = min(max(k, 0), len(w.positions_m) - 1)
+    return no_turn_clears(cell, w.positions_m[k], w.rotations[k], tcp2flange, cfg)
 
 
 @dataclass(frozen=True, eq=False)
@@ -1124,7 +1181,7 @@ def repair_trajectory(traj: Trajectory, workpiece_points_m: np.ndarray, scene: C
         Table, fused scene, camera and keep-out boxes; without it the scene is the
         workpiece alone (no table).
     tool : ToolGeometry
-        The tool's cylinder (job ``tool: radius_mm, length_mm``).
+        The tool's cylinder and pad layer (job ``tool: radius_mm, length_mm, pad_mm``).
     cfg : CollisionConfig
 
     Returns
