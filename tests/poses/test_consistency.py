@@ -116,3 +116,28 @@ def test_view_agreement_detects_a_pose_from_another_frame(views_8):
     before = view_agreement(cam2base, views, [(1, 2)], gate_m=0.005)[0]
     after = view_agreement(moved, views, [(1, 2)], gate_m=0.005)[0]
     assert after.median_residual_m > before.median_residual_m + 0.0004
+
+
+def test_texture_is_unreliable_near_outlines_and_creases_only():
+    color = np.full((240, 320, 3), 128, np.uint8)
+    # A flat tilted plane (0.1 mm depth steps): reliable everywhere.
+    depth, _ = _plane_depth([0.3, -0.2, 1.0], 0.5)
+    view = depth_view(depth, CAM, stride_px=2, color=color)
+    assert view.texture_reliable[view.valid].mean() > 0.99
+    # A silhouette at full-size column 160 (grid column 80): unreliable within the
+    # high-pass's reach (15 px = 7.5 grid px, plus the blur), reliable beyond.
+    depth = np.full((240, 320), 5000, np.uint16)
+    depth[:, 160:] = 6000
+    rel = depth_view(depth, CAM, stride_px=2, color=color).texture_reliable[60]
+    assert not rel[72:88].any()
+    assert rel[:68].all() and rel[92:].all()
+    # A crease (a roof of two planes 40 deg apart, no depth jump): the same.
+    u = np.arange(320, dtype=float)
+    x = (u - CAM.cx) / CAM.fx
+    z = np.where(x < 0, 0.5 / (1 - 0.36 * x), 0.5 / (1 + 0.36 * x))   # planes z = 0.5 +- 0.36 x z
+    depth = np.tile(np.rint(z * CAM.depth_scale).astype(np.uint16), (240, 1))
+    rel = depth_view(depth, CAM, stride_px=2, color=color).texture_reliable[60]
+    assert not rel[76:84].any()
+    assert rel[:66].all() and rel[94:].all()
+    # Without colour there is no texture and no mask.
+    assert depth_view(depth, CAM, stride_px=2).texture_reliable is None

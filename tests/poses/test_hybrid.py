@@ -183,3 +183,31 @@ def test_hybrid_config_checks():
         HybridConfig(stride_px=5).check()
     with pytest.raises(ConfigError, match="min_overlap"):
         HybridConfig(calibration=CalibrationConfig(min_overlap=1.5)).check()
+
+
+@pytest.fixture(scope="module")
+def untextured_lamp(tmp_path_factory):
+    """An untextured L-shaped part on an untextured table, lit only by a lamp beside the lens,
+    6 views on one ring (Kinect-like, 640x480, moderate errors): what the high-pass holds is
+    shading, and its halos around outlines and creases change with the view."""
+    from cadless.scan.randomize import randomize
+
+    pins = {"path": "ring", "capture": "stop_and_go", "calibration_views": False, "errors": "moderate",
+            "texture": "none", "sensor": "kinect", "workpiece": "l_shape", "part_texture": "none",
+            "lighting": "lens", "mount": "along"}
+    out = tmp_path_factory.mktemp("poses") / "untextured"
+    simulate(out, randomize(2004, pins, {"image_scale": 0.5}), progress=False)
+    return out
+
+
+def test_hybrid_is_not_pulled_by_shading_halos(untextured_lamp):
+    """Texture halos around outlines and creases are left out: not worse than the robot poses."""
+    scan, colors, depths, truth = _load(untextured_lamp)
+    res = hybrid_camera_poses(scan, colors, depths)
+    robot = np.stack([scan.cam2base(i) for i in range(len(scan))])
+    e_robot = placement_error_m(robot, 1.0, truth, depths, scan.camera)
+    e_hybrid = placement_error_m(res.cam2base, res.depth_scale_factor, truth, depths, scan.camera)
+    assert e_robot > 1e-3, e_robot
+    # With the halos the depth scale went to +0.73 % (true -0.15 %) and placement to 5.7 mm.
+    assert e_hybrid < e_robot, (e_robot, e_hybrid)
+    assert abs(res.depth_scale_factor - 1 - truth["errors"]["depth_scale_bias"]) < 0.002

@@ -443,8 +443,8 @@ def _evaluate_block(prob: _Problem, blk: _Block, f2b: np.ndarray, cam2base: np.n
     geo = _terms(r, u[g], w[g], n_f, b_rel[:3, :3], d_s, blk.a, blk.b)
     if not prob.photometric:
         return geo, None
-    r, g_f, d_s = _photometric(prob.views[blk.a], prob.views[blk.b], prob_m, p, p_lin, r_y)
-    return geo, _terms(r, u, w, g_f, b_rel[:3, :3], d_s, blk.a, blk.b)
+    r, g_f, d_s, keep = _photometric(prob.views[blk.a], prob.views[blk.b], prob_m, p, p_lin, r_y)
+    return geo, _terms(r, u[keep], w[keep], g_f, b_rel[:3, :3], d_s, blk.a, blk.b)
 
 
 def _evaluate(prob: _Problem, blocks: list[_Block], state: _State, reported: np.ndarray
@@ -532,9 +532,10 @@ def _assemble(prob: _Problem, blocks: list[_Block], state: _State, reported: np.
 
 
 def _photometric(src: DepthView, tgt: DepthView, m: Matches, p: np.ndarray, p_lin: np.ndarray, r_y: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Texture residuals ``I_t(pi(p)) - g I_s`` (g: the pair's contrast gain), their gradient
-    wrt the point in the target flange frame, and wrt the log depth scale."""
+    wrt the point in the target flange frame, wrt the log depth scale, and which matches
+    they are of (where both views' texture is reliable, :func:`texture_reliable`)."""
     h, wd = tgt.shape
     z = np.maximum(p[:, 2], 1e-3)
     uu = tgt.fx * p[:, 0] / z + tgt.cx
@@ -542,17 +543,31 @@ def _photometric(src: DepthView, tgt: DepthView, m: Matches, p: np.ndarray, p_li
     u0 = np.clip(np.floor(uu), 0, wd - 2)
     v0 = np.clip(np.floor(vv), 0, h - 2)
     flat = (v0 * wd + u0).astype(np.int64)
+    keep = _texture_kept(src, tgt, m.source_index, flat)
+    if not keep.all():
+        p, p_lin, flat, uu, vv, u0, v0, z = (a[keep] for a in (p, p_lin, flat, uu, vv, u0, v0, z))
     fu, fv = np.clip(uu - u0, 0, 1), np.clip(vv - v0, 0, 1)
     tex = bilinear(tgt.texture, flat, wd, fu, fv)
     i_t, gu, gv = tex[:, 0], tex[:, 1], tex[:, 2]
-    i_s = src.texture.reshape(-1, 3)[m.source_index, 0]
+    i_s = src.texture.reshape(-1, 3)[m.source_index[keep], 0]
     gain = float(i_s @ i_t) / max(float(i_s @ i_s), 1e-12)
     gain = min(max(gain, 0.5), 2.0)
     r = i_t - gain * i_s
     # d I / d p (target camera frame): image gradient times the projection's Jacobian.
     j_pi = np.column_stack([gu * tgt.fx / z, gv * tgt.fy / z,
                             -(gu * tgt.fx * p[:, 0] + gv * tgt.fy * p[:, 1]) / (z * z)])
-    return r, j_pi @ r_y.T, np.einsum("ij,ij->i", j_pi, p_lin)
+    return r, j_pi @ r_y.T, np.einsum("ij,ij->i", j_pi, p_lin), keep
+
+
+def _texture_kept(src: DepthView, tgt: DepthView, source_index: np.ndarray, flat00: np.ndarray) -> np.ndarray:
+    """(M,) bool: the source sample and the target's four bilinear neighbours have reliable texture."""
+    keep = np.ones(len(source_index), bool)
+    if src.texture_reliable is not None:
+        keep &= src.texture_reliable.reshape(-1)[source_index]
+    if tgt.texture_reliable is not None:
+        t, wd = tgt.texture_reliable.reshape(-1), tgt.shape[1]
+        keep &= t[flat00] & t[flat00 + 1] & t[flat00 + wd] & t[flat00 + wd + 1]
+    return keep
 
 
 #: Cauchy kernel width in residual scales (95 % efficiency on Gaussian residuals).

@@ -31,6 +31,13 @@ from cadless.camera import CameraIntrinsics
 TARGET_WIDTH_PX = 320
 #: A match whose normals differ more than this is not the same surface, degrees.
 MAX_NORMAL_DEG = 45.0
+#: Half-width of :func:`highpass_gray`'s local mean, full-size pixels.
+HIGHPASS_HALF_PX = 15
+#: Neighbouring grid normals that differ more than this are a crease (a fold or an edge of
+#: the part), degrees: normals smoothed over two strides scatter by a few degrees on a flat
+#: face, and a crease this sharp changes the shading under a light beside the lens by more
+#: than a low-contrast texture's whole contrast.
+CREASE_DEG = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +66,9 @@ class DepthView:
         Depth (metres, slightly blurred across silhouettes, 0 where none) and its
         derivatives along columns and rows: depth aligned as an image (Kerl et al.'s
         geometric term) sees a part's outline, which point-to-plane distances cannot.
+    texture_reliable : (h, w) bool or None
+        Where the texture shows the surface alone (:func:`texture_reliable`): False within
+        the high-pass's reach of an outline or a crease. None: everywhere (no colour).
     """
 
     surface: np.ndarray
@@ -70,6 +80,7 @@ class DepthView:
     stride_px: int
     texture: np.ndarray | None = None
     depth_image: np.ndarray | None = None
+    texture_reliable: np.ndarray | None = None
 
     @property
     def points_cam(self) -> np.ndarray:
@@ -106,11 +117,16 @@ def default_stride(camera: CameraIntrinsics) -> int:
 
 
 def highpass_gray(color: np.ndarray) -> np.ndarray:
-    """(H, W) float32 intensity (0..1) minus its 31-pixel local mean (lighting removed)."""
+    """(H, W) float32 intensity (0..1) minus its 31-pixel local mean (lighting removed).
+
+    The local mean removes light that varies slowly over a surface; within its reach of an
+    outline or a crease it mixes surfaces lit at other angles (see :func:`texture_reliable`).
+    """
     import cv2  # start-up: OpenCV on first use
 
     g = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
-    local_mean = cv2.boxFilter(g, cv2.CV_32F, (31, 31))   # float box filter of the uint8 image
+    k = 2 * HIGHPASS_HALF_PX + 1
+    local_mean = cv2.boxFilter(g, cv2.CV_32F, (k, k))   # float box filter of the uint8 image
     return cv2.subtract(g, local_mean, dtype=cv2.CV_32F) * np.float32(1.0 / 255.0)
 
 
@@ -244,7 +260,50 @@ def depth_view(depth: np.ndarray, camera: CameraIntrinsics, stride_px: int | Non
         surf[1:-1, 1:-1, 3:][near] = n[near]
         ok[1:-1, 1:-1] = near
     tex = _grid_intensity(color, (h, w), s) if color is not None else None
-    return DepthView(surf, ok, fx, fy, cx, cy, s, tex, _depth_image(z))
+    reliable = texture_reliable(surf, ok, s, max_relative_jump) if color is not None else None
+    return DepthView(surf, ok, fx, fy, cx, cy, s, tex, _depth_image(z), reliable)
+
+
+def texture_reliable(surface: np.ndarray, valid: np.ndarray, stride: int, max_relative_jump: float = 0.03
+                     ) -> np.ndarray:
+    """(h, w) bool: grid pixels whose high-pass texture shows their own surface only.
+
+    :func:`highpass_gray` subtracts a local mean 31 pixels wide. Within its reach of an
+    outline (a depth jump) or a crease (:data:`CREASE_DEG`) the mean mixes surfaces that
+    the light meets at other angles, so the "texture" there is a halo of the shading
+    difference. Under a light that moves with the camera (a lamp beside the lens, a
+    projector's flood) that difference, and so the halo's profile, changes from view to
+    view: brightness constancy does not hold, and aligning the halos biases the poses (on
+    an untextured part, the depth scale by +0.7 % and 5 mm of placement). Those pixels are
+    left out of the texture terms; the depth terms see outlines and creases themselves.
+
+    Parameters
+    ----------
+    surface : (h, w, 6) float64
+        Points (camera frame, metres) and unit normals, as :attr:`DepthView.surface`.
+    valid : (h, w) bool
+        Depth and normal known.
+    stride : int
+        Grid pixel = ``stride`` full-size pixels.
+    max_relative_jump : float
+        Neighbours whose depths differ by more than this share of the depth: an outline.
+    """
+    import cv2  # start-up: OpenCV on first use
+
+    z, n = surface[..., 2], surface[..., 3:]
+    has = z > 0
+    edge = np.zeros(z.shape, bool)
+    cos_crease = math.cos(math.radians(CREASE_DEG))
+    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                 ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+        jump = has[a] & has[b] & (np.abs(z[a] - z[b]) > max_relative_jump * np.maximum(z[a], z[b]))
+        crease = valid[a] & valid[b] & (np.einsum("ijk,ijk->ij", n[a], n[b]) < cos_crease)
+        edge[a] |= jump | crease
+        edge[b] |= jump | crease
+    # Reach: the local mean's half-width plus the anti-aliasing blur (sigma 0.8 stride).
+    r = int(math.ceil(HIGHPASS_HALF_PX / stride)) + 1
+    near = cv2.dilate(edge.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+    return ~near
 
 
 def _depth_image(z: np.ndarray) -> np.ndarray:
@@ -286,7 +345,9 @@ def coarser(view: DepthView) -> DepthView:
         num = cv2.GaussianBlur((zc * valid_z).astype(np.float32), (5, 5), 0.8)[::2, ::2]
         den = cv2.GaussianBlur(valid_z, (5, 5), 0.8)[::2, ::2]
         dimg = _depth_image(np.where(den > 0.5, num / np.maximum(den, 1e-6), 0.0).astype(np.float64))
-    return DepthView(surf, valid, view.fx / 2, view.fy / 2, view.cx / 2, view.cy / 2, view.stride_px * 2, tex, dimg)
+    reliable = None if view.texture_reliable is None else np.ascontiguousarray(view.texture_reliable[::2, ::2])
+    return DepthView(surf, valid, view.fx / 2, view.fy / 2, view.cx / 2, view.cy / 2, view.stride_px * 2, tex, dimg,
+                     reliable)
 
 
 def pyramid(view: DepthView, levels: int) -> list[DepthView]:
