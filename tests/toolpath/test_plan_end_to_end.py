@@ -82,9 +82,10 @@ def test_every_area_mode_plans_an_ordered_reachable_path(finished_run, mode, tmp
     for seg in {x["segment"] for x in contact}:
         p = np.array([x["position_m"] for x in contact if x["segment"] == seg])
         step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        # Ordered: no jumps (a jump is many spacings; projection onto the surface may stretch a
-        # 2 mm step by a few per cent).
-        assert step.max() < 0.003 if mode != "top" else step.max() < 0.0101
+        # Ordered: no jumps. A jump is many spacings; the planner itself splits a pass at gaps
+        # above 1.6 spacings (split_at_turns: 3.2 mm at the default 2 mm), so a waypoint that
+        # projection drops at a small hole in the reconstruction leaves a step of up to that.
+        assert step.max() < 1.6 * 0.002 if mode != "top" else step.max() < 0.0101
     assert lint_urscript((out / "program.script").read_text()) == []
     if mode == "color":   # the painted spot, found by colour
         spot = json.loads((scan / "truth" / "truth.json").read_text())["workpiece"]["spot"]
