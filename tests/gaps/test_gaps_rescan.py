@@ -94,7 +94,10 @@ def test_merged_run_covers_more_of_the_true_surface(rounds):
     d, m1, res, m2 = rounds
     assert m2["frames"] == m1["frames"] + len(res.proposal.views)
     g1, g2 = m1["gaps"], m2["gaps"]
-    assert g2["coverage_estimate"] > g1["coverage_estimate"] + 0.02
+    # The estimate counts the far side no view reaches, and it moves with the poses of the
+    # merged run (hybrid: 0.899 -> 0.904 or -> 0.925 for two calibrations of the same views,
+    # the true coverage the same): it must not fall; the gain is judged on the truth below.
+    assert g2["coverage_estimate"] >= g1["coverage_estimate"]
     assert [grp["scans"] for grp in g2["coverage_by_group"]] == [1, 2]
     assert g2["single_view_m2"] < 0.5 * g1["single_view_m2"]
     from cadless.evaluate.gaps import reachable_coverage
@@ -103,7 +106,9 @@ def test_merged_run_covers_more_of_the_true_surface(rounds):
     s = truth_surface(d / "scan1" / "truth", None)
     before = reachable_coverage(read_points(d / "run1" / "workpiece.ply").points_m, s)["scan_visible"]
     after = reachable_coverage(read_points(d / "run2" / "workpiece.ply").points_m, s)["scan_visible"]
-    assert after >= before - 0.005 and after > 0.95
+    # The back face the first scan never saw (5080 of 30653 mm^2 of the box) is seen now:
+    # 96.9 -> 98.5-98.6 % of the true surface within 2 mm.
+    assert after > before + 0.01 and after > 0.95
 
 
 def test_rescan_refuses_bad_input(rounds, tmp_path):
