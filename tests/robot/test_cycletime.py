@@ -117,17 +117,21 @@ def test_contact_time_matches_the_mujoco_execution():
     assert sim_contact_s == pytest.approx(0.1 / 0.02, rel=0.02)   # 100 mm of path at 20 mm/s
 
 
+def _two_passes():
+    """Passes a and b 40 mm apart, their IK chain, and b's first waypoint."""
+    a, b = _one_pass(seg=0, label="a"), _one_pass(x0=0.04, x1=0.08, seg=1, label="b")
+    traj = Trajectory(np.vstack([a.positions_m, b.positions_m]), np.vstack([a.rotations, b.rotations]),
+                      np.r_[a.speed_m_s, b.speed_m_s], np.r_[a.force_n, b.force_n], np.r_[a.kind, b.kind],
+                      np.r_[a.segment, b.segment], TCP2FLANGE, 0.5, np.zeros(3), ("a", "b"))
+    return traj, check_reachable_path(traj), int(np.flatnonzero(traj.segment == 1)[0])
+
+
 def test_a_segment_entered_in_another_configuration_is_a_joint_move():
     """A segment with an entry configuration (robot.configuration) is reached by movej from where
     the previous one ended, timed by its leading joint, not as a movel."""
     from dataclasses import replace
 
-    a, b = _one_pass(seg=0, label="a"), _one_pass(x0=0.04, x1=0.08, seg=1, label="b")
-    traj = Trajectory(np.vstack([a.positions_m, b.positions_m]), np.vstack([a.rotations, b.rotations]),
-                      np.r_[a.speed_m_s, b.speed_m_s], np.r_[a.force_n, b.force_n], np.r_[a.kind, b.kind],
-                      np.r_[a.segment, b.segment], TCP2FLANGE, 0.5, np.zeros(3), ("a", "b"))
-    q = check_reachable_path(traj)
-    first_b = int(np.flatnonzero(traj.segment == 1)[0])
+    traj, q, first_b = _two_passes()
     entered = replace(traj, entry_joints_rad=np.vstack([np.full(6, np.nan), q[first_b]]))
     ct = cycle_time(entered, q)
     lead = float(np.abs(q[first_b] - q[first_b - 1]).max())
@@ -141,12 +145,7 @@ def test_a_segment_entered_through_a_via_posture_times_both_joint_moves():
     then into the entry, each timed by its leading joint."""
     from dataclasses import replace
 
-    a, b = _one_pass(seg=0, label="a"), _one_pass(x0=0.04, x1=0.08, seg=1, label="b")
-    traj = Trajectory(np.vstack([a.positions_m, b.positions_m]), np.vstack([a.rotations, b.rotations]),
-                      np.r_[a.speed_m_s, b.speed_m_s], np.r_[a.force_n, b.force_n], np.r_[a.kind, b.kind],
-                      np.r_[a.segment, b.segment], TCP2FLANGE, 0.5, np.zeros(3), ("a", "b"))
-    q = check_reachable_path(traj)
-    first_b = int(np.flatnonzero(traj.segment == 1)[0])
+    traj, q, first_b = _two_passes()
     via = q[first_b - 1] + np.array([0.0, -1.2, 0.0, 0.0, 0.0, 0.0])   # shoulder lifted 1.2 rad
     entered = replace(traj, entry_joints_rad=np.vstack([np.full(6, np.nan), q[first_b]]),
                       via_joints_rad=np.vstack([np.full(6, np.nan), via]))
