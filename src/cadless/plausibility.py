@@ -600,8 +600,7 @@ def check_odometry_drift(cam2base: np.ndarray, robot_cam2base: np.ndarray, camer
     """
     frames = list(range(len(cam2base))) if frames is None else list(frames)
     dt = np.linalg.norm(cam2base[:, :3, 3] - robot_cam2base[:, :3, 3], axis=1)
-    rel = np.einsum("nji,njk->nik", robot_cam2base[:, :3, :3], cam2base[:, :3, :3])
-    dr = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)))
+    dr = np.array([_rotation_deg(r, c) for r, c in zip(robot_cam2base, cam2base)])
     path = float(np.linalg.norm(np.diff(robot_cam2base[:, :3, 3], axis=0), axis=1).sum())
     limit = max(cfg.odometry_drift_min_m, cfg.odometry_drift_path_fraction * path)
     rms_t, rms_r = float(np.sqrt(np.mean(dt ** 2))), float(np.sqrt(np.mean(dr ** 2)))

@@ -45,6 +45,7 @@ import numpy as np
 
 from cadless.errors import CadlessError, EmptyRegionError, InputError
 from cadless.geometry import check_points, check_positive
+from cadless.robot.cellmodel import ToolGeometry
 from cadless.safeio import load_yaml
 from cadless.trajectory import read_trajectory
 
@@ -71,15 +72,15 @@ class TouchConfig:
         flat pad of 20 mm radius then lifts its rim 3.5 mm and presses on its edge, and
         17 % of the force pushes sideways).
     pad_radius_m : float, metres
-        Radius of the tool's pad (the job's ``tool.radius_mm``), for judging again the
-        waypoints beyond a limit; 0: the probe only.
+        Radius of the tool's pad (the job's ``tool.radius_mm``; default the default tool's),
+        for judging again the waypoints beyond a limit; 0: the probe only.
     """
 
     start_offset_m: float = 0.02
     max_travel_m: float = 0.06
     max_tool_axis_error_m: float = 0.003
     max_tool_angle_rad: float = math.radians(10.0)
-    pad_radius_m: float = 0.020
+    pad_radius_m: float = ToolGeometry.radius_m
 
 
 @dataclass(frozen=True, eq=False)
@@ -339,7 +340,7 @@ def _judged(res: TouchResult, cfg: TouchConfig) -> tuple[np.ndarray, np.ndarray 
     which the line passes by). Returns (error, angle, cleared, blocked)."""
     err = np.abs(res.along_tool_error_m)
     ang = res.tool_angle_rad
-    if res.pad_along_tool_error_m is None or res.pad_tool_angle_rad is None or res.pad_off_face_m is None:
+    if res.pad_along_tool_error_m is None:   # no pad: its three fields are None together
         return err, ang, 0, 0
     limit = cfg.max_tool_axis_error_m
     pad_err = np.abs(res.pad_along_tool_error_m)
@@ -372,30 +373,38 @@ def touch_curves(res: TouchResult, max_points: int = 2000) -> dict[str, list[flo
     return out
 
 
-def edge_area_labels(config_yaml: str | os.PathLike) -> frozenset[str]:
-    """The labels of the job's ``edges`` areas in a run's ``config.yaml`` (their segments are
-    ``label[k]``): the passes whose tool sits on the bisector of two faces by design. Read as
-    plain YAML (the evaluation does not load the run configuration); ``{"edges"}`` (the
-    default label) when the file is missing or has no readable job."""
+def _job_section(config_yaml: str | os.PathLike) -> dict[str, Any] | None:
+    """The ``job`` mapping of a run's ``config.yaml``, read as plain YAML (the evaluation does
+    not load the run configuration); None when the file is missing or has no readable job."""
     try:
         doc = load_yaml(config_yaml, "config.yaml")
     except CadlessError:
-        return frozenset({"edges"})
+        return None
     job = doc.get("job") if isinstance(doc, dict) else None
-    areas = ([job.get("area")] + list(job.get("areas") or [])) if isinstance(job, dict) else []
+    return job if isinstance(job, dict) else None
+
+
+def edge_area_labels(config_yaml: str | os.PathLike) -> frozenset[str]:
+    """The labels of the job's ``edges`` areas in a run's ``config.yaml`` (their segments are
+    ``label[k]``): the passes whose tool sits on the bisector of two faces by design.
+    ``{"edges"}`` (the default label) when the file is missing or has no readable job."""
+    return _edge_labels(_job_section(config_yaml))
+
+
+def _edge_labels(job: dict[str, Any] | None) -> frozenset[str]:
+    areas = ([job.get("area")] + list(job.get("areas") or [])) if job is not None else []
     labels = {str(a.get("label", "edges")) for a in areas if isinstance(a, dict) and a.get("mode") == "edges"}
     return frozenset(labels or {"edges"})
 
 
 def pad_radius_m(config_yaml: str | os.PathLike, default_m: float) -> float:
-    """The pad radius of the run's tool: ``job.tool.radius_mm`` of its ``config.yaml`` (plain
-    YAML, as :func:`edge_area_labels`), else ``default_m`` (the default tool's)."""
-    try:
-        doc = load_yaml(config_yaml, "config.yaml")
-    except CadlessError:
-        return default_m
-    job = doc.get("job") if isinstance(doc, dict) else None
-    tool = job.get("tool") if isinstance(job, dict) else None
+    """The pad radius of the run's tool: ``job.tool.radius_mm`` of its ``config.yaml``, else
+    ``default_m`` (the default tool's)."""
+    return _pad_radius(_job_section(config_yaml), default_m)
+
+
+def _pad_radius(job: dict[str, Any] | None, default_m: float) -> float:
+    tool = job.get("tool") if job is not None else None
     r = tool.get("radius_mm") if isinstance(tool, dict) else None
     if isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and r > 0:
         return float(r) / 1000.0
@@ -427,9 +436,10 @@ def evaluate_touch_output(out_dir: str | os.PathLike, truth_stl: str | os.PathLi
     c = traj.contact
     if not c.any():
         raise EmptyRegionError(f"{Path(out_dir) / 'trajectory.json'}: no contact waypoint (force_n > 0)")
-    cfg = dataclasses.replace(cfg, pad_radius_m=pad_radius_m(Path(out_dir) / "config.yaml", cfg.pad_radius_m))
+    job = _job_section(Path(out_dir) / "config.yaml")
+    cfg = dataclasses.replace(cfg, pad_radius_m=_pad_radius(job, cfg.pad_radius_m))
     res = touch_stop(traj.positions_m[c], traj.tool_z[c], cad.vertices, cad.triangles, cfg)
-    edges = edge_area_labels(Path(out_dir) / "config.yaml")
+    edges = _edge_labels(job)
     edge = np.array([traj.labels[int(s)].split("[")[0].split("/")[0] in edges for s in traj.segment[c]], bool)
     rep = touch_report(res, cfg, judge_angle=~edge)
     log.info("touch-stop: %d waypoints, |error| mean %.3f mm, max %.3f mm; along tool z mean %.3f mm, max %.3f mm",

@@ -309,9 +309,10 @@ def cycle_time(traj: Trajectory, joints_rad: np.ndarray | None = None, params: M
         q_first = None if q is None else q[idx[0]]
         # Reached by movej: the first segment from home, a segment with an entry configuration
         # (robot.configuration) from where the previous one ended; else by movel from there.
-        by_joint = (not rows and home is not None) or (bool(rows) and bool(np.isfinite(traj.entry_joint(si)).all()))
+        entered = bool(np.isfinite(traj.entry_joint(si)).all())
+        by_joint = (not rows and home is not None) or (bool(rows) and entered)
         rows.append(_segment_time(si, seg, None if by_joint else prev_end, q_prev if by_joint else None, q_first,
-                                  params, traj.via_joint(si) if np.isfinite(traj.entry_joint(si)).all() else None))
+                                  params, traj.via_joint(si) if entered else None))
         prev_end = traj.positions_m[idx[-1]]
         q_prev = None if q is None else q[idx[-1]]
     back = 0.0
