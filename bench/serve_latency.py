@@ -8,6 +8,9 @@ sweep at its frame rate), post `finish`, and poll until the run folder is there.
   run folder with program.script swapped in), polled every 5 ms;
 - `program_s`: the service's own figure, last frame -> program.script written
   (metrics.json `live.program_after_last_frame_s`);
+- `timeline_s`: when each stage after the last frame ended (metrics.json
+  `live.after_last_frame_s`: fusion, extraction, planning, program, dryrun, export, metrics,
+  report), and `speculation` (whether the plan of the first N - 1 frames was reused);
 - the same scan by `cadless run OUT/scan --poses robot` (the batch run of the very frames the
   service stored), its wall time as a whole process, and the difference of the two models:
   mean distance of each one's vertices (inside the working volume) to the other's, and of
@@ -146,6 +149,8 @@ def main() -> int:
               "cpu_count": os.cpu_count(), "load_avg": os.getloadavg(),
               "ready_s": [r["ready_s"] for r in results],
               "program_s": live_metrics["live"].get("program_after_last_frame_s"),
+              "timeline_s": live_metrics["live"].get("after_last_frame_s"),
+              "speculation": live_metrics["live"].get("speculation"),
               "live": live_metrics["live"], "live_timings_s": live_metrics["timings_s"],
               "batch_process_s": round(batch_s, 3), "vs_batch": _compare(work / "live0", work / "batch"),
               "memory_mb": memory, "failed": [r for r in results if r["status"] != "done"], "work": str(work)}

@@ -205,3 +205,74 @@ def test_a_live_result_depends_on_the_frames_not_on_their_timing(box_scan, tmp_p
         outs.append(lr.finish().out)
     for name in ("model.ply", "workpiece.ply", "trajectory.json", "program.script"):
         assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+
+
+
+def _live_with_speculation(scan_dir, out, last_depth=None, exact=False, speculate=True, monkeypatch=None):
+    """A live run of ``scan_dir`` whose speculation on all frames but the last has finished
+    before the last frame is posted (``last_depth``: that frame's depth PNG instead);
+    ``speculate=False``: none (the frames' interval below the threshold)."""
+    import time
+
+    from cadless import live
+
+    header, frames = _frames(scan_dir)
+    monkeypatch.setattr(live, "SPECULATE_MIN_INTERVAL_S", 1.0 if speculate else float("inf"))
+    lr = live.LiveRun(out, header, RunConfig(poses="robot"), exact=exact)
+    for c, d, meta in frames[:-1]:
+        lr.add_frame(c, d, meta)
+    if speculate:
+        t0 = time.perf_counter()
+        while lr._fuser.speculation is None and lr._fuser.error is None and time.perf_counter() - t0 < 30:
+            time.sleep(0.01)
+        assert lr._fuser.error is None and lr._fuser.speculation is not None, "no speculation started"
+        assert lr._fuser.speculation.done.wait(30)
+    c, d, meta = frames[-1]
+    lr.add_frame(c, d if last_depth is None else last_depth, meta)
+    return json.loads((lr.finish().out / "metrics.json").read_text())
+
+
+RUN_FILES = ("program.script", "trajectory.json", "program-dryrun.script", "workpiece.ply", "model.ply")
+
+
+@pytest.fixture(scope="module")
+def small_scan(tmp_path_factory):
+    """5 stop-and-go views (1.76 s apart in time_s), 320x180."""
+    out = tmp_path_factory.mktemp("spec") / "scan"
+    simulate(out, SimConfig(workpiece="box", views=5, image_scale=0.25, preset="d415", seed=5), progress=False)
+    return out
+
+
+def test_a_last_frame_that_changes_the_model_is_planned_again(small_scan, tmp_path, monkeypatch):
+    """The plan of the first 4 views is not reused (the 5th view moves the surface it lies on):
+    the files are those of the same live run without speculation, bitwise."""
+    m = _live_with_speculation(small_scan, tmp_path / "spec", monkeypatch=monkeypatch)
+    spec = m["live"]["speculation"]
+    assert spec["frames"] == 4 and spec["reused"] is False and "changed the model" in spec["reason"], spec
+    timeline = m["live"]["after_last_frame_s"]
+    assert timeline["program"] == m["live"]["program_after_last_frame_s"]
+    assert timeline["extraction"] < timeline["planning"] <= timeline["program"] < timeline["dryrun"] \
+        < timeline["metrics"] <= timeline["report"]   # the program first, the dry run and the report after
+    m2 = _live_with_speculation(small_scan, tmp_path / "plain", speculate=False, monkeypatch=monkeypatch)
+    assert m2["live"]["speculation"] is None
+    for name in RUN_FILES:
+        assert (tmp_path / "spec" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name
+
+
+def test_a_last_frame_that_adds_nothing_reuses_the_speculative_plan(small_scan, tmp_path, monkeypatch):
+    """A last frame without depth leaves the model bitwise as it was: the plan made while waiting
+    for it is the run's, the files those of the same live run that planned after the last frame
+    (whose program is the batch run's: test_exact_live_scan_is_the_batch_run_bitwise)."""
+    import cv2
+
+    cam = json.loads((small_scan / "scan.json").read_text())["camera"]
+    empty = cv2.imencode(".png", np.zeros((cam["height"], cam["width"]), np.uint16))[1].tobytes()
+    m = _live_with_speculation(small_scan, tmp_path / "spec", last_depth=empty, monkeypatch=monkeypatch)
+    spec = m["live"]["speculation"]
+    assert spec["reused"] is True, spec
+    m2 = _live_with_speculation(small_scan, tmp_path / "plain", last_depth=empty, speculate=False,
+                                monkeypatch=monkeypatch)
+    # Not planned again after the last frame: a fraction of the planning the run without it did.
+    assert m["timings_s"]["planning"] < 0.2 * m2["timings_s"]["planning"], (m["timings_s"], m2["timings_s"])
+    for name in RUN_FILES:
+        assert (tmp_path / "spec" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name

@@ -44,7 +44,7 @@ from cadless.geometry import check_transform
 from cadless.outdir import atomic_output_dir, check_overwrite
 from cadless.camera import CameraIntrinsics
 from cadless.pipeline import (VOLUME_MAX_VIEWS, FrameFusion, PosedFrames, RunContext, _fusion_errors, decide_volume,
-                              finish_run, run_stages, view_findings)
+                              extraction_stage, finish_run, planning_stage, run_stages, view_findings)
 from cadless.poses.source import PoseResult
 from cadless.scan.folder import FORMAT, VERSION, Scan, ScanFrame, read_scan
 
@@ -56,16 +56,24 @@ SETTLE_VIEWS = 3
 #: (stop-and-go views of the papers' path are ~45 deg apart; a continuous sweep gets there
 #: after a tenth of its frames).
 SETTLE_ANGLE_DEG = 30.0
+#: Speculate (extract and plan the model of the first N - 1 frames while frame N comes) only
+#: when the frames come at least this far apart (s): the speculation costs ~0.6 s of CPU
+#: on the 8-view 1280x720 box (mesh 0.09, workpiece 0.19, plan 0.26, dry run 0.21, measured;
+#: docs/serve.md), the stop-and-go views of the papers' path are 1.5-2 s apart, and a
+#: continuous sweep's next frame (33 ms at 30 fps) would only find it competing for the cores.
+SPECULATE_MIN_INTERVAL_S = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
 class LiveFrame:
-    """One received frame, decoded: (H, W, 3) uint8 RGB, (H, W) uint16 depth, its flange pose."""
+    """One received frame, decoded: (H, W, 3) uint8 RGB, (H, W) uint16 depth, its flange pose, its
+    ``time_s`` (the scan's clock) and when it arrived (``time.perf_counter``, s)."""
 
     color: np.ndarray
     depth: np.ndarray
     flange2base: np.ndarray | None
     time_s: float | None
+    arrived_s: float = 0.0
 
 
 class MemoryFrames:
@@ -145,6 +153,7 @@ class LiveRun:
         cam2flange = self.header.get("cam2flange")
         self.cam2flange = np.eye(4) if cam2flange is None else check_transform(cam2flange, "scan cam2flange")
         self.settle_views, self.exact = max(1, int(settle_views)), exact
+        self.allow = tuple(allow)
         self.ctx = RunContext(self.cfg, allow)  # validates the job before any frame
         self.incremental = self.cfg.poses == "robot"
         self.expected = _expected_frames(self.header)
@@ -192,7 +201,7 @@ class LiveRun:
         (self.tmp / "scan" / entry["color"]).write_bytes(color_png)
         (self.tmp / "scan" / entry["depth"]).write_bytes(depth_png)
         f2b = None if entry.get("flange2base") is None else np.asarray(entry["flange2base"], np.float64)
-        self.frames.append(LiveFrame(color, depth, f2b, entry.get("time_s")))
+        self.frames.append(LiveFrame(color, depth, f2b, entry.get("time_s"), time.perf_counter()))
         self._entries.append(entry)
         if self._fuser is not None:
             self._fuser.submit(i)
@@ -303,6 +312,7 @@ class _Fuser:
         self.rebuilds = 0
         self.decisions = 0
         self.latest: Any = None            # the last decision (its volume is the extraction's)
+        self.speculation: Speculation | None = None
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._loop, name="cadless-live-fuse", daemon=True)
         self.thread.start()
@@ -336,6 +346,8 @@ class _Fuser:
         if self._decision_point(n):
             self._decide(n)
         self._integrate_upto(n)
+        if self._speculate_at(n):
+            self.speculation = Speculation(self, n)
 
     def _decision_point(self, n: int) -> bool:
         """Decide again when the frames have doubled since the last decision, unless it is the
@@ -347,6 +359,17 @@ class _Fuser:
         if expected is None:
             return True
         return n < expected and (n <= VOLUME_MAX_VIEWS or 2 * n <= expected)
+
+    def _speculate_at(self, n: int) -> bool:
+        """Whether to extract and plan the first ``n`` frames while the last one comes: ``n`` is one
+        short of the frames announced and the frames come ``SPECULATE_MIN_INTERVAL_S`` apart (the
+        last interval, by ``time_s`` or else by arrival)."""
+        run = self.run
+        if run.expected is None or n != run.expected - 1 or n < 2 or self.fusion is None:
+            return False
+        a, b = run.frames[n - 2], run.frames[n - 1]
+        gap = b.time_s - a.time_s if a.time_s is not None and b.time_s is not None else b.arrived_s - a.arrived_s
+        return gap >= SPECULATE_MIN_INTERVAL_S
 
     def _settled(self, n: int) -> bool:
         """Enough views for a first decision: ``settle_views`` frames whose optical axes spread by
@@ -410,6 +433,7 @@ class _Fuser:
             raise self.error
         n = len(run.frames)
         waited_s = time.perf_counter() - t0
+        spec, self.speculation = self.speculation, None
         with ctx.timer.stage("fusion"), _fusion_errors():
             if self.fusion is None or (run.exact and self.decided_at < n):
                 self._decide(n, exact=run.exact)  # fewer frames than settle_views, or exact: from all frames
@@ -419,6 +443,7 @@ class _Fuser:
             self._integrate_upto(n)
             model = self.fusion.extract()
         posed = self._posed(scan, n)
+        reuse, spec_doc = (None, None) if spec is None else spec.reusable(model, self.latest, posed.cam2base)
         # The view checks run on the other core while the workpiece is extracted and planned
         # (Open3D and numpy release the GIL); they are enforced before anything is written.
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-live-checks")
@@ -432,9 +457,96 @@ class _Fuser:
         live = {"incremental": True, "frames": n, "decided_from_frames": decision.views,
                 "fused_under_decision_from_frames": self.fusion.decision.views,
                 "decisions": self.decisions, "rebuilds": self.rebuilds, "exact": run.exact,
-                "wait_for_fusion_s": round(waited_s, 4), "started_s": t0}
+                "wait_for_fusion_s": round(waited_s, 4), "speculation": spec_doc, "started_s": t0}
         return finish_run(ctx, run.out, True, posed, decision, self.fusion.volume, model, live, into=run.tmp,
-                          view_checks=checks)
+                          view_checks=checks, reuse=reuse)
+
+
+class Speculation:
+    """The workpiece and the plan of the model of the first ``n`` frames, made while the last frame comes.
+
+    Started by the worker once frame ``n - 1`` is fused (:meth:`_Fuser._speculate_at`): the
+    model is extracted there (before the next frame changes the TSDF), the workpiece,
+    the plan and its dry run on a thread of their own, in a run context of their own (the
+    same configuration and seed as the run's, so the same model gives the same files).
+    :meth:`reusable` says after the last frame whether they are the run's: only when the
+    last frame left the model bitwise as it was. A model that moved at all is planned again:
+    on the 8-view box the last view moves 68 % of the workpiece's points (the TSDF averages
+    every view that sees the surface) and the plan made without it is 0.013 mm mean, 0.043 mm
+    max from the one with it (docs/serve.md), beyond the 0.01 mm a reused plan may differ by.
+    """
+
+    def __init__(self, fuser: _Fuser, n: int):
+        run = fuser.run
+        self.n, self.decision, self.fusion = n, fuser.latest, fuser.fusion
+        self.model = fuser.fusion.extract()
+        self.cfg = dataclasses.replace(run.cfg, fusion=self.decision.fusion, extraction=dataclasses.replace(
+            run.cfg.extraction, mode=self.decision.choice.mode))
+        self.posed = fuser._posed(fuser._partial_scan(n), n)
+        self.allow = run.allow
+        self.extraction: Any = None
+        self.planning: Any = None
+        self.error: str | None = None
+        self.time_s: float | None = None
+        self.cancel = threading.Event()
+        self.done = threading.Event()
+        threading.Thread(target=self._run, name="cadless-live-speculate", daemon=True).start()
+
+    def _run(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            ctx = RunContext(self.cfg, self.allow)
+            ext = extraction_stage(ctx, self.posed, self.decision, self.model)
+            if not self.cancel.is_set():
+                self.planning = planning_stage(ctx, self.posed.scan, ext, self.model)
+                self.extraction = ext.result
+        except Exception as exc:  # noqa: BLE001 - the final run meets the same error and reports it
+            self.error = " ".join(f"{type(exc).__name__}: {exc}".split())
+        finally:
+            self.time_s = round(time.perf_counter() - t0, 4)
+            self.done.set()
+
+    def reusable(self, model: Any, decision: Any, cam2base: np.ndarray) -> tuple[Speculation | None, dict[str, Any]]:
+        """``(self, doc)`` if the run's final ``model`` is the one speculated on, else ``(None, doc)``;
+        ``doc`` is ``metrics.json`` ``live.speculation`` (``frames``, ``reused``, ``reason``).
+
+        Reused only when the speculation is done (never waited for), the volume decision is
+        the same (:func:`_same`), the model is bitwise identical (vertices, normals, colours,
+        triangles), and the table plane's side towards the cameras is the same with the last
+        viewpoint (the one input of the extraction the last frame adds besides its depth).
+        """
+        why = self._refusal(model, decision, cam2base)
+        if why is not None:
+            self.cancel.set()
+        doc = {"frames": self.n, "reused": why is None, "reason": why or "the last frame left the model bitwise "
+               "as it was: its workpiece and plan are the run's", "time_s": self.time_s}
+        return (self if why is None else None), doc
+
+    def _refusal(self, model: Any, decision: Any, cam2base: np.ndarray) -> str | None:
+        if not self.done.is_set():
+            return "the speculation was still running at the last frame"
+        if self.error is not None:
+            return f"the speculation failed: {self.error}"
+        if not _same(decision, self.decision):  # (exact: decided again from every frame)
+            return "the working volume decided from every frame is another one"
+        changed = _mesh_change(self.model, model)
+        if changed is not None:
+            return f"the last frame changed the model ({changed})"
+        table = self.extraction.table
+        if table is not None and not np.median(cam2base[:, :3, 3] @ table.normal + table.offset_m) > 0:
+            return "the last viewpoint changes the side of the table plane the cameras are on"
+        return None
+
+
+def _mesh_change(a: Any, b: Any) -> str | None:
+    """None if meshes ``a`` and ``b`` are bitwise identical, else what differs."""
+    if len(a.vertices_m) != len(b.vertices_m) or len(a.triangles) != len(b.triangles):
+        return f"{len(a.vertices_m)} -> {len(b.vertices_m)} vertices"
+    moved = int(np.any(a.vertices_m != b.vertices_m, axis=1).sum())
+    if moved:
+        return f"{moved} of {len(a.vertices_m)} vertices moved"
+    same = all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("normals", "colors", "triangles"))
+    return None if same else "normals, colours or triangles"
 
 
 def _covers(current: Any, new: Any) -> bool:

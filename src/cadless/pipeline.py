@@ -41,13 +41,22 @@ VOLUME_MAX_VIEWS = 16
 
 @dataclass
 class StageTimer:
-    """Wall-clock seconds per stage, in the order the stages ran, and since the run began."""
+    """Wall-clock seconds per stage, in the order the stages ran, and since the run began.
+
+    ``ends`` holds when each stage (or :meth:`mark`) last ended (``time.perf_counter``, s):
+    a live run's timeline after its last frame (``metrics.json`` ``live.after_last_frame_s``).
+    """
 
     timings_s: dict[str, float] = field(default_factory=dict)
     started: float = field(default_factory=time.perf_counter)
+    ends: dict[str, float] = field(default_factory=dict)
 
     def stage(self, name: str) -> _Stage:
         return _Stage(self, name)
+
+    def mark(self, name: str) -> None:
+        """Record that ``name`` (a file written, a step that is no stage) is done now."""
+        self.ends[name] = time.perf_counter()
 
     def elapsed_s(self) -> float:
         """Seconds since the timer was made (the start of the run)."""
@@ -63,7 +72,9 @@ class _Stage:
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        self.timer.timings_s[self.name] = self.timer.timings_s.get(self.name, 0.0) + time.perf_counter() - self.t
+        now = time.perf_counter()
+        self.timer.timings_s[self.name] = self.timer.timings_s.get(self.name, 0.0) + now - self.t
+        self.timer.ends[self.name] = now
 
 
 def process_age_s() -> float | None:
@@ -114,7 +125,7 @@ class RunContext:
         self.rng = np.random.default_rng(cfg.seed)
         self.volume_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: same result early or late
         self.gaps: Any = None  # issue 15: what the scan missed (cadless.gaps), once the workpiece is extracted
-        self.gap_job: Any = None  # the gap analysis running alongside planning (start_gap_stage)
+        self.gap_job: Any = None  # the gap analysis running alongside the dry run and export (start_gap_stage)
         self.gap_warnings: list[str] = []  # its warnings (holes in the job's work area)
 
     def finish_gaps(self) -> Any:
@@ -406,8 +417,12 @@ def _fusion_errors() -> Any:
 
 def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: PosedFrames,
                decision: VolumeDecision, volume: Any, model: Any, live: dict[str, Any] | None = None,
-               into: Path | None = None, view_checks: Any = None) -> RunResult:
+               into: Path | None = None, view_checks: Any = None, reuse: Any = None) -> RunResult:
     """After fusion: extract the workpiece, plan, write the run folder atomically.
+
+    ``program.script`` and ``trajectory.json`` are written first (what the robot waits for),
+    then the dry run, the other files, ``metrics.json`` and the report; the folder is swapped
+    in only when all are written.
 
     Parameters
     ----------
@@ -423,12 +438,16 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
     view_checks : concurrent.futures.Future, optional
         The findings of :func:`view_findings`, still being computed (a live run); enforced
         before anything is written.
+    reuse : Speculation, optional
+        The workpiece and the plan of a model found identical to ``model`` (a live run's
+        speculation on its first frames, :mod:`cadless.live`): its extraction and planning are
+        not run again, their plausibility checks are.
     """
     ctx.observer.model(model)
     try:
-        ext = extraction_stage(ctx, posed, decision, model)
-        start_gap_stage(ctx, posed, decision, ext, model)  # alongside planning and export
-        planning = planning_stage(ctx, posed.scan, ext, model)
+        ext = extraction_stage(ctx, posed, decision, model, None if reuse is None else reuse.extraction)
+        planning = planning_stage(ctx, posed.scan, ext, model, dryrun=False,
+                                  planned=None if reuse is None else reuse.planning)
     except StageError:
         if view_checks is not None:  # wrong poses explain a failed extraction: say that, as a batch run does
             ctx.plaus.enforce(view_checks.result())
@@ -447,22 +466,54 @@ def finish_run(ctx: RunContext, out: str | os.PathLike, overwrite: bool, posed: 
 def _write_run(ctx: RunContext, tmp: Path, out: str | os.PathLike, posed: PosedFrames, decision: VolumeDecision,
                volume: Any, model: Any, ext: Extraction, planning: Planning, warnings: list[str],
                live: dict[str, Any] | None) -> RunResult:
-    """Every file of the run folder into ``tmp``; metrics.json and the report last."""
+    """Every file of the run folder into ``tmp``: the program first, metrics.json and the report last."""
+    with ctx.timer.stage("export"):
+        export_planning(tmp, planning, ctx.plan_job, RUN_PROGRAM)  # what the robot waits for
+    ctx.timer.mark("program")
+    started = None if live is None else live.get("started_s")
+    if started is not None:  # a live run: the program is written now
+        live = {**{k: v for k, v in live.items() if k != "started_s"},
+                "program_after_last_frame_s": round(ctx.timer.ends["program"] - started, 4)}
+    # The gap analysis on the other core alongside the dry run and the other files, not alongside
+    # planning: it would compete with it for the GIL and the cores before the program is out.
+    start_gap_stage(ctx, posed, decision, ext, model)
+    planning = dryrun_stage(ctx, ext, planning)
     _export(ctx, tmp, posed, decision, ext, model, planning)
     warnings = ext.warnings + ctx.gap_warnings + warnings
-    if live is not None and "started_s" in live:  # a live run: the program is written now
-        live = {**{k: v for k, v in live.items() if k != "started_s"},
-                "program_after_last_frame_s": round(time.perf_counter() - live["started_s"], 4)}
+    if started is not None:
+        ctx.timer.mark("metrics")
+        live["after_last_frame_s"] = _timeline(ctx.timer, started)
     metrics = RunMetrics.collect(ctx, posed, decision, volume, model, ext, planning, warnings, live)
     write_metrics(tmp / "metrics.json", metrics.to_json())
     from cadless.report import write_report  # issue 5: the run's report (evaluate adds sections)
 
     write_report(tmp)
-    return RunResult(Path(out), metrics.to_json())
+    doc = metrics.to_json()
+    if started is not None:  # the report's end on the timeline too (it reads metrics.json first)
+        ctx.timer.mark("report")
+        doc["live"]["after_last_frame_s"] = _timeline(ctx.timer, started)
+        write_metrics(tmp / "metrics.json", doc)
+    return RunResult(Path(out), doc)
 
 
-def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, model: Any) -> Extraction:
-    """The workpiece from the model (table removed, cropped to the volume, largest cluster)."""
+#: What a run writes first: the program and its trajectory (the dry run and the rest after).
+RUN_PROGRAM = ("trajectory.json", "program.script")
+
+
+def _timeline(timer: StageTimer, started: float) -> dict[str, float]:
+    """Seconds from ``started`` (a live run's last frame) to the end of each stage that ended after it,
+    in the order they ended (``metrics.json`` ``live.after_last_frame_s``)."""
+    ends = sorted((t, k) for k, t in timer.ends.items() if t >= started)
+    return {k: round(t - started, 4) for t, k in ends}
+
+
+def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, model: Any,
+                     extracted: Any = None) -> Extraction:
+    """The workpiece from the model (table removed, cropped to the volume, largest cluster).
+
+    ``extracted``: the :class:`cadless.segment.workpiece.Extraction` of this very model and
+    these viewpoints, already computed (a live run's speculation); only its checks run.
+    """
     # Deferred: the CLI imports this module for every command (start-up time).
     from cadless.segment.workpiece import extract_workpiece
     from cadless.surface import PointSet
@@ -471,8 +522,8 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
     with ctx.timer.stage("extraction"), library_errors("extraction", hint="try --extract scene or a job's "
                                                                           "cell.working_area"):
         scene = PointSet(model.vertices_m, model.normals, model.colors)
-        extraction = extract_workpiece(scene, decision.area, cfg.extraction, ctx.rng, posed.cam2base[:, :3, 3],
-                                       cfg.fusion.voxel_size_m)
+        extraction = extracted or extract_workpiece(scene, decision.area, cfg.extraction, ctx.rng,
+                                                    posed.cam2base[:, :3, 3], cfg.fusion.voxel_size_m)
     if choice.mode == "auto":  # the job's working area: the extraction found out
         from cadless.segment.mode import ModeChoice
 
@@ -495,12 +546,20 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
     return Extraction(extraction, choice, to_extraction_s, warnings)
 
 
-def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = None) -> Planning:
+def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = None, dryrun: bool = True,
+                   planned: Planning | None = None) -> Planning:
     """Tool paths on the workpiece (none for a scan that records no robot), collision-checked
-    against the table, the fused ``model`` and the camera (issue 14)."""
+    against the table, the fused ``model`` and the camera (issue 14).
+
+    ``dryrun``: the dry run too (:func:`dryrun_stage`; a run writes the program first and
+    checks the dry run after). ``planned``: the plan of this very workpiece and scene,
+    already made (a live run's speculation); only its checks run.
+    """
     scene = None
     with ctx.timer.stage("planning"):
-        if scan.robot_model is None:
+        if planned is not None:
+            planning = planned
+        elif scan.robot_model is None:
             # An imported dataset: its poses are camera-to-world of an unknown rig, not a
             # robot's base frame, so a robot program would be meaningless.
             planning = Planning(None, {"ok": None, "skipped": "the scan records no robot (scan.json "
@@ -508,18 +567,28 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
         else:
             scene = _cell_scene(ext.result.table, model, scan, ctx.cfg.job.keep_out)
             planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
+            planning = dataclasses.replace(planning, scene=scene)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
-    if planning.trajectory is not None:
-        with ctx.timer.stage("dryrun"):   # issue 14: program-dryrun.script, checked in the same scene
-            planning = with_dryrun(planning, ext.result.workpiece, scene, ctx.plan_job, ctx.cfg.export)
+    if dryrun:
+        planning = dryrun_stage(ctx, ext, planning)
     ctx.observer.trajectory(planning.trajectory)
     return planning
 
 
+def dryrun_stage(ctx: RunContext, ext: Extraction, planning: Planning) -> Planning:
+    """``planning`` with its checked dry run (issue 14: ``program-dryrun.script``, checked in the
+    scene the program was), unless it has one already or there is no program."""
+    if planning.trajectory is None or "dryrun" in planning.info:
+        return planning
+    with ctx.timer.stage("dryrun"):
+        return with_dryrun(planning, ext.result.workpiece, planning.scene, ctx.plan_job, ctx.cfg.export)
+
+
 def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDecision, ext: Extraction,
             model: Any, planning: Planning) -> None:
-    """model.ply, workpiece.ply, poses.tum/json, config.yaml, trajectory.json and program.script."""
+    """model.ply, workpiece.ply, poses.tum/json, config.yaml, program-dryrun.script and gaps.json
+    (trajectory.json and program.script are written before: :func:`_write_run`)."""
     from cadless import o3d_adapter  # deferred: start-up time of every command
     from cadless.poses.io import poses_document, write_poses
 
@@ -530,7 +599,8 @@ def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDeci
         write_poses(tmp, poses_document(posed.cam2base, poses.frames, [f.time_s for f in scan.frames], cfg.poses,
                                         poses.used, poses.per_frame, len(scan.frames)))
         (tmp / "config.yaml").write_text(cfg.to_yaml(_config_notes(ext.choice, decision.derived)))
-        export_planning(tmp, planning, ctx.plan_job)
+        export_planning(tmp, planning, ctx.plan_job, tuple(n for n in planning_files(planning)
+                                                            if n not in RUN_PROGRAM))  # the dry run
         from cadless.gaps.stage import scan_context  # deferred: Open3D is imported while frames decode
         from cadless.gaps.store import write_gaps  # deferred: as above
 
@@ -540,9 +610,9 @@ def _export(ctx: RunContext, tmp: Path, posed: PosedFrames, decision: VolumeDeci
 def start_gap_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecision, ext: Extraction,
                     model: Any) -> None:
     """Start the gap analysis (issue 15) on another thread; :meth:`RunContext.finish_gaps` waits
-    for it. It needs only the workpiece, the model and the frames, so it runs while the
-    path is planned and the other files are written (numpy and OpenCV release the GIL);
-    its ``timings_s`` entry is its own duration."""
+    for it. It needs only the workpiece, the model and the frames, so it runs once the
+    program is written, while the dry run is checked and the other files are written (numpy
+    and OpenCV release the GIL); its ``timings_s`` entry is its own duration."""
     from concurrent.futures import ThreadPoolExecutor  # start-up time: only runs use it
 
     from cadless.gaps.stage import gap_stage  # deferred: it imports Open3D, which a run imports while frames decode
@@ -832,6 +902,8 @@ class Planning:
     joints_rad: Any = None
     #: The checked dry run (:class:`cadless.robot.dryrun.DryRun`; :func:`with_dryrun`), None without one.
     dryrun: Any = None
+    #: The collision scene it was checked in (:func:`_cell_scene`; the dry run's too), None without one.
+    scene: Any = None
 
 
 def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None) -> Planning:
@@ -948,16 +1020,27 @@ def with_dryrun(planning: Planning, workpiece: Any, scene: Any, plan_job: Any, c
     return dataclasses.replace(planning, info=info, warnings=warnings, dryrun=dry)
 
 
-def export_planning(folder: Path, planning: Planning, plan_job: Any) -> list[Path]:
-    """Write ``trajectory.json``, ``program.script`` and, when its check passed, ``program-dryrun.script``
-    into ``folder`` (nothing if planning failed)."""
+def planning_files(planning: Planning) -> tuple[str, ...]:
+    """The files of a plan: ``trajectory.json``, ``program.script`` and, when its check passed,
+    ``program-dryrun.script`` (none if planning failed)."""
     if planning.trajectory is None:
-        return []
-    from cadless.robot.exporters import DRYRUN_FILE, RUN_EXPORTS, ExportContext, export  # deferred: start-up time
+        return ()
+    from cadless.robot.exporters import DRYRUN_FILE, RUN_EXPORTS  # deferred: start-up time of every command
 
     dry = planning.dryrun
-    names = RUN_EXPORTS + ((DRYRUN_FILE,) if dry is not None and dry.trajectory is not None else ())
-    return export(planning.trajectory, folder, names, ctx=ExportContext(limits=plan_job.limits, dryrun=dry))
+    return RUN_EXPORTS + ((DRYRUN_FILE,) if dry is not None and dry.trajectory is not None else ())
+
+
+def export_planning(folder: Path, planning: Planning, plan_job: Any, names: tuple[str, ...] | None = None
+                    ) -> list[Path]:
+    """Write the files of the plan (:func:`planning_files`, or those of them in ``names``) into ``folder``."""
+    names = tuple(n for n in planning_files(planning) if names is None or n in names)
+    if not names:
+        return []
+    from cadless.robot.exporters import ExportContext, export  # deferred: start-up time of every command
+
+    return export(planning.trajectory, folder, names,
+                  ctx=ExportContext(limits=plan_job.limits, dryrun=planning.dryrun))
 
 
 #: What ``cadless plan`` writes into a run folder (the rest of the folder is kept as it is;
