@@ -54,6 +54,29 @@ def test_a_known_pose_error_shows_as_that_disagreement(sim):
     assert not f.ok and f.figures["worst_frame"] == 2 and "frames [2]" in f.message
 
 
+def test_views_added_one_by_one_give_the_pairs_and_the_finding_of_all_at_once(sim):
+    """A live scan measures the pairs as the frames arrive (ViewPairs): bitwise the same figures,
+    for the true poses and for a known error (frame 2 raised 10 mm: refused the same way)."""
+    from cadless.plausibility import ViewPairs
+
+    scan, cam2base, depths = sim
+    n = len(depths)
+    every = [(a, b) for a in range(n) for b in range(n) if a != b]
+    for poses in (cam2base, cam2base.copy()):
+        if poses is not cam2base:
+            poses[2, 2, 3] += 0.010
+        views = ViewPairs(scan.camera, CFG.view_samples)
+        for i in range(n):
+            views.add(depths[i], poses[i])
+        assert len(views.measured) == len(every)          # every pair measured while "receiving"
+        once = view_disagreement(poses, scan.camera, depths, every, CFG.view_samples)
+        assert [views.measured[(r.i, r.j)] for r in once] == once
+        a = check_view_agreement(poses, scan.camera, depths, CFG, views=views)
+        b = check_view_agreement(poses, scan.camera, depths, CFG)
+        assert (a.ok, a.message, a.figures) == (b.ok, b.message, b.figures)
+    assert not a.ok and a.figures["worst_frame"] == 2
+
+
 @pytest.mark.parametrize("edit", ["shift", "duplicate", "hand-eye"])
 def test_wrong_poses_are_refused(sim, edit):
     scan, cam2base, depths = sim

@@ -257,6 +257,12 @@ def test_a_last_frame_that_changes_the_model_is_planned_again(small_scan, tmp_pa
     assert m2["live"]["speculation"] is None
     for name in RUN_FILES:
         assert (tmp_path / "spec" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name
+    # The view checks' pairs were measured as the frames arrived: the batch run's figures.
+    from cadless.pipeline import run
+
+    batch = run(tmp_path / "spec" / "scan", tmp_path / "batch", RunConfig(poses="robot")).metrics
+    assert m["plausibility"]["view-agreement"] == batch["plausibility"]["view-agreement"]
+    assert m["plausibility"]["view-agreement"]["pairs"] == 20
 
 
 def test_a_last_frame_that_adds_nothing_reuses_the_speculative_plan(small_scan, tmp_path, monkeypatch):

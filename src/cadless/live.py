@@ -45,6 +45,7 @@ from cadless.outdir import atomic_output_dir, check_overwrite
 from cadless.camera import CameraIntrinsics
 from cadless.pipeline import (VOLUME_MAX_VIEWS, FrameFusion, PosedFrames, RunContext, _fusion_errors, decide_volume,
                               extraction_stage, finish_run, planning_stage, run_stages, view_findings)
+from cadless.plausibility import ViewPairs, view_subset
 from cadless.poses.source import PoseResult
 from cadless.scan.folder import FORMAT, VERSION, Scan, ScanFrame, read_scan
 
@@ -313,6 +314,11 @@ class _Fuser:
         self.decisions = 0
         self.latest: Any = None            # the last decision (its volume is the extraction's)
         self.speculation: Speculation | None = None
+        # The view-agreement check's views (those it picks of the frames announced), their
+        # pairs measured as they arrive: after the last frame only its own pairs remain.
+        cfg = run.cfg.plausibility
+        self.view_sub = set() if run.expected is None else set(view_subset(run.expected, cfg.view_max_views).tolist())
+        self.views = ViewPairs(run.camera, cfg.view_samples)
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._loop, name="cadless-live-fuse", daemon=True)
         self.thread.start()
@@ -338,6 +344,8 @@ class _Fuser:
         """Frame ``n - 1`` is in: decide on the first ``n`` frames if ``n`` is a decision point,
         then fuse up to it. Only ``n`` counts, never how many frames have arrived meanwhile:
         the result depends on the frames alone, not on timing."""
+        if n - 1 in self.view_sub:
+            self.views.add(self.run.frames[n - 1].depth, self._cam2base(n)[n - 1])
         if self.fusion is None:
             if self._settled(n):
                 self._decide(n)
@@ -424,6 +432,16 @@ class _Fuser:
             self.fusion.add(i, f.color, f.depth, cam2base[i])
             self.fused += 1
 
+    def _views_of(self, posed: PosedFrames) -> ViewPairs | None:
+        """The views measured while receiving, if they are those the check picks of the frames
+        received, with the very poses and depths (else the check measures them all now)."""
+        sub = view_subset(len(posed.depths), self.run.cfg.plausibility.view_max_views)
+        v = self.views
+        if len(v.z) != len(sub) or set(sub.tolist()) != self.view_sub:
+            return None
+        same = all(np.array_equal(v.cam2base[a], posed.cam2base[k]) for a, k in enumerate(sub))
+        return v if same else None
+
     def finish(self, scan: Scan, t0: float) -> Any:
         """After the last frame: wait for the worker, then the stages that remain."""
         run, ctx = self.run, self.run.ctx
@@ -447,7 +465,8 @@ class _Fuser:
         # The view checks run on the other core while the workpiece is extracted and planned
         # (Open3D and numpy release the GIL); they are enforced before anything is written.
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cadless-live-checks")
-        checks = pool.submit(view_findings, posed.cam2base, scan, posed.depths, posed.poses.frames, ctx.cfg)
+        checks = pool.submit(view_findings, posed.cam2base, scan, posed.depths, posed.poses.frames, ctx.cfg,
+                             self._views_of(posed))
         pool.shutdown(wait=False)
         # The TSDF holds every block of the last decision's volume (_covers); its volume crops the part.
         decision = self.latest

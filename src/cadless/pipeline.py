@@ -782,12 +782,13 @@ def _check_views(plaus: Plausibility, cam2base: np.ndarray, scan: Scan, depths: 
 
 
 def view_findings(cam2base: np.ndarray, scan: Scan, depths: list[np.ndarray], frames: Any,
-                  cfg: RunConfig) -> list[Any]:
+                  cfg: RunConfig, views: Any = None) -> list[Any]:
     """The static-pose and view-agreement findings (not enforced: a live run computes them
-    alongside the extraction)."""
+    alongside the extraction, its views' pairs measured as they arrived: ``views``,
+    :class:`cadless.plausibility.ViewPairs`)."""
     camera = scan.camera
     return [check_static_poses(cam2base, camera, depths, cfg.plausibility, frames),
-            check_view_agreement(cam2base, camera, depths, cfg.plausibility, frames)]
+            check_view_agreement(cam2base, camera, depths, cfg.plausibility, frames, views)]
 
 
 def _below_table(traj: Any, table: Any, cfg: RunConfig) -> Any:

@@ -397,33 +397,76 @@ def view_disagreement(cam2base: np.ndarray, camera: Any, depths: Sequence[np.nda
     list of PairDisagreement
         One per overlapping pair, in the order of ``pairs``.
     """
-    depth_scale = camera.depth_scale
     n = len(cam2base)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
-    # Every k-th pixel of every k-th row (about 320 columns): the same pinhole with fx/k,
-    # cx/k, and 1/k^2 of the work; a few thousand points per view need no more.
-    k = max(1, camera.width // 320)
-    camera = _Pinhole(camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k)
-    z = [np.asarray(d[::k, ::k], dtype=np.float32) / np.float32(depth_scale) for d in depths]
-    step = 1
-    rng = np.random.default_rng(0)
-    drawn = [_draw_points(zi, camera, samples, rng, c, step) for zi, c in zip(z, cam2base)]
-    base2cam = np.linalg.inv(cam2base)
-    out = []
-    for i, j in pairs:
-        q = drawn[j]
+    views = ViewPairs(camera, samples, gate_m, min_points)
+    for d, c in zip(depths, cam2base):
+        views.add(d, c, measure=False)
+    return [r for r in (views.pair(i, j) for i, j in pairs) if r is not None]
+
+
+class ViewPairs:
+    """The views of :func:`view_disagreement`, added one by one, and their pairs measured as they come.
+
+    A live scan adds each frame as it arrives (:mod:`cadless.live`), so that after the last
+    one only its own pairs remain: the points drawn from each view (a seeded stream, drawn
+    view after view in order) and every pair's figure are those :func:`view_disagreement`
+    gives for the same views, bitwise (tested).
+
+    Parameters
+    ----------
+    camera : CameraIntrinsics
+    samples, gate_m, min_points
+        As :func:`view_disagreement`'s.
+    """
+
+    def __init__(self, camera: Any, samples: int = 3000, gate_m: float = 0.03, min_points: int = 50):
+        # Every k-th pixel of every k-th row (about 320 columns): the same pinhole with fx/k,
+        # cx/k, and 1/k^2 of the work; a few thousand points per view need no more.
+        k = max(1, camera.width // 320)
+        self.k, self.depth_scale = k, camera.depth_scale
+        self.camera = _Pinhole(camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k)
+        self.samples, self.gate_m, self.min_points = samples, gate_m, min_points
+        self.rng = np.random.default_rng(0)
+        self.z: list[np.ndarray] = []
+        self.drawn: list[np.ndarray] = []
+        self.cam2base: list[np.ndarray] = []
+        self.base2cam: list[np.ndarray] = []
+        self.measured: dict[tuple[int, int], PairDisagreement | None] = {}
+
+    def add(self, depth: np.ndarray, cam2base: np.ndarray, measure: bool = True) -> None:
+        """Add a view ((H, W) uint16 depth, (4, 4) cam2base); ``measure``: its pairs with the
+        views before it, both directions, now."""
+        z = np.asarray(depth[::self.k, ::self.k], dtype=np.float32) / np.float32(self.depth_scale)
+        self.z.append(z)
+        self.drawn.append(_draw_points(z, self.camera, self.samples, self.rng, cam2base, 1))
+        self.cam2base.append(np.asarray(cam2base, np.float64))
+        self.base2cam.append(np.linalg.inv(self.cam2base[-1]))
+        if measure:
+            j = len(self.z) - 1
+            for i in range(j):
+                self.pair(i, j)
+                self.pair(j, i)
+
+    def pair(self, i: int, j: int) -> PairDisagreement | None:
+        """View j's points against view i's surface (None: no overlap), measured once."""
+        if (i, j) not in self.measured:
+            self.measured[(i, j)] = self._measure(i, j)
+        return self.measured[(i, j)]
+
+    def _measure(self, i: int, j: int) -> PairDisagreement | None:
+        q = self.drawn[j]
         if len(q) == 0:
-            continue
-        j2i = base2cam[i] @ cam2base[j]
+            return None
+        j2i = self.base2cam[i] @ self.cam2base[j]
         q_i = q @ j2i[:3, :3].T + j2i[:3, 3]
-        res = _point_to_plane(z[i], camera, q_i, step)
-        if res is None or len(res[0]) < min_points:
-            continue
+        res = _point_to_plane(self.z[i], self.camera, q_i, 1)
+        if res is None or len(res[0]) < self.min_points:
+            return None
         dist, depth, nrm = res
-        clipped = np.minimum(np.abs(dist), gate_m)
-        out.append(PairDisagreement(i, j, _binned_median(clipped, nrm @ cam2base[i][:3, :3].T), len(dist),
-                                    float(np.median(depth))))
-    return out
+        clipped = np.minimum(np.abs(dist), self.gate_m)
+        return PairDisagreement(i, j, _binned_median(clipped, nrm @ self.cam2base[i][:3, :3].T), len(dist),
+                                float(np.median(depth)))
 
 
 def _binned_median(dist: np.ndarray, normals_base: np.ndarray, min_share: float = 0.05) -> float:
@@ -522,8 +565,14 @@ def _point_to_plane(z: np.ndarray, camera: Any, q: np.ndarray, step: int
     return np.einsum("ij,ij->i", q[ok] - p[ok], nrm), p[ok, 2], nrm
 
 
+def view_subset(n: int, max_views: int) -> np.ndarray:
+    """The views of ``n`` that :func:`check_view_agreement` measures: at most ``max_views``, evenly spread."""
+    return np.unique(np.linspace(0, n - 1, min(n, max_views)).round().astype(int))
+
+
 def check_view_agreement(cam2base: np.ndarray, camera: Any, depths: Sequence[np.ndarray],
-                         cfg: PlausibilityConfig, frames: Sequence[int] | None = None) -> Finding:
+                         cfg: PlausibilityConfig, frames: Sequence[int] | None = None,
+                         views: ViewPairs | None = None) -> Finding:
     """``view-agreement``: every view's surface coincides with its overlapping views'.
 
     Measured on at most ``view_max_views`` views spread over the scan, both directions of
@@ -539,13 +588,19 @@ def check_view_agreement(cam2base: np.ndarray, camera: Any, depths: Sequence[np.
     it cannot see: a shift within a plane that fills the views (the table hides
     horizontal shifts of a few mm), and a pose replaced by its mirror image on a
     symmetric scan path around a symmetric part.
+
+    ``views``: the views of :func:`view_subset` already added in order (a live scan's,
+    :class:`ViewPairs`), their pairs measured or not; the figures are the same.
     """
     frames = list(range(len(cam2base))) if frames is None else list(frames)
     if len(cam2base) < 2:
         return Finding("view-agreement", True, figures={"pairs": 0})
-    sub = np.unique(np.linspace(0, len(cam2base) - 1, min(len(cam2base), cfg.view_max_views)).round().astype(int))
+    sub = view_subset(len(cam2base), cfg.view_max_views)
     pairs = [(a, b) for a in range(len(sub)) for b in range(len(sub)) if a != b]
-    res = view_disagreement(cam2base[sub], camera, [depths[k] for k in sub], pairs, cfg.view_samples)
+    if views is not None and len(views.z) == len(sub):
+        res = [r for r in (views.pair(a, b) for a, b in pairs) if r is not None]
+    else:
+        res = view_disagreement(cam2base[sub], camera, [depths[k] for k in sub], pairs, cfg.view_samples)
     if not res:
         return Finding("view-agreement", True, figures={"pairs": 0})
     # Occlusion is one-sided (a top view sees none of the sides a side view sees, so those
