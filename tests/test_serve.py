@@ -211,13 +211,13 @@ def test_a_live_result_depends_on_the_frames_not_on_their_timing(box_scan, tmp_p
 def _live_with_speculation(scan_dir, out, last_depth=None, exact=False, speculate=True, monkeypatch=None):
     """A live run of ``scan_dir`` whose speculation on all frames but the last has finished
     before the last frame is posted (``last_depth``: that frame's depth PNG instead);
-    ``speculate=False``: none (the frames' interval below the threshold)."""
+    ``speculate=False``: none (the frames posted closer than the threshold, whatever it is)."""
     import time
 
     from cadless import live
 
     header, frames = _frames(scan_dir)
-    monkeypatch.setattr(live, "SPECULATE_MIN_INTERVAL_S", 1.0 if speculate else float("inf"))
+    monkeypatch.setattr(live, "SPECULATE_MIN_INTERVAL_S", 0.0 if speculate else float("inf"))
     lr = live.LiveRun(out, header, RunConfig(poses="robot"), exact=exact)
     for c, d, meta in frames[:-1]:
         lr.add_frame(c, d, meta)
@@ -237,7 +237,7 @@ RUN_FILES = ("program.script", "trajectory.json", "program-dryrun.script", "work
 
 @pytest.fixture(scope="module")
 def small_scan(tmp_path_factory):
-    """5 stop-and-go views (1.76 s apart in time_s), 320x180."""
+    """5 stop-and-go views, 320x180."""
     out = tmp_path_factory.mktemp("spec") / "scan"
     simulate(out, SimConfig(workpiece="box", views=5, image_scale=0.25, preset="d415", seed=5), progress=False)
     return out

@@ -58,7 +58,7 @@ SETTLE_VIEWS = 3
 #: after a tenth of its frames).
 SETTLE_ANGLE_DEG = 30.0
 #: Speculate (extract and plan the model of the first N - 1 frames while frame N comes) only
-#: when the frames come at least this far apart (s): the speculation costs ~0.6 s of CPU
+#: when the frames arrive at least this far apart (s): the speculation costs ~0.6 s of CPU
 #: on the 8-view 1280x720 box (mesh 0.09, workpiece 0.19, plan 0.26, dry run 0.21, measured;
 #: docs/serve.md), the stop-and-go views of the papers' path are 1.5-2 s apart, and a
 #: continuous sweep's next frame (33 ms at 30 fps) would only find it competing for the cores.
@@ -343,9 +343,14 @@ class _Fuser:
     def _handle(self, n: int) -> None:
         """Frame ``n - 1`` is in: decide on the first ``n`` frames if ``n`` is a decision point,
         then fuse up to it. Only ``n`` counts, never how many frames have arrived meanwhile:
-        the result depends on the frames alone, not on timing."""
+        the result depends on the frames alone, not on timing. Then its view is added to the
+        view checks' (its pairs measured, except the last frame's: the check measures those on
+        the other core while the model is extracted)."""
+        self._fuse(n)
         if n - 1 in self.view_sub:
-            self.views.add(self.run.frames[n - 1].depth, self._cam2base(n)[n - 1])
+            self.views.add(self.run.frames[n - 1].depth, self._cam2base(n)[n - 1], measure=n != self.run.expected)
+
+    def _fuse(self, n: int) -> None:
         if self.fusion is None:
             if self._settled(n):
                 self._decide(n)
@@ -370,14 +375,13 @@ class _Fuser:
 
     def _speculate_at(self, n: int) -> bool:
         """Whether to extract and plan the first ``n`` frames while the last one comes: ``n`` is one
-        short of the frames announced and the frames come ``SPECULATE_MIN_INTERVAL_S`` apart (the
-        last interval, by ``time_s`` or else by arrival)."""
+        short of the frames announced and the last two arrived ``SPECULATE_MIN_INTERVAL_S`` apart
+        (the wall clock's, not ``time_s``: the idle time before the next frame is what the
+        speculation uses; a recorded scan replayed at full speed gives it none)."""
         run = self.run
         if run.expected is None or n != run.expected - 1 or n < 2 or self.fusion is None:
             return False
-        a, b = run.frames[n - 2], run.frames[n - 1]
-        gap = b.time_s - a.time_s if a.time_s is not None and b.time_s is not None else b.arrived_s - a.arrived_s
-        return gap >= SPECULATE_MIN_INTERVAL_S
+        return run.frames[n - 1].arrived_s - run.frames[n - 2].arrived_s >= SPECULATE_MIN_INTERVAL_S
 
     def _settled(self, n: int) -> bool:
         """Enough views for a first decision: ``settle_views`` frames whose optical axes spread by
