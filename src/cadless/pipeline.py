@@ -522,8 +522,8 @@ def extraction_stage(ctx: RunContext, posed: PosedFrames, decision: VolumeDecisi
     with ctx.timer.stage("extraction"), library_errors("extraction", hint="try --extract scene or a job's "
                                                                           "cell.working_area"):
         scene = PointSet(model.vertices_m, model.normals, model.colors)
-        extraction = extracted or extract_workpiece(scene, decision.area, cfg.extraction, ctx.rng,
-                                                    posed.cam2base[:, :3, 3], cfg.fusion.voxel_size_m)
+        extraction = extracted if extracted is not None else extract_workpiece(
+            scene, decision.area, cfg.extraction, ctx.rng, posed.cam2base[:, :3, 3], cfg.fusion.voxel_size_m)
     if choice.mode == "auto":  # the job's working area: the extraction found out
         from cadless.segment.mode import ModeChoice
 
