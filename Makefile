@@ -12,8 +12,8 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/cadless demo --overwrite
 
-test: $(STAMP)
-	$(VENV)/bin/python -m pytest
+test: $(STAMP)  # two workers (pytest-xdist), a test file per worker so module fixtures are built once
+	$(VENV)/bin/python -m pytest -n 2 --dist loadfile
 
 bench: $(STAMP)
 	bash bench/setup_baseline_env.sh
