@@ -282,3 +282,28 @@ def test_a_last_frame_that_adds_nothing_reuses_the_speculative_plan(small_scan, 
     assert m["timings_s"]["planning"] < 0.2 * m2["timings_s"]["planning"], (m["timings_s"], m2["timings_s"])
     for name in RUN_FILES:
         assert (tmp_path / "spec" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name
+
+
+def test_a_speculation_that_fails_leaves_the_run_to_the_last_frame(small_scan, tmp_path, monkeypatch):
+    """No surface to extract from the first 4 frames (the first extraction raises, as a volume
+    with no surface above the weight threshold does): the speculation says so, and the run
+    goes on to the same files as without speculation."""
+    from cadless import live, pipeline
+    from cadless.errors import EmptyRegionError
+
+    real, calls = pipeline.FrameFusion.extract, []
+
+    def extract(self):
+        calls.append(self.added)
+        if len(calls) == 1:
+            raise EmptyRegionError("fusion: the volume holds no surface with weight >= 1")
+        return real(self)
+
+    monkeypatch.setattr(pipeline.FrameFusion, "extract", extract)
+    m = _live_with_speculation(small_scan, tmp_path / "spec", monkeypatch=monkeypatch)
+    spec = m["live"]["speculation"]
+    assert calls == [4, 5] and spec["reused"] is False and "speculation failed: EmptyRegionError" in spec["reason"]
+    monkeypatch.setattr(pipeline.FrameFusion, "extract", real)
+    _live_with_speculation(small_scan, tmp_path / "plain", speculate=False, monkeypatch=monkeypatch)
+    for name in RUN_FILES:
+        assert (tmp_path / "spec" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name

@@ -502,7 +502,6 @@ class Speculation:
     def __init__(self, fuser: _Fuser, n: int):
         run = fuser.run
         self.n, self.decision, self.fusion = n, fuser.latest, fuser.fusion
-        self.model = fuser.fusion.extract()
         self.cfg = dataclasses.replace(run.cfg, fusion=self.decision.fusion, extraction=dataclasses.replace(
             run.cfg.extraction, mode=self.decision.choice.mode))
         self.posed = fuser._posed(fuser._partial_scan(n), n)
@@ -513,6 +512,12 @@ class Speculation:
         self.time_s: float | None = None
         self.cancel = threading.Event()
         self.done = threading.Event()
+        try:
+            self.model = fuser.fusion.extract()
+        except Exception as exc:  # noqa: BLE001 - no surface yet, say: the last frame may bring it
+            self.model, self.error = None, " ".join(f"{type(exc).__name__}: {exc}".split())
+            self.done.set()
+            return
         threading.Thread(target=self._run, name="cadless-live-speculate", daemon=True).start()
 
     def _run(self) -> None:
