@@ -566,7 +566,8 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
                                        "has no robot.model); no tool path planned"}, [])
         else:
             scene = _cell_scene(ext.result.table, model, scan, ctx.cfg.job.keep_out)
-            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene)
+            planning = plan_workpiece(ext.result.workpiece, ctx.plan_job, raise_errors=False, scene=scene,
+                                      cycle=dryrun)
             planning = dataclasses.replace(planning, scene=scene)
         if planning.trajectory is not None:
             ctx.plaus.enforce(_below_table(planning.trajectory, ext.result.table, ctx.cfg))
@@ -577,11 +578,13 @@ def planning_stage(ctx: RunContext, scan: Scan, ext: Extraction, model: Any = No
 
 
 def dryrun_stage(ctx: RunContext, ext: Extraction, planning: Planning) -> Planning:
-    """``planning`` with its checked dry run (issue 14: ``program-dryrun.script``, checked in the
-    scene the program was), unless it has one already or there is no program."""
+    """``planning`` with its cycle time (:func:`with_cycle_time`) and its checked dry run (issue 14:
+    ``program-dryrun.script``, checked in the scene the program was), unless it has them already
+    or there is no program: what a run adds once the program is written."""
     if planning.trajectory is None or "dryrun" in planning.info:
         return planning
     with ctx.timer.stage("dryrun"):
+        planning = with_cycle_time(planning, ctx.plan_job)
         return with_dryrun(planning, ext.result.workpiece, planning.scene, ctx.plan_job, ctx.cfg.export)
 
 
@@ -907,7 +910,8 @@ class Planning:
     scene: Any = None
 
 
-def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None) -> Planning:
+def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, scene: Any = None,
+                   cycle: bool = True) -> Planning:
     """Select, plan, and check (safety limits, UR5e reachability) the job on a workpiece.
 
     Parameters
@@ -921,6 +925,9 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         reconstruction (re-plan it with ``cadless plan``).
     scene : cadless.robot.collision.CellScene, optional
         Table, fused scene and camera for the collision check of every move (issue 14).
+    cycle : bool
+        The cycle time estimate too (``info["cycle_time"]``); a run adds it after the program
+        is written (:func:`with_cycle_time`).
 
     Raises
     ------
@@ -952,13 +959,21 @@ def plan_workpiece(workpiece: Any, plan_job: Any, raise_errors: bool = True, sce
         msg = " ".join(str(exc).split())
         return Planning(None, {"ok": False, "error": msg}, [f"no trajectory planned: {msg} "
                                                             "(fix the job and run `cadless plan`)"])
-    cycle = _cycle_time(traj, motion.joints_rad, plan_job)
     info = {"ok": True, "segments": traj.n_segments, "waypoints": len(traj),
             "contact_waypoints": int(traj.contact.sum()),
             "contact_length_m": round(sum(traj.contact_length_m()), 4),
-            "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json(),
-            "cycle_time": cycle.to_json()}
-    return Planning(traj, info, config_notes + list(motion.notes), motion.joints_rad)
+            "time_s": round(time.perf_counter() - t0, 4), "motion": motion.report.to_json()}
+    planning = Planning(traj, info, config_notes + list(motion.notes), motion.joints_rad)
+    return with_cycle_time(planning, plan_job) if cycle else planning
+
+
+def with_cycle_time(planning: Planning, plan_job: Any) -> Planning:
+    """``planning`` with the program's estimated cycle time in ``info["cycle_time"]`` (issue 14),
+    as it is when it has one or there is no program."""
+    if planning.trajectory is None or "cycle_time" in planning.info:
+        return planning
+    cycle = _cycle_time(planning.trajectory, planning.joints_rad, plan_job)
+    return dataclasses.replace(planning, info={**planning.info, "cycle_time": cycle.to_json()})
 
 
 def _with_mount_hint(exc: Exception, scene: Any, plan_job: Any) -> Exception:
