@@ -28,7 +28,7 @@ CADLESS = str(ROOT / ".venv" / "bin" / "cadless")
 
 def _batch(scans: list[Path], out: Path, extra: list[str]) -> float:
     t0 = time.perf_counter()
-    subprocess.run([CADLESS, "batch", *map(str, scans), "--out", str(out), "--poses", "robot", *extra],
+    subprocess.run([CADLESS, "batch", *map(str, scans), "--out", str(out), "--poses", "robot", "--overwrite", *extra],
                    check=True, capture_output=True)
     return time.perf_counter() - t0
 
