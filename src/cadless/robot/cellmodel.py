@@ -27,11 +27,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from cadless.errors import InputError
 from cadless.geometry import check_points, check_transform
+from cadless.robot.cellquery import (BOUND_MARGIN_M, CHUNK, QueryPlan, group_far_from_map, map_bounds,
+                                     segment_first_min, segment_min, sphere_groups,
+                                     sphere_map_lower)
 from cadless.robot.kinematics import UR5E, DHRobot
 from cadless.robot.mount import CAMERA_HALF_SIZE_M, camera_housing_spheres
 
@@ -367,13 +371,246 @@ class CellModel:
         out = np.empty((len(q), len(self.spheres.radii_m), 3))
         for k in np.unique(self.spheres.frame):
             sel = np.flatnonzero(self.spheres.frame == k)
-            rotated = np.tensordot(self.spheres.centers_m[sel], frames[:, k, :3, :3], axes=([1], [2]))  # (s, N, 3)
-            out[:, sel] = rotated.transpose(1, 0, 2) + frames[:, k, None, :3, 3]
+            # One batched (s, 3) x (3, 3) product per configuration (numpy's matmul: the
+            # same products and sums as a BLAS tensordot, without its transposed copies).
+            out[:, sel] = np.matmul(self.spheres.centers_m[sel][None], frames[:, k, :3, :3].transpose(0, 2, 1)) \
+                + frames[:, k, None, :3, 3]
         return out
 
     def clearance(self, joints_rad: np.ndarray, tool_may_touch_part: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Clearance of each configuration to the scene, and which body and object are closest.
+
+        The same result as :meth:`clearance_reference` (the plain definition: parameters
+        and returns there), computed by :mod:`cadless.robot.cellquery`: the groups of
+        spheres proven beyond the cutoff of an object are not measured against it.
+        """
+        q = np.atleast_2d(np.asarray(joints_rad, float))
+        touch = np.zeros(len(q), bool) if tool_may_touch_part is None else np.asarray(tool_may_touch_part, bool)
+        if not len(q):
+            return np.zeros(0), np.zeros(0, int), np.zeros(0, int)
+        parts = [self._clearance_chunk(q[i:i + CHUNK], touch[i:i + CHUNK]) for i in range(0, len(q), CHUNK)]
+        return tuple(np.concatenate(x) for x in zip(*parts))
+
+    @cached_property
+    def _plan(self) -> QueryPlan:
+        """What :meth:`clearance` precomputes once per model (:class:`QueryPlan`)."""
+        sp, cut = self.spheres, self.cutoff_m
+        r = sp.radii_m
+        reach = self.cutoff_m + float(r.max())
+        s = len(r)
+        groups = sphere_groups(sp.frame, sp.centers_m, r)
+        bounds = tuple(map_bounds(m.heights_m, m.origin_m, m.cell_m, lay, reach) for m, lay in zip(self.maps, self.layers))
+        far = reach - r                                      # a map distance at the reach, less the radius
+        template = np.full((2, 4, s), cut)
+        template[:, PART] = template[:, OTHER] = np.minimum(far, cut)
+        beyond = np.ones((2, 2, s), bool)                    # [map][contact]: a proven-far sphere's value is the cutoff
+        beyond[:, :] = far >= cut
+        always = np.zeros(s, bool)
+        tip = sp.tip
+        template[1, PART, tip] = cut
+        if sp.pad_body is not None:
+            pad = sp.pad_body & ~tip
+            pad_err = max(sp.pad_body_error_m, 0.0)
+            exact_path = self.part_tree is not None and self.tool is not None and self.tcp2flange is not None
+            template[1, PART, pad] = np.minimum(far[pad] + self.model_error_m - pad_err, cut)
+            # The pad's exact path could take a sphere at the reach: measure those always.
+            always = pad & (exact_path & (far < POINTS_BELOW_M))
+            beyond[PART, 1, pad] = (template[1, PART, pad] >= cut) & (self.model_error_m >= pad_err) \
+                & (POINTS_BELOW_M < cut)
+        sphere_need = np.where(beyond, cut + r, np.inf)
+        ok = np.zeros((2, 2, len(groups.frame)), bool)
+        for g, mem in enumerate(groups.members):
+            m = mem[mem >= 0]
+            ok[:, 0, g] = beyond[:, 0, m].all(axis=1)
+            ok[:, 1, g] = (beyond[:, 1, m] | tip[m]).all(axis=1)
+        cells = [m.cell_m for m, b in zip(self.maps, bounds) if b is not None]
+        if cells and cut <= 2 * max(cells):
+            ok[:] = False                                    # the proof needs the cutoff above a cell
+        group_need = np.where(ok, cut + groups.radius_m, np.inf)
+        member = np.zeros((len(groups.frame), s), bool)
+        for g, mem in enumerate(groups.members):
+            member[g, mem[mem >= 0]] = True
+        best = template.reshape(2, -1).argmin(axis=1)
+        pad = np.zeros(s, bool) if sp.pad_body is None else sp.pad_body & ~tip
+        return QueryPlan(groups, bounds, reach, template, bool((template == cut).all()), best, sphere_need, group_need,
+                         (member & always).any(axis=1), (member <= tip).all(axis=1),
+                         (member <= (sp.body == 0)).all(axis=1), (member & pad).any(axis=1))
+
+    def _clearance_chunk(self, q: np.ndarray, contact: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`clearance` of (n, 6) configurations (``contact``: (n,) bool).
+
+        With a uniform template (``QueryPlan.uniform``), in two rounds: per configuration
+        the group of the smallest lower bound first, then only the groups whose bound does
+        not exceed the smallest value so found (the others cannot hold the smallest)."""
+        plan, n = self._plan, len(q)
+        frames = self.robot.link_frames(q)                              # (n, 7, 4, 4)
+        gc = np.empty((n, len(plan.groups.frame), 3))
+        for k in np.unique(plan.groups.frame):
+            sel = np.flatnonzero(plan.groups.frame == k)
+            gc[:, sel] = np.matmul(plan.groups.centers_m[sel][None], frames[:, k, :3, :3].transpose(0, 2, 1)) \
+                + frames[:, k, None, :3, 3]
+        need, lower = self._group_bounds(gc, contact)                   # (4, n, G), (n, G)
+        if not plan.uniform:
+            return self._closest_template(contact, self._measured_pairs(q, contact, frames, need, need.any(axis=0)))
+        lower = np.where(need.any(axis=0), lower, np.inf)
+        first = np.zeros(lower.shape, bool)
+        g1 = lower.argmin(axis=1)
+        hit = np.flatnonzero(lower[np.arange(n), g1] < self.cutoff_m)
+        first[hit, g1[hit]] = True
+        upper = np.full(n, self.cutoff_m)
+        done = self._measured_pairs(q, contact, frames, need, first, upper)
+        for _, c, _, v in done:
+            segment_min(upper, c, v)
+        rest = ~first & (lower <= upper[:, None] + BOUND_MARGIN_M)
+        return self._closest(n, done + self._measured_pairs(q, contact, frames, need, rest, upper))
+
+    def _measured_pairs(self, q: np.ndarray, contact: np.ndarray, frames: np.ndarray, need: np.ndarray,
+                        pairs: np.ndarray, upper: np.ndarray | None = None) -> list[tuple[int, ...]]:
+        """``(object, configuration, sphere, clearance)`` of the spheres of the (configuration,
+        group) ``pairs`` ((n, G) bool) against the objects ``need`` asks for (:meth:`_measured`)."""
+        sp, g = self.spheres, self._plan.groups
+        ci, gi = np.nonzero(pairs)
+        mem = g.members[gi]
+        valid = mem >= 0
+        f = frames[ci, g.frame[gi]]                                     # (P, 4, 4)
+        # The same batched product as sphere_centers, for the groups measured only.
+        pts = np.matmul(sp.centers_m[np.maximum(mem, 0)], f[:, :3, :3].transpose(0, 2, 1)) + f[:, None, :3, 3]
+        conf, sph, pts = np.broadcast_to(ci[:, None], mem.shape)[valid], mem[valid], pts[valid]
+        obj_need = np.broadcast_to(need[:, ci, gi][:, :, None], (4,) + mem.shape)[:, valid]
+        upper = np.full(len(q), np.inf) if upper is None else upper.copy()
+        return [(k, conf[idx], sph[idx], v) for k, idx, v in self._measured(q, contact, conf, sph, pts, obj_need,
+                                                                              upper)]
+
+    def _closest_template(self, contact: np.ndarray, measured: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plain definition's smallest value per configuration and its (object, sphere)
+        where the values not measured are the template's (``QueryPlan.template``)."""
+        plan, s = self._plan, len(self.spheres.radii_m)
+        kind = contact.astype(int)
+        per_obj = plan.template[kind]                                   # (n, 4, S)
+        for k, c, sph, v in measured:
+            per_obj[c, k, sph] = v
+        flat = per_obj.reshape(len(kind), -1)
+        best = flat.argmin(axis=1)
+        obj, sph_best = np.divmod(best, s)
+        return flat[np.arange(len(kind)), best], self.spheres.body[sph_best], obj
+
+    def _group_bounds(self, gc: np.ndarray, contact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For the groups (centres ``gc``, (n, G, 3), base frame): (4, n, G) bool, those not
+        proven beyond the cutoff of each object; (n, G) metres, a lower bound of the
+        clearances of their spheres to the objects not so proven (-inf: none known)."""
+        plan = self._plan
+        g = plan.groups
+        need = np.zeros((4,) + gc.shape[:2], bool)
+        lower = np.full(gc.shape[:2], np.inf)
+        for k in (PART, OTHER):
+            if plan.bounds[k] is not None:
+                need_m = np.where(contact[:, None], plan.group_need_m[k, 1], plan.group_need_m[k, 0])
+                at_reach, beyond, low = group_far_from_map(plan.bounds[k], gc, g.spread_m, need_m)
+                need[k] = ~(at_reach | beyond)
+                lower = np.where(need[k], np.minimum(lower, low - g.radius_m), lower)
+        need[PART] &= ~(contact[:, None] & plan.all_tip[None])
+        need[PART] |= contact[:, None] & plan.always[None]
+        if self.spheres.pad_body is not None:                          # the pad's values have no map bound
+            lower[need[PART] & contact[:, None] & plan.has_pad[None]] = -np.inf
+        if self.table_plane is not None:
+            tp = self.table_plane
+            low = gc @ tp[:3] + tp[3] - float(np.linalg.norm(tp[:3])) * g.spread_m - g.radius_m
+            need[TABLE] = (low < self.cutoff_m + BOUND_MARGIN_M) & ~plan.all_base[None]
+            lower = np.where(need[TABLE], np.minimum(lower, low), lower)
+        if len(self.keepout_boxes_m):
+            low = _box_distance(self.keepout_boxes_m, gc.reshape(-1, 3)).reshape(gc.shape[:2]) - g.spread_m \
+                - g.radius_m
+            need[KEEPOUT] = low < self.cutoff_m + BOUND_MARGIN_M
+            lower = np.where(need[KEEPOUT], np.minimum(lower, low), lower)
+        return need, lower - BOUND_MARGIN_M
+
+    def _measured(self, q: np.ndarray, contact: np.ndarray, conf: np.ndarray, sph: np.ndarray, pts: np.ndarray,
+                  obj_need: np.ndarray, upper: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """Per object, ``(object, indices into the samples, clearances)`` of the spheres
+        ``sph`` of configurations ``q[conf]`` (centres ``pts``) that ``obj_need`` asks for:
+        the plain definition's values, clamped at the cutoff. A map value whose lower bound
+        exceeds ``upper`` (per configuration: the smallest value so far, inf for none;
+        updated) is left out (it cannot be the smallest)."""
+        sp, cut = self.spheres, self.cutoff_m
+        r = sp.radii_m[sph]
+        out = []
+        if self.table_plane is not None and obj_need[TABLE].any():
+            idx = np.flatnonzero(obj_need[TABLE])
+            v = (pts[idx] @ self.table_plane[:3] + self.table_plane[3]) - r[idx]
+            v[sp.body[sph[idx]] == 0] = cut                                 # the base stands on the table
+            out.append((TABLE, idx, np.minimum(v, cut)))
+        if len(self.keepout_boxes_m) and obj_need[KEEPOUT].any():
+            idx = np.flatnonzero(obj_need[KEEPOUT])
+            out.append((KEEPOUT, idx, np.minimum(_box_distance(self.keepout_boxes_m, pts[idx]) - r[idx], cut)))
+        for _, idx, v in out:
+            segment_min(upper, conf[idx], v)
+        for k in (PART, OTHER):
+            sel = obj_need[k] & ~(contact[conf] & sp.tip[sph]) if k == PART else obj_need[k]
+            idx = np.flatnonzero(sel)
+            if len(idx):
+                idx, v = self._map_values(k, q, contact, conf, sph, pts, idx, upper)
+                out.append((k, idx, v))
+                segment_min(upper, conf[idx], v)
+        return out
+
+    def _map_values(self, k: int, q: np.ndarray, contact: np.ndarray, conf: np.ndarray, sph: np.ndarray,
+                    pts: np.ndarray, idx: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The clearances (clamped at the cutoff) of samples ``idx`` to map ``k``, less those
+        whose lower bound exceeds ``upper`` (per configuration) or proves the cutoff."""
+        plan, sp, cut = self._plan, self.spheres, self.cutoff_m
+        r, cont = sp.radii_m[sph[idx]], contact[conf[idx]]
+        pad = cont & sp.pad_body[sph[idx]] if (k == PART and sp.pad_body is not None) else np.zeros(len(idx), bool)
+        d = np.full(len(idx), plan.reach_m)
+        if plan.bounds[k] is not None:
+            lower, exact = sphere_map_lower(plan.bounds[k], self.maps[k].heights_m, self.layers[k], pts[idx])
+            need_m = plan.sphere_need_m[k, cont.astype(int), sph[idx]]
+            beyond = ~exact & (lower >= need_m + BOUND_MARGIN_M)
+            d[exact] = lower[exact]
+            c = conf[idx]
+            segment_min(upper, c[exact], np.minimum(d[exact] - r[exact], cut))
+            todo = ~exact & ~beyond
+            # First the most promising sample of each configuration, then only those whose
+            # bound does not exceed the smallest value so far (they cannot be the smallest).
+            first = todo & ~pad & (lower - r <= upper[c] + BOUND_MARGIN_M)
+            first[first] = segment_first_min(c[first], (lower - r)[first])
+            ex = np.flatnonzero(first)
+            d[ex] = _heightmap_distance(self.maps[k], self.layers[k], pts[idx[ex]], plan.reach_m)
+            segment_min(upper, c[ex], np.minimum(d[ex] - r[ex], cut))
+            skip = todo & ~first & ~pad & (lower - r > upper[c] + BOUND_MARGIN_M)
+            ex = np.flatnonzero(todo & ~first & ~skip)
+            d[ex] = _heightmap_distance(self.maps[k], self.layers[k], pts[idx[ex]], plan.reach_m)
+            keep = ~skip
+            idx, d, r, pad = idx[keep], d[keep], r[keep], pad[keep]
+        v = d - r
+        if pad.any():
+            p = np.flatnonzero(pad)
+            v[p] = self._pad_body_part(q, conf[idx[p]], sph[idx[p]], pts[idx[p]], v[p])
+        return idx, np.minimum(v, cut)
+
+    def _closest(self, n: int, measured: list) -> tuple[np.ndarray, ...]:
+        """The plain definition's smallest value per configuration and its (object, sphere)
+        (the first in object-major order among equal ones) where every value not measured
+        is the cutoff (``QueryPlan.uniform``) or above the smallest measured one."""
+        cut, s = self.cutoff_m, len(self.spheres.radii_m)
+        clear, best = np.full(n, cut), np.zeros(n, int)                # all at the cutoff: the first entry
+        for k, c, sph, v in measured:
+            order = np.argsort(c, kind="stable")
+            segment_min(clear, c[order], v[order])
+        first = np.full(n, np.iinfo(np.int64).max)
+        for k, c, sph, v in measured:
+            win = np.flatnonzero((v == clear[c]) & (v < cut))
+            np.minimum.at(first, c[win], k * s + sph[win])
+        hit = first < np.iinfo(np.int64).max
+        best[hit] = first[hit]
+        obj, sph_best = np.divmod(best, s)
+        return clear, self.spheres.body[sph_best], obj
+
+    def clearance_reference(self, joints_rad: np.ndarray, tool_may_touch_part: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Clearance of each configuration to the scene, and which body and object are closest:
+        the plain definition (every sphere against every object), which :meth:`clearance`
+        computes faster with the same result.
 
         Parameters
         ----------
@@ -415,8 +652,9 @@ class CellModel:
             d[rows] = _heightmap_distance(self.maps[k], self.layers[k], flat[rows], reach)
             per_obj[k] = d.reshape(n, s) - r
         if body_near.any():
-            per_obj[PART][body_near] = self._pad_body_part(np.atleast_2d(joints_rad), flat, body_near.ravel(),
-                                                           per_obj[PART].ravel())
+            idx = np.flatnonzero(body_near.ravel())
+            per_obj[PART][body_near] = self._pad_body_part(np.atleast_2d(joints_rad), idx // s, idx % s, flat[idx],
+                                                           per_obj[PART].ravel()[idx])
         if self.table_plane is not None:
             per_obj[TABLE] = (flat @ self.table_plane[:3] + self.table_plane[3]).reshape(n, s) - r
             per_obj[TABLE][:, self.spheres.body == 0] = self.cutoff_m   # the base stands on the table
@@ -429,12 +667,12 @@ class CellModel:
         clear = per_obj[obj, np.arange(n), sph]
         return clear, self.spheres.body[sph], obj
 
-    def _pad_body_part(self, joints_rad: np.ndarray, centres: np.ndarray, body_near: np.ndarray,
+    def _pad_body_part(self, joints_rad: np.ndarray, conf: np.ndarray, sph: np.ndarray, centres: np.ndarray,
                        part_m: np.ndarray) -> np.ndarray:
         """Clearance (metres) of the tool's body spheres behind the pad to the workpiece in a
-        contact pass (``body_near`` of the flat sphere samples of ``joints_rad``; ``part_m``
-        their clearance on the map), on the scale the caller's subtraction of
-        ``model_error_m`` expects.
+        contact pass (sphere ``sph[i]`` of configuration ``joints_rad[conf[i]]``, centred at
+        ``centres[i]``, base frame; ``part_m`` their clearance on the map), on the scale the
+        caller's subtraction of ``model_error_m`` expects.
 
         The body lies a pad layer from the surface by design, so the map's cells (which put
         a steep face up to about two cells nearer than its points: the query's cell, the
@@ -446,18 +684,16 @@ class CellModel:
         elsewhere the map's, with the spheres' own error (``Spheres.pad_body_error_m``) in
         place of the model's largest.
         """
-        s = len(self.spheres.radii_m)
-        idx = np.flatnonzero(body_near)
-        r = self.spheres.radii_m[idx % s]
-        out = part_m[idx] + self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
+        r = self.spheres.radii_m[sph]
+        out = part_m + self.model_error_m - max(self.spheres.pad_body_error_m, 0.0)
         if self.part_tree is None or self.tool is None or self.tcp2flange is None:
             return out
-        sel = np.flatnonzero((part_m[idx] < POINTS_BELOW_M) & (part_m[idx] + r >= 0.0))
+        sel = np.flatnonzero((part_m < POINTS_BELOW_M) & (part_m + r >= 0.0))
         if len(sel):
-            _, nn = self.part_tree.query(centres[idx[sel]], k=4)
+            _, nn = self.part_tree.query(centres[sel], k=4)
             pts = self.part_tree.points[np.minimum(nn, len(self.part_tree.points) - 1)]      # (m, 4, 3)
-            conf, inv = np.unique(idx[sel] // s, return_inverse=True)
-            tcp = (self.robot.forward(joints_rad[conf]) @ self.tcp2flange)[inv.ravel()]      # (m, 4, 4)
+            uniq, inv = np.unique(conf[sel], return_inverse=True)
+            tcp = (self.robot.forward(joints_rad[uniq]) @ self.tcp2flange)[inv.ravel()]      # (m, 4, 4)
             local = np.einsum("mkj,mji->mki", pts - tcp[:, None, :3, 3], tcp[:, :3, :3])    # tool frame
             radial = np.hypot(local[..., 0], local[..., 1])
             z, t = local[..., 2], self.tool
