@@ -188,29 +188,38 @@ def group_far_from_map(b: MapBounds, centers_m: np.ndarray, spread_m: np.ndarray
         A lower bound of every member's map distance (-inf where none is known).
     """
     rows, cols = b.shape
-    z = centers_m[..., 2]
-    at_reach = z - spread_m >= b.top_m + b.reach_m + BOUND_MARGIN_M
-    lo = np.floor((centers_m[..., :2] - spread_m[:, None] - b.origin_m) / b.cell_m + 0.5).astype(np.int64) - 1
-    hi = np.floor((centers_m[..., :2] + spread_m[:, None] - b.origin_m) / b.cell_m + 0.5).astype(np.int64) + 1
-    c0, c1 = np.clip(lo[..., 0], 0, cols), np.clip(hi[..., 0] + 1, 0, cols)
-    r0, r1 = np.clip(lo[..., 1], 0, rows), np.clip(hi[..., 1] + 1, 0, rows)
+    shape = centers_m.shape[:2]
+    z_lo = (centers_m[..., 2] - spread_m).ravel()
+    at_reach = z_lo >= b.top_m + b.reach_m + BOUND_MARGIN_M
+    beyond = np.zeros(at_reach.shape, bool)
+    low = np.full(at_reach.shape, -np.inf)
+    idx = np.flatnonzero(~at_reach)                       # the rest only for the groups below the top
+    gi = idx % shape[1]
+    sp, z_lo = spread_m[gi], z_lo[idx]
+    u = (centers_m[..., :2].reshape(-1, 2)[idx] - b.origin_m) / b.cell_m + 0.5
+    half = (sp / b.cell_m)[:, None]
+    lo = np.minimum(np.maximum(np.floor(u - half).astype(np.int64) - 1, 0), (cols, rows))
+    hi = np.minimum(np.maximum(np.floor(u + half).astype(np.int64) + 2, 0), (cols, rows))
     s = b.near_sum
-    near = s[r1, c1] - s[r0, c1] - s[r1, c0] + s[r0, c0]
-    at_reach |= (c0 >= c1) | (r0 >= r1) | (near == 0)
-    ij = np.floor((centers_m[..., :2] - b.origin_m) / b.cell_m + 0.5).astype(np.int64)
-    inside = (ij[..., 0] >= 0) & (ij[..., 0] < cols) & (ij[..., 1] >= 0) & (ij[..., 1] < rows)
-    t = np.clip(np.floor((z - spread_m - b.floor_m) / b.cell_m).astype(np.int64) - 1, 0, len(b.suffix_bound) - 1)
-    bound = b.suffix_bound[t, np.clip(ij[..., 1], 0, rows - 1), np.clip(ij[..., 0], 0, cols - 1)].astype(np.float64)
+    near = s[hi[:, 1], hi[:, 0]] - s[lo[:, 1], hi[:, 0]] - s[hi[:, 1], lo[:, 0]] + s[lo[:, 1], lo[:, 0]]
+    at_reach[idx] = (lo[:, 0] >= hi[:, 0]) | (lo[:, 1] >= hi[:, 1]) | (near == 0)
+    ij = np.floor(u).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < cols) & (ij[:, 1] >= 0) & (ij[:, 1] < rows)
+    t = np.minimum(np.maximum(np.floor((z_lo - b.floor_m) / b.cell_m).astype(np.int64) - 1, 0),
+                   len(b.suffix_bound) - 1)
+    bound = b.suffix_bound[t, np.minimum(np.maximum(ij[:, 1], 0), rows - 1),
+                           np.minimum(np.maximum(ij[:, 0], 0), cols - 1)].astype(np.float64)
     # V(t, cell) is 1-Lipschitz over the cells' centres; a member's cell centre lies within
     # its spread plus a cell's diagonal of the group centre's.
-    lower = bound - spread_m - math.sqrt(2.0) * b.cell_m
-    known = inside & (z - spread_m >= b.floor_m + BOUND_MARGIN_M)
-    beyond = known & (lower >= need_m + BOUND_MARGIN_M)
+    lower = bound - sp - math.sqrt(2.0) * b.cell_m
+    known = inside & (z_lo >= b.floor_m + BOUND_MARGIN_M)
+    beyond[idx] = known & (lower >= need_m.ravel()[idx] + BOUND_MARGIN_M)
     # A member inside the solid has the depth below its cell's top as its value, which the
     # levels do not bound; its levels' value is at most a cell there, so a bound above a
     # cell excludes it, and below that the depth is at least the height under the top.
-    low = np.where(lower > 1.01 * b.cell_m + BOUND_MARGIN_M, lower, np.minimum(lower, z - spread_m - b.top_m))
-    return at_reach, beyond, np.where(known, low, -np.inf)
+    lower = np.where(lower > 1.01 * b.cell_m + BOUND_MARGIN_M, lower, np.minimum(lower, z_lo - b.top_m))
+    low[idx] = np.where(known, lower, -np.inf)
+    return at_reach.reshape(shape), beyond.reshape(shape), low.reshape(shape)
 
 
 def sphere_map_lower(b: MapBounds, heights_m: np.ndarray, layers: np.ndarray, points_m: np.ndarray
