@@ -56,6 +56,18 @@ def _configurations(n, rng):
     return np.vstack([wild, np.array(near)])
 
 
+def test_without_table_scene_or_camera_the_fast_clearance_is_the_plain_one():
+    """The workpiece alone (no table, an empty scene map, no boxes, no camera)."""
+    slab = _box_surface(np.array([-0.20, -0.55, 0.0]), np.array([0.20, -0.40, 0.04]), 0.004)
+    bare = cell_model(slab, TCP2FLANGE)
+    q = _configurations(600, np.random.default_rng(5))
+    touch = np.arange(len(q)) % 2 == 0
+    c, body, obj = bare.clearance(q, touch)
+    c_ref, body_ref, obj_ref = bare.clearance_reference(q, touch)
+    assert np.abs(c - c_ref).max() <= 1e-9 and np.array_equal(body, body_ref) and np.array_equal(obj, obj_ref)
+    assert (c_ref < bare.cutoff_m).mean() > 0.2 and (c_ref < 0).sum() > 20
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fast_clearance_equals_the_plain_definition(cell, seed):
     rng = np.random.default_rng(seed)
