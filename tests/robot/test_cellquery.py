@@ -87,6 +87,21 @@ def test_fast_clearance_equals_the_plain_definition(cell, seed):
     assert np.abs(one - cell.clearance_reference(q[::97], touch[::97])[0]).max() <= 1e-9
 
 
+def test_the_template_path_gives_the_plain_definition_too(cell):
+    """Where a far sphere's plain value is not exactly the cutoff (a radius whose reach less
+    it rounds below the cutoff), every measured group is compared with the per-sphere
+    template instead of the two rounds: forced here on the same cell."""
+    import dataclasses
+
+    forced = dataclasses.replace(cell, spheres=cell.spheres)          # a fresh model: its own plan
+    forced.__dict__["_plan"] = dataclasses.replace(forced._plan, uniform=False)
+    q = _configurations(400, np.random.default_rng(7))
+    touch = np.arange(len(q)) % 3 == 0
+    c, body, obj = forced.clearance(q, touch)
+    c_ref, body_ref, obj_ref = cell.clearance_reference(q, touch)
+    assert np.abs(c - c_ref).max() <= 1e-9 and np.array_equal(body, body_ref) and np.array_equal(obj, obj_ref)
+
+
 def test_map_lower_bound_is_below_the_exact_distance_and_exact_where_it_says(cell):
     rng = np.random.default_rng(3)
     hm, layers, b = cell.maps[0], cell.layers[0], cell._plan.bounds[0]
