@@ -503,16 +503,21 @@ class CellModel:
         g = plan.groups
         need = np.zeros((4,) + gc.shape[:2], bool)
         lower = np.full(gc.shape[:2], np.inf)
+        part_low = np.full(gc.shape[:2], plan.reach_m)                 # an empty map: the reach
         for k in (PART, OTHER):
             if plan.bounds[k] is not None:
                 need_m = np.where(contact[:, None], plan.group_need_m[k, 1], plan.group_need_m[k, 0])
                 at_reach, beyond, low = group_far_from_map(plan.bounds[k], gc, g.spread_m, need_m)
                 need[k] = ~(at_reach | beyond)
                 lower = np.where(need[k], np.minimum(lower, low - g.radius_m), lower)
+                if k == PART:
+                    part_low = low
         need[PART] &= ~(contact[:, None] & plan.all_tip[None])
         need[PART] |= contact[:, None] & plan.always[None]
-        if self.spheres.pad_body is not None:                          # the pad's values have no map bound
-            lower[need[PART] & contact[:, None] & plan.has_pad[None]] = -np.inf
+        if self.spheres.pad_body is not None:
+            pad = need[PART] & contact[:, None] & plan.has_pad[None]
+            lower[pad] = np.minimum(lower[pad], self._pad_lower(part_low[pad] - np.broadcast_to(g.radius_m,
+                                                                                                  pad.shape)[pad]))
         if self.table_plane is not None:
             tp = self.table_plane
             low = gc @ tp[:3] + tp[3] - float(np.linalg.norm(tp[:3])) * g.spread_m - g.radius_m
@@ -524,6 +529,19 @@ class CellModel:
             need[KEEPOUT] = low < self.cutoff_m + BOUND_MARGIN_M
             lower = np.where(need[KEEPOUT], np.minimum(lower, low), lower)
         return need, lower - BOUND_MARGIN_M
+
+    def _pad_lower(self, part_lower_m: np.ndarray) -> np.ndarray:
+        """Lower bounds (metres) of :meth:`_pad_body_part`'s values for spheres whose map
+        clearance is at least ``part_lower_m``: the map's value with the pad body's error
+        where it is not measured exactly, and where it may be, the deepest the body's
+        cylinder can hold a point (its radius or half its length behind the pad)."""
+        sp = self.spheres
+        out = part_lower_m + min(0.0, self.model_error_m - max(sp.pad_body_error_m, 0.0))
+        if self.part_tree is not None and self.tool is not None and self.tcp2flange is not None:
+            t = self.tool
+            deepest = -min(t.radius_m, (t.length_m - t.pad_m) / 2) + self.model_error_m
+            out = np.where(part_lower_m >= POINTS_BELOW_M + BOUND_MARGIN_M, out, np.minimum(out, deepest))
+        return out - BOUND_MARGIN_M
 
     def _measured(self, q: np.ndarray, contact: np.ndarray, conf: np.ndarray, sph: np.ndarray, pts: np.ndarray,
                   obj_need: np.ndarray, upper: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
@@ -577,7 +595,8 @@ class CellModel:
             ex = np.flatnonzero(first)
             d[ex] = _heightmap_distance(self.maps[k], self.layers[k], pts[idx[ex]], plan.reach_m)
             segment_min(upper, c[ex], np.minimum(d[ex] - r[ex], cut))
-            skip = todo & ~first & ~pad & (lower - r > upper[c] + BOUND_MARGIN_M)
+            bound = np.where(pad, self._pad_lower(lower - r), lower - r)
+            skip = todo & ~first & (bound > upper[c] + BOUND_MARGIN_M)
             ex = np.flatnonzero(todo & ~first & ~skip)
             d[ex] = _heightmap_distance(self.maps[k], self.layers[k], pts[idx[ex]], plan.reach_m)
             keep = ~skip
