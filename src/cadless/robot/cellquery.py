@@ -5,8 +5,10 @@ against the scene for tens of thousands of configurations per job; most spheres 
 upper arm over a part on the table, the tool high above it on a travel) are far beyond
 the cutoff. This module proves that cheaply and measures only the rest, with the same
 arithmetic as the plain definition (:meth:`CellModel.clearance_reference`), so that the
-result is the same number for every configuration (tested bit for bit on recorded jobs,
-and within 1e-9 m on random configurations: tests/robot/test_cellquery.py):
+result is the same number for every configuration (on the recorded calls of three
+four-area jobs equal to the last bit but one value, whose forward kinematics rounds in its
+last bit; within 1e-9 m with the same body and object on random configurations:
+tests/robot/test_cellquery.py):
 
 * the spheres of each DH frame are split into small groups (at most
   :data:`GROUP_SIZE`), each with a bounding sphere; per configuration the group's centre
@@ -19,7 +21,10 @@ and within 1e-9 m on random configurations: tests/robot/test_cellquery.py):
 * the spheres of the other groups are moved (the same batched product as
   :meth:`CellModel.sphere_centers`), and each is tested once more on its own cell and
   level (:class:`MapBounds`) before the exact layered distance
-  (:func:`cadless.robot.cellmodel._heightmap_distance`, unchanged) is evaluated.
+  (:func:`cadless.robot.cellmodel._heightmap_distance`, unchanged) is evaluated;
+* as only the smallest value per configuration is returned, the groups are measured in
+  two rounds: the group of the smallest lower bound first, then only the groups (and
+  spheres) whose bound does not exceed the smallest value so found.
 
 Every proof keeps a margin of :data:`BOUND_MARGIN_M` (1 um, above the float32 rounding of
 the distance layers); a proven-far sphere's value is only ever one the plain definition
