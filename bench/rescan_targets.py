@@ -29,6 +29,8 @@ CASES: dict[str, dict[str, Any]] = {
     "box": {"workpiece": "box", "views": 4},
     "box_random": {"workpiece": "box", "views": 4, "path": "random", "seed": 3},
     "cylinder_lying": {"workpiece": "cylinder_lying", "views": 4},
+    "cylinder_lying_seed1": {"workpiece": "cylinder_lying", "views": 4, "seed": 1},
+    "cylinder_lying_seed2": {"workpiece": "cylinder_lying", "views": 4, "seed": 2},
     "l_shape": {"workpiece": "l_shape", "views": 4},
     "wedge": {"workpiece": "wedge", "views": 4},
     "curved": {"workpiece": "curved", "views": 4},

@@ -81,8 +81,13 @@ class ViewPlanConfig:
     rolls_deg : tuple of float
         Rolls of every candidate about its optical axis.
     max_incidence_deg : float
-        A candidate sees a target facing it within this angle (the D415 loses depth past
-        about 75 deg; 70 keeps a margin for the unknown orientation of unseen surface).
+        A candidate sees a target facing it within this angle: 75, where the D415 loses
+        depth (as the simulator and the reachable-visible measure model it). A view seen
+        that steeply scores only cos 75 = 0.26 of a square one, so squarer views win
+        wherever the arm reaches one; where it does not (the far flank of a lying cylinder,
+        facing away from the robot, reachable only from above at 68-75 deg), a margin of
+        5 deg (70) made the planner take that surface as invisible and spend its views
+        elsewhere (93.9 and 94.8 % reachable-visible coverage on two of three seeds).
     image_margin : float
         Targets within this fraction of the image size from its border do not count.
     job_weight, weak_weight, surroundings_weight : float
@@ -109,7 +114,7 @@ class ViewPlanConfig:
     undercut_azimuths_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     sphere_azimuths: int = 12
     rolls_deg: tuple[float, ...] = (0.0, 90.0, -90.0, 180.0)
-    max_incidence_deg: float = 70.0
+    max_incidence_deg: float = 75.0
     image_margin: float = 0.04
     job_weight: float = 4.0
     weak_weight: float = 0.5
