@@ -367,15 +367,7 @@ class CellModel:
     def sphere_centers(self, joints_rad: np.ndarray) -> np.ndarray:
         """(N, S, 3) sphere centres in the base frame for (N, 6) configurations."""
         q = np.atleast_2d(np.asarray(joints_rad, float))
-        frames = self.robot.link_frames(q)                       # (N, 7, 4, 4)
-        out = np.empty((len(q), len(self.spheres.radii_m), 3))
-        for k in np.unique(self.spheres.frame):
-            sel = np.flatnonzero(self.spheres.frame == k)
-            # One batched (s, 3) x (3, 3) product per configuration (numpy's matmul: the
-            # same products and sums as a BLAS tensordot, without its transposed copies).
-            out[:, sel] = np.matmul(self.spheres.centers_m[sel][None], frames[:, k, :3, :3].transpose(0, 2, 1)) \
-                + frames[:, k, None, :3, 3]
-        return out
+        return _moved(self.spheres.frame, self.spheres.centers_m, self.robot.link_frames(q))
 
     def clearance(self, joints_rad: np.ndarray, tool_may_touch_part: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -409,8 +401,8 @@ class CellModel:
         always = np.zeros(s, bool)
         tip = sp.tip
         template[1, PART, tip] = cut
+        pad = np.zeros(s, bool) if sp.pad_body is None else sp.pad_body & ~tip
         if sp.pad_body is not None:
-            pad = sp.pad_body & ~tip
             pad_err = max(sp.pad_body_error_m, 0.0)
             exact_path = self.part_tree is not None and self.tool is not None and self.tcp2flange is not None
             template[1, PART, pad] = np.minimum(far[pad] + self.model_error_m - pad_err, cut)
@@ -420,20 +412,17 @@ class CellModel:
                 & (POINTS_BELOW_M < cut)
         sphere_need = np.where(beyond, cut + r, np.inf)
         ok = np.zeros((2, 2, len(groups.frame)), bool)
+        member = np.zeros((len(groups.frame), s), bool)
         for g, mem in enumerate(groups.members):
             m = mem[mem >= 0]
+            member[g, m] = True
             ok[:, 0, g] = beyond[:, 0, m].all(axis=1)
             ok[:, 1, g] = (beyond[:, 1, m] | tip[m]).all(axis=1)
         cells = [m.cell_m for m, b in zip(self.maps, bounds) if b is not None]
         if cells and cut <= 2 * max(cells):
             ok[:] = False                                    # the proof needs the cutoff above a cell
         group_need = np.where(ok, cut + groups.radius_m, np.inf)
-        member = np.zeros((len(groups.frame), s), bool)
-        for g, mem in enumerate(groups.members):
-            member[g, mem[mem >= 0]] = True
-        best = template.reshape(2, -1).argmin(axis=1)
-        pad = np.zeros(s, bool) if sp.pad_body is None else sp.pad_body & ~tip
-        return QueryPlan(groups, bounds, reach, template, bool((template == cut).all()), best, sphere_need, group_need,
+        return QueryPlan(groups, bounds, reach, template, bool((template == cut).all()), sphere_need, group_need,
                          (member & always).any(axis=1), (member <= tip).all(axis=1),
                          (member <= (sp.body == 0)).all(axis=1), (member & pad).any(axis=1))
 
@@ -445,11 +434,7 @@ class CellModel:
         not exceed the smallest value so found (the others cannot hold the smallest)."""
         plan, n = self._plan, len(q)
         frames = self.robot.link_frames(q)                              # (n, 7, 4, 4)
-        gc = np.empty((n, len(plan.groups.frame), 3))
-        for k in np.unique(plan.groups.frame):
-            sel = np.flatnonzero(plan.groups.frame == k)
-            gc[:, sel] = np.matmul(plan.groups.centers_m[sel][None], frames[:, k, :3, :3].transpose(0, 2, 1)) \
-                + frames[:, k, None, :3, 3]
+        gc = _moved(plan.groups.frame, plan.groups.centers_m, frames)   # (n, G, 3)
         need, lower = self._group_bounds(gc, contact)                   # (4, n, G), (n, G)
         if not plan.uniform:
             return self._closest_template(contact, self._measured_pairs(q, contact, frames, need, need.any(axis=0)))
@@ -474,7 +459,7 @@ class CellModel:
         mem = g.members[gi]
         valid = mem >= 0
         f = frames[ci, g.frame[gi]]                                     # (P, 4, 4)
-        # The same batched product as sphere_centers, for the groups measured only.
+        # The same batched product as _moved (sphere_centers), for the groups measured only.
         pts = np.matmul(sp.centers_m[np.maximum(mem, 0)], f[:, :3, :3].transpose(0, 2, 1)) + f[:, None, :3, 3]
         conf, sph, pts = np.broadcast_to(ci[:, None], mem.shape)[valid], mem[valid], pts[valid]
         obj_need = np.broadcast_to(need[:, ci, gi][:, :, None], (4,) + mem.shape)[:, valid]
@@ -749,6 +734,20 @@ def layered_distance(hm: HeightMap, cutoff_m: float) -> np.ndarray:
             continue
         d = cv2.distanceTransform((~solid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * hm.cell_m
         out[k] = np.minimum(np.maximum(d - HALF_DIAGONAL * hm.cell_m, 0.0), cutoff_m)
+    return out
+
+
+def _moved(frame: np.ndarray, local_m: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """(N, P, 3) base-frame positions of points ``local_m`` ((P, 3), metres, each in DH frame
+    ``frame[p]``) for the link frames ``frames`` ((N, 7, 4, 4)) of N configurations.
+
+    One batched (p, 3) x (3, 3) product per frame and configuration (numpy's matmul: the
+    same products and sums as a BLAS tensordot, without its transposed copies).
+    """
+    out = np.empty((len(frames), len(local_m), 3))
+    for k in np.unique(frame):
+        sel = np.flatnonzero(frame == k)
+        out[:, sel] = np.matmul(local_m[sel][None], frames[:, k, :3, :3].transpose(0, 2, 1)) + frames[:, k, None, :3, 3]
     return out
 
 

@@ -303,8 +303,6 @@ class QueryPlan:
         definition gives it.
     uniform : bool
         Every template value is the cutoff (then only the measured values below it compete).
-    best : (2,) int
-        Flat index (object-major) of the smallest template value.
     sphere_need_m, group_need_m : (2, 2, S) and (2, 2, G) float64, metres
         ``[map, contact?]``: map distance a sphere's (group's) centre must keep to be far
         with the cutoff as its value; inf where only the plain definition's own far tests
@@ -324,7 +322,6 @@ class QueryPlan:
     reach_m: float
     template: np.ndarray
     uniform: bool
-    best: np.ndarray
     sphere_need_m: np.ndarray
     group_need_m: np.ndarray
     always: np.ndarray
